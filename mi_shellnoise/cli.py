@@ -1,0 +1,63 @@
+"""The ``shellnoise`` command: one subcommand per job, each defined in the module that owns it.
+
+Each subcommand module exposes ``configure(parser)`` (adds its arguments) and ``run(args)``
+(returns an exit status); modules are imported only when their subcommand runs, so that
+``shellnoise --help`` and ``shellnoise demo`` stay fast and need neither Mitsuba nor OpenGL.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS = {
+    "demo": ("mi_shellnoise.demo", "run the main job on the embedded default scene"),
+    "impulses": ("mi_shellnoise.impulses_cli", "write a scene's generated Gaussians to .npz"),
+    "reference": ("mi_shellnoise.reference", "converged Mitsuba reference render (EXR)"),
+    "realtime": ("realtime.cli", "render one frame with a realtime method (headless)"),
+    "bench": ("realtime.bench", "print timings of the realtime methods (and references)"),
+    "validate": ("validation.cli", "error against references versus time, with a report"),
+    "view": ("realtime.viewer", "interactive authoring viewer"),
+}
+
+
+class SceneError(Exception):
+    """Bad user input: printed as one clear line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="shellnoise", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (mod, help_) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(_module=mod)
+        if "--help" in sys.argv or "-h" in sys.argv or (len(sys.argv) > 1 and sys.argv[1] == name):
+            try:
+                importlib.import_module(mod).configure(p)
+            except ModuleNotFoundError as e:
+                if not e.name or not mod.startswith(e.name):
+                    raise
+                p.set_defaults(_missing=str(e))
+    return ap
+
+
+def main(argv=None) -> int:
+    if argv is not None:
+        sys.argv = [sys.argv[0]] + list(argv)
+    args = build_parser().parse_args(argv)
+    if getattr(args, "_missing", None):
+        print(f"shellnoise {args.command}: not available in this build ({args._missing})",
+              file=sys.stderr)
+        return 2
+    from .scene import SceneError as _SceneError
+    try:
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except _SceneError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
