@@ -1,0 +1,82 @@
+"""Surface meshes of a shell: files trimesh reads, procedural plane/sphere/torus, the bunny asset.
+
+A mesh is cleaned once on load (duplicated vertices merged so that normals are smooth across
+seams, degenerate triangles dropped); an empty or unreadable mesh raises ``MeshError`` naming
+the file. Normals are area-weighted vertex normals of the merged mesh.
+"""
+from __future__ import annotations
+
+import os
+from importlib import resources
+
+import numpy as np
+import trimesh
+
+ASSET_DIR = str(resources.files("mi_shellnoise") / "assets")
+BUNNY = os.path.join(ASSET_DIR, "bunny_low.obj")
+BUNNY_CREDIT = "Stanford bunny: Stanford Computer Graphics Laboratory (public domain)"
+
+
+class MeshError(ValueError):
+    pass
+
+
+def load_mesh(path: str) -> trimesh.Trimesh:
+    """Read any mesh trimesh reads (scenes are concatenated) and clean it."""
+    if path in ("bunny", "@bunny"):
+        path = BUNNY
+    if not os.path.isfile(path):
+        raise MeshError(f"{path}: mesh file not found")
+    try:
+        m = trimesh.load(path, force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types on bad files
+        raise MeshError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from e
+    if not isinstance(m, trimesh.Trimesh):
+        raise MeshError(f"{path}: no triangles in file")
+    return clean(m, path)
+
+
+def clean(m: trimesh.Trimesh, name: str = "mesh") -> trimesh.Trimesh:
+    if len(m.faces) == 0 or len(m.vertices) == 0:
+        raise MeshError(f"{name}: mesh is empty (no triangles)")
+    if not np.all(np.isfinite(m.vertices)):
+        raise MeshError(f"{name}: mesh has non-finite vertex coordinates")
+    V = np.asarray(m.vertices, np.float64)
+    uniq, vertex_map = np.unique(V, axis=0, return_inverse=True)   # exact duplicates merged
+    vertex_map = vertex_map.reshape(-1)
+    faces = vertex_map[np.asarray(m.faces, np.int64)]
+    e1, e2 = uniq[faces[:, 1]] - uniq[faces[:, 0]], uniq[faces[:, 2]] - uniq[faces[:, 0]]
+    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    scale = max(np.ptp(uniq, axis=0).max(), 1e-300)
+    faces = faces[area2 > 1e-14 * scale ** 2]
+    if len(faces) == 0:
+        raise MeshError(f"{name}: mesh has only degenerate triangles")
+    out = trimesh.Trimesh(uniq, faces, process=False)
+    out.metadata["vertex_map"] = vertex_map        # file vertex -> merged vertex
+    out.metadata["source_vertices"] = len(V)
+    return out
+
+
+def plane(size=(2.0, 2.0), divisions: int = 1) -> trimesh.Trimesh:
+    """A square in the xz plane (y up, normal +y), centred at the origin: an open mesh."""
+    n = int(divisions) + 1
+    x, z = np.meshgrid(np.linspace(-size[0] / 2, size[0] / 2, n),
+                       np.linspace(-size[1] / 2, size[1] / 2, n))
+    v = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    f = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])   # +y facing
+    return clean(trimesh.Trimesh(v, f, process=False), "plane")
+
+
+def sphere(radius: float = 1.0, subdivisions: int = 4) -> trimesh.Trimesh:
+    return clean(trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=radius),
+                 "sphere")
+
+
+def torus(major_radius: float = 1.0, minor_radius: float = 0.35, sections=(64, 32)) -> trimesh.Trimesh:
+    return clean(trimesh.creation.torus(major_radius, minor_radius, major_sections=sections[0],
+                                        minor_sections=sections[1]), "torus")
+
+
+PROCEDURAL = {"plane": plane, "sphere": sphere, "torus": torus}

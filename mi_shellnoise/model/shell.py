@@ -1,0 +1,145 @@
+"""The shell texture: cells + baked fields + profile + kernel = the procedural noise definition.
+
+``ShellNoise`` is what both renderers consume: per-cell arrays (``ijk``, ``P_local``, ``N``,
+``T`` and the baked fields) plus a few scalars, the profile image and the kernel: a few bytes
+per cell instead of the explicit list of Gaussians. ``impulses()`` and ``gaussians()`` expand it
+with the numpy specification (``impulses``); the ports do the same on the device.
+An explicit shell (``explicit``: a ``GaussianSet`` of explicit impulses, no mesh) has no cells.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import cells as cells_mod
+from . import impulses as imp_mod
+from .fields import Field, FieldError
+from .gaussian import GaussianSet
+from .kernel import Kernel
+
+CELL_RECORD_BYTES = 3 * 4 + 17 * 4     # ijk int32 x3 + P_local, N, T, density, bend, spin,
+                                       # scale x3, tint x3 as float32 (what the ports upload)
+
+
+class CellSizeError(ValueError):
+    pass
+
+
+@dataclass
+class ShellNoise:
+    params: imp_mod.ShellParams
+    kernel: Kernel
+    profile: np.ndarray
+    cells: cells_mod.Cells | None = None
+    T: np.ndarray | None = None
+    fields: dict = field(default_factory=dict)    # per-cell density, bend, spin, scale, tint
+    explicit: GaussianSet | None = None
+    mesh: object = None
+    field_defs: dict = field(default_factory=dict)
+
+    # the arrays the ports read -------------------------------------------------
+    @property
+    def h(self) -> float:
+        return self.params.cell_size
+
+    @property
+    def ijk(self):
+        return self.cells.ijk
+
+    @property
+    def P_local(self):
+        return self.cells.P_local
+
+    @property
+    def N(self):
+        return self.cells.N
+
+    def __len__(self):
+        return 0 if self.cells is None else len(self.cells)
+
+    def count_table(self) -> np.ndarray:
+        return imp_mod.count_table(self.params.impulses_per_cell)
+
+    def impulses(self) -> imp_mod.Impulses:
+        if self.cells is None:
+            raise ValueError("an explicit shell has no procedural impulses; use gaussians()")
+        return imp_mod.generate(self.cells.ijk, self.h, self.cells.P_local, self.cells.N,
+                                self.T, self.fields, self.params, self.profile)
+
+    def gaussians(self) -> GaussianSet:
+        """The explicit world-space Gaussians of the noise (one row per Gaussian)."""
+        if self.cells is None:
+            return self.explicit
+        return imp_mod.to_gaussians(self.impulses(), self.kernel, self.params.truncation)
+
+    def definition_bytes(self) -> int:
+        """Memory of the procedural definition as the ports hold it (cells + tables)."""
+        if self.cells is None:
+            return explicit_bytes(len(self.explicit))
+        return (len(self) * CELL_RECORD_BYTES + self.profile.size * 4
+                + imp_mod.MAX_CANDIDATES * 4 + len(self.kernel) * 19 * 4)
+
+    def bake(self, time: float | None = None):
+        """(Re)evaluate the fields at every cell's surface point, e.g. a wind field at ``time``."""
+        c, m = self.cells, self.mesh
+        P, N = c.P, c.N
+        faces = np.asarray(m.faces) if m is not None else None
+        ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in self.field_defs.items()}
+        d = ev["density"][:, 0]
+        self.fields = {
+            "density": np.clip(d, 0.0, 1.0),
+            "bend": np.radians(ev["bend"][:, 0]),
+            "spin": np.radians(ev["spin"][:, 0]),
+            "scale": ev["scale"],
+            "tint": ev["colour"],
+        }
+        if np.any(ev["scale"] <= 0):
+            bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
+            raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
+                             f"x = {P[bad].tolist()}")
+        if np.any(ev["colour"] < 0):
+            raise FieldError("fields.colour: must be >= 0")
+        orient = ev.get("orientation")
+        self.T = cells_mod.tangent_frame(N, orient)
+        return self
+
+    def check_cell_size(self):
+        check_cell_size(self.params, self.kernel, float(np.max(self.fields["scale"])))
+
+
+def check_cell_size(params, kernel: Kernel, max_scale: float):
+    """The kernel must stay within its cell's neighbours (MODEL.md s3): its reach <= h."""
+    reach = max_scale * (1 + params.scale_jitter) * kernel.extent(params.truncation)
+    if reach > params.cell_size * (1 + 1e-12):
+        raise CellSizeError(
+            f"shell.cell_size = {params.cell_size:g} is too small for the kernel: a kernel "
+            f"reaches {reach:.6g} from its impulse (largest scale x (1 + scale_jitter) x kernel "
+            f"extent at truncation {params.truncation:g}) and must stay within its cell's "
+            f"neighbours; the smallest valid cell_size is {reach:.6g}")
+
+
+def explicit_bytes(n_gaussians: int) -> int:
+    """Memory of an explicit Gaussian list: mean 3 + covariance 6 + mass 1 + colour 3 floats."""
+    return int(n_gaussians) * 13 * 4
+
+
+def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, profile,
+          base_dir: str = ".", time: float | None = None) -> ShellNoise:
+    """Cells over ``mesh`` and fields baked at them: the procedural definition."""
+    vmap = mesh.metadata.get("vertex_map") if mesh is not None else None
+    nsrc = mesh.metadata.get("source_vertices") if mesh is not None else None
+    defs = {}
+    from .fields import KINDS
+    for name, (comps, default) in KINDS.items():
+        spec = field_specs.get(name, default)
+        if spec is None:
+            continue
+        defs[name] = Field(name, spec, comps, base_dir, nsrc, vmap)
+    if defs["scale"].kind == "constant":      # fail before paying for the cells
+        check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
+    sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs)
+    sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height)
+    sn.bake(time)
+    sn.check_cell_size()
+    return sn
