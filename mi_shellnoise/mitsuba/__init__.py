@@ -1,0 +1,12 @@
+"""Mitsuba 3 plugins of shell spot noise (issue 3). ``register()`` registers them for the
+current variant; importing this package never calls ``mi.set_variant``."""
+from __future__ import annotations
+
+
+def register():
+    """Register every plugin type of this package for the current Mitsuba variant."""
+    import mitsuba as mi
+    if mi.variant() is None:
+        raise RuntimeError("call mi.set_variant(...) before registering the shellnoise plugins")
+    from . import integrators
+    return integrators.register()

@@ -1,0 +1,141 @@
+"""Dr.Jit twin of ``model.gaussian`` (MODEL.md sections 1 and 5): Gaussian records in device
+arrays and the closed-form optical depth of a truncated Gaussian along a ray.
+
+A record is what a ray needs of one Gaussian, precomputed on the host in float64 and stored
+as float32 (17 floats = 68 bytes):
+
+    W     (3x3)  rows Q_0 / sx, Q_1 / sy, Q_2  (Q = M^-1): whitened x, y; the sheet axis unscaled
+    mean  (3)    relative to ``GaussianRecords.centre`` (float64 on the host: kernels far from
+                 the origin keep their float32 precision, shared/PLATFORM_NOTES "1e5 units")
+    sz    (1)    0 for a sheet
+    pref  (1)    a |det Q| / (2 pi sx sy)
+    colour(3)
+
+``along_ray`` is ``model.gaussian.along_ray`` term for term (sz multiplied in by hand, never
+1/sz), so sheets and grazing rays come out of the same code; optical depths are capped at
+``TAU_MAX`` (a ray inside a sheet: opacity 1, never inf - inf). No numpy inside: the functions
+are traced into the renderers' kernels (``cuda_ad_rgb`` runs the same code).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..model.gaussian import GaussianSet
+
+TAU_MAX = 1e30
+SQRT2 = float(np.sqrt(2.0))
+INV_SQRT_2PI = float(1.0 / np.sqrt(2.0 * np.pi))
+FLOATS_PER_RECORD = 17
+
+
+def records_numpy(gs: GaussianSet, centre):
+    """Host-side float64 precomputation of the records: dict of float32 arrays."""
+    Q = gs.inverse_frame()
+    sx, sy, sz = gs.scale.T
+    W = Q.copy()
+    W[:, 0] /= sx[:, None]
+    W[:, 1] /= sy[:, None]
+    pref = gs.mass * np.abs(np.linalg.det(Q)) / (2 * np.pi * sx * sy)
+    return {"W": W.reshape(-1, 9).astype(np.float32),
+            "mean": (gs.mean - np.asarray(centre, np.float64)).astype(np.float32),
+            "sz": sz.astype(np.float32), "pref": pref.astype(np.float32),
+            "colour": gs.colour.astype(np.float32)}
+
+
+class GaussianRecords:
+    """N Gaussian records in device arrays (current variant), gathered by index."""
+
+    def __init__(self, gs: GaussianSet, centre=None):
+        if centre is None:
+            centre = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
+        self.centre = np.asarray(centre, np.float64)
+        self.truncation = float(gs.truncation)
+        self.count = len(gs)
+        r = records_numpy(gs, self.centre)
+        self.W = mi.Float(r["W"].ravel())
+        self.mean = mi.Float(r["mean"].ravel())
+        self.sz = mi.Float(r["sz"])
+        self.pref = mi.Float(r["pref"])
+        self.colour = mi.Float(r["colour"].ravel())
+
+    @property
+    def nbytes(self) -> int:
+        return 4 * FLOATS_PER_RECORD * self.count
+
+    def gather(self, idx, active=True):
+        """(W, mean, sz, pref, colour) of the Gaussians ``idx`` (mi.UInt32)."""
+        return (dr.gather(mi.Matrix3f, self.W, idx, active),
+                dr.gather(mi.Point3f, self.mean, idx, active),
+                dr.gather(mi.Float, self.sz, idx, active),
+                dr.gather(mi.Float, self.pref, idx, active),
+                dr.gather(mi.Color3f, self.colour, idx, active))
+
+
+@dataclass
+class RayGaussian:
+    """One Gaussian seen along o + t d: centre t_c, width sigma (0: sheet), support
+    half-width sigma * w (w = 0: missed) and line mass (MODEL.md s5)."""
+
+    t_c: mi.Float
+    sigma: mi.Float
+    w: mi.Float
+    line: mi.Float
+
+    def u(self, t):
+        """Clamped erf argument (t - t_c) / (sigma sqrt 2) in [-w/sqrt2, w/sqrt2]."""
+        dt = t - self.t_c
+        u = dr.select(self.sigma > 0, dt / (self.sigma * SQRT2), dr.copysign(dr.inf, dt))
+        lim = self.w * (1.0 / SQRT2)
+        return dr.clip(u, -lim, lim)
+
+    def optical_depth(self, t0, t1):
+        """tau(t0, t1), t0 <= t1; erf tails are safe here: truncation keeps |u| <= r_c/sqrt2."""
+        return dr.minimum(0.5 * self.line * (dr.erf(self.u(t1)) - dr.erf(self.u(t0))), TAU_MAX)
+
+    def extinction(self, t):
+        """g(o + t d) of a volumetric Gaussian (a sheet: 0, it is a jump of optical_depth)."""
+        dt = t - self.t_c
+        sig = dr.select(self.sigma > 0, self.sigma, 1.0)
+        inside = (self.sigma > 0) & (dr.abs(dt) < self.sigma * self.w)
+        val = self.line * INV_SQRT_2PI / sig * dr.exp(-0.5 * dr.square(dt / sig))
+        return dr.select(inside, val, 0.0)
+
+    def support(self):
+        """[t_lo, t_hi] of the truncated support along the ray (empty when w = 0)."""
+        half = self.sigma * self.w
+        return self.t_c - half, self.t_c + half
+
+
+def along_ray(W, mean, sz, pref, o, d, truncation=3.0) -> RayGaussian:
+    """The closed form of MODEL.md s5 for rays o + t d (|d| = 1, o relative to the centre)."""
+    v = o - mean
+    a, b, c = W @ v                 # whitened origin: (qo_x/sx, qo_y/sy, qo_z)
+    da, db, dc = W @ d              # whitened direction
+    szd2 = dr.square(sz) * (dr.square(da) + dr.square(db)) + dr.square(dc)   # (sz |d'|)^2
+    cs2 = (dr.square(b * dc - c * db) + dr.square(c * da - a * dc)
+           + dr.square(sz * (a * db - b * da)))                              # sz^2 |o' x d'|^2
+    sod = dr.square(sz) * (a * da + b * db) + c * dc                         # sz^2 (o'.d')
+    ok = szd2 > 0
+    inv = dr.select(ok, dr.rcp(szd2), 0.0)
+    e2 = dr.select(ok, cs2 * inv, dr.select(cs2 > 0, dr.inf, 0.0))           # Mahalanobis^2
+    rc2 = truncation * truncation
+    hit = e2 < rc2
+    szd = dr.sqrt(szd2)
+    line = dr.select(ok, pref * dr.exp(-0.5 * dr.select(hit, e2, 0.0)) / szd, TAU_MAX)
+    line = dr.select(hit, dr.minimum(line, TAU_MAX), 0.0)
+    return RayGaussian(t_c=-sod * inv, sigma=sz * dr.sqrt(inv),
+                       w=dr.sqrt(dr.select(hit, rc2 - e2, 0.0)), line=line)
+
+
+def one_minus_exp(x):
+    """1 - exp(-x) without cancellation for small x >= 0."""
+    return dr.select(x < 1e-3, x * (1.0 - x * (0.5 - x * (1.0 / 6.0))), 1.0 - dr.exp(-x))
+
+
+def neg_log_one_minus(x):
+    """-log(1 - x) for x in [0, 1), without cancellation for small x."""
+    return dr.select(x < 1e-3, x * (1.0 + x * (0.5 + x * (1.0 / 3.0))), -dr.log(1.0 - x))

@@ -1,0 +1,122 @@
+"""Per-cell candidate lists of Gaussians on a uniform grid, in device arrays, and the 3D-DDA
+that walks a ray through it (Amanatides and Woo 1987).
+
+Every Gaussian is listed in every cell that its truncated support's bounding box overlaps
+(half-extent r_c sqrt(Sigma_kk) per axis: the exact box of the ellipsoid), so the optical depth
+of a ray over a cell segment is exactly the sum of its candidates' closed forms over that
+segment: the grid decides only which Gaussians are evaluated, never what they contribute.
+Storage is CSR: ``offsets`` (cells + 1, uint32) and ``items`` (entries, uint32 record index).
+Cells are cubes; the default side is the median bounding-box side of the Gaussians (about 8
+entries per Gaussian), enlarged when the dense grid would exceed ``max_cells``.
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..model.gaussian import GaussianSet
+
+
+def support_boxes(gs: GaussianSet, centre):
+    """(lo, hi) (N, 3) float64 of the truncated supports, relative to ``centre``."""
+    half = gs.truncation * np.sqrt(np.maximum(np.einsum("nii->ni", gs.covariance()), 0.0))
+    m = gs.mean - np.asarray(centre, np.float64)
+    return m - half, m + half
+
+
+class CandidateGrid:
+    """Dense uniform grid with CSR candidate lists (host build in numpy, device arrays)."""
+
+    def __init__(self, gs: GaussianSet, centre=(0, 0, 0), cell: float | None = None,
+                 cell_factor: float = 1.0, max_cells: int = 1 << 24):
+        lo, hi = support_boxes(gs, centre)
+        if len(gs) == 0:
+            lo, hi = np.zeros((1, 3)), np.ones((1, 3))
+        blo, bhi = lo.min(0), hi.max(0)
+        ext = np.maximum(bhi - blo, 1e-9 * max(1.0, np.abs(blo).max()))
+        if cell is None:
+            side = np.max(hi - lo, axis=1)
+            cell = cell_factor * float(np.median(side)) if len(gs) else float(ext.max())
+        cell = max(float(cell), float(ext.max()) / 4096)
+        while np.prod(np.ceil(ext / cell)) > max_cells:
+            cell *= 1.25
+        res = np.maximum(np.ceil(ext / cell).astype(np.int64), 1)
+        self.cell, self.res, self.lo = cell, res, blo
+        # cells overlapped by each box, then CSR by linear cell index
+        c0 = np.clip(np.floor((lo - blo) / cell).astype(np.int64), 0, res - 1)
+        c1 = np.clip(np.floor((hi - blo) / cell).astype(np.int64), 0, res - 1)
+        n = np.prod(c1 - c0 + 1, axis=1) if len(gs) else np.zeros(0, np.int64)
+        g = np.repeat(np.arange(len(n)), n)
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)     # rank within box
+        span = (c1 - c0 + 1)[g]
+        ijk = c0[g] + np.stack([k % span[:, 0], (k // span[:, 0]) % span[:, 1],
+                                k // (span[:, 0] * span[:, 1])], -1)
+        lin = ijk[:, 0] + res[0] * (ijk[:, 1] + res[1] * ijk[:, 2])
+        order = np.argsort(lin, kind="stable")
+        ncells = int(np.prod(res))
+        counts = np.bincount(lin, minlength=ncells)
+        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
+        self.entries = int(len(lin))
+        self.ncells = ncells
+        self.max_per_cell = int(counts.max()) if ncells else 0
+        self.offsets = mi.UInt32(offsets)
+        self.items = mi.UInt32(g[order].astype(np.uint32))
+        self.d_lo = dr.opaque(mi.Point3f, [float(v) for v in blo])
+        self.d_res = dr.opaque(mi.Vector3i, [int(v) for v in res])
+        self.d_inv_cell = dr.opaque(mi.Float, 1.0 / cell)
+
+    @property
+    def nbytes(self) -> int:
+        return 4 * (self.ncells + 1 + self.entries)
+
+    def stats(self) -> dict:
+        return {"cells": self.ncells, "res": self.res.tolist(), "cell": self.cell,
+                "entries": self.entries, "max_per_cell": self.max_per_cell,
+                "bytes": self.nbytes}
+
+    # ------------------------------------------------------------------ traced helpers
+
+    def dda_start(self, o, d, tmax):
+        """Clip the ray to the grid and set up the walk.
+
+        Returns (t, t_exit, cell (Vector3i), t_next (Vector3f), t_step, step (Vector3i)) with
+        t_next the ray distance to the next cell face on each axis.
+        """
+        res = mi.Vector3f(self.d_res)
+        p = (o - self.d_lo) * self.d_inv_cell            # grid units
+        dl = d * self.d_inv_cell
+        nz = dl != 0
+        inv = dr.select(nz, dr.rcp(dl), 0.0)
+        ta = dr.select(nz, (0.0 - p) * inv, -dr.inf)
+        tb = dr.select(nz, (res - p) * inv, dr.inf)
+        inside_slab = nz | ((p >= 0) & (p <= res))
+        t0 = dr.maximum(dr.max(dr.minimum(ta, tb)), 0.0)
+        t1 = dr.minimum(dr.min(dr.maximum(ta, tb)), tmax)
+        valid = dr.all(inside_slab) & (t0 < t1)
+        pe = p + dl * t0
+        cell = dr.clip(mi.Vector3i(dr.floor(pe)), 0, self.d_res - 1)
+        pos = dl > 0
+        face = mi.Vector3f(cell) + dr.select(pos, 1.0, 0.0)
+        t_next = dr.select(nz, (face - p) * inv, dr.inf)
+        t_step = dr.select(nz, dr.abs(inv), dr.inf)
+        step = dr.select(pos, mi.Vector3i(1), mi.Vector3i(-1))
+        return t0, dr.select(valid, t1, t0), cell, t_next, t_step, step
+
+    @staticmethod
+    def dda_advance(cell, t_next, t_step, step):
+        """Step to the next cell along the axis whose face is nearest."""
+        mx = (t_next.x <= t_next.y) & (t_next.x <= t_next.z)
+        my = ~mx & (t_next.y <= t_next.z)
+        mz = ~mx & ~my
+        m = dr.mask_t(mi.Vector3f)(mx, my, mz)
+        return dr.select(m, cell + step, cell), dr.select(m, t_next + t_step, t_next)
+
+    def cell_range(self, cell, active=True):
+        """[start, end) of the candidate list of ``cell`` (Vector3i, inside the grid)."""
+        lin = mi.UInt32(cell.x + self.d_res.x * (cell.y + self.d_res.y * cell.z))
+        return (dr.gather(mi.UInt32, self.offsets, lin, active),
+                dr.gather(mi.UInt32, self.offsets, lin + 1, active))
+
+    def in_grid(self, cell):
+        return dr.all((cell >= 0) & (cell < self.d_res))
