@@ -1,0 +1,523 @@
+"""Scene files: TOML that users write by hand, and the Python API of the same shape.
+
+A scene is data and never runs code (``tomllib``; fields that are formulas use the parsed
+grammar of ``model.expr``; arrays come from ``.npy``/``.npz`` with ``allow_pickle=False``).
+Every error names the file, the key and what was expected, and suggests the nearest valid key
+for a misspelt one. The format (README "Scene format" has a full example):
+
+    [mesh]      file = "bunny.obj" | "bunny" (packaged asset) | shape = "plane"|"sphere"|"torus"
+                with size/divisions | radius/subdivisions | major_radius/minor_radius;
+                scale, rotate (Euler XYZ degrees), translate applied in that order
+    [shell]     cell_size, impulses_per_cell, seed, height = [min, max], weight = [min, max],
+                spin_jitter, bend_jitter (degrees), scale_jitter, truncation, profile,
+                profile_tiles;  [[shell.kernel]] offset, rotation, scales, mass, colour
+    [fields]    density, orientation, bend, spin, scale, colour  (model.fields)
+    [[impulse]] explicit impulses instead of a mesh: position, rotation (degrees) or axes
+                (3 column vectors), scale, weight, tint, kernel (a name in [kernels])
+    [impulses]  file = "g.npz": explicit world Gaussians (means, covariances, masses, colours)
+    [kernels]   named kernels for explicit impulses: [[kernels.NAME]] like [[shell.kernel]]
+    [camera]    origin, target, up, fov_y, resolution = [width, height]
+    [render]    background = [r, g, b], spp, max_depth, time
+    [[light]]   type = "directional"|"point", direction|position, irradiance|intensity
+    [material]  albedo = [r, g, b], phase = "isotropic" | {type = "hg", g} | {type = "fibre", ...}
+"""
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import os
+import tomllib
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .camera import Camera
+from .model import impulses as imp_mod
+from .model import meshes, profile as profile_mod
+from .model.fields import FieldError
+from .model.gaussian import GaussianSet
+from .model.kernel import Kernel, euler_xyz_deg
+from .model.shell import CellSizeError, ShellNoise, build
+
+MODEL_VERSION = "1"    # bump when the model's definition changes (reference caches key on it)
+
+
+class SceneError(ValueError):
+    """A bad scene: the message names the file, the key and what was expected."""
+
+
+# the schema: table -> allowed keys (a value of dict means a sub-table with its own keys)
+SCHEMA = {
+    "scene": {"name", "description"},
+    "mesh": {"file", "shape", "size", "divisions", "radius", "subdivisions", "major_radius",
+             "minor_radius", "scale", "rotate", "translate"},
+    "shell": {"cell_size", "impulses_per_cell", "seed", "height", "weight", "spin_jitter",
+              "bend_jitter", "scale_jitter", "truncation", "profile", "profile_tiles", "kernel"},
+    "fields": {"density", "orientation", "bend", "spin", "scale", "colour"},
+    "camera": {"origin", "target", "up", "fov_y", "resolution"},
+    "render": {"background", "spp", "max_depth", "time", "seed"},
+    "material": {"albedo", "phase"},
+    "impulses": {"file"},
+    "kernels": None,      # free names
+    "impulse": {"position", "rotation", "axes", "scale", "weight", "tint", "kernel"},
+    "light": {"type", "direction", "position", "irradiance", "intensity"},
+}
+GAUSSIAN_KEYS = {"offset", "rotation", "scales", "mass", "colour"}
+
+
+@dataclass
+class Light:
+    type: str = "directional"
+    direction: tuple = (0.0, -1.0, 0.0)
+    position: tuple = (0.0, 0.0, 0.0)
+    irradiance: tuple = (1.0, 1.0, 1.0)    # directional: W/m^2; point: intensity W/sr
+
+
+@dataclass
+class Material:
+    albedo: tuple = (0.0, 0.0, 0.0)        # 0: emission-absorption only
+    phase: object = "isotropic"
+
+
+@dataclass
+class Scene:
+    """A loaded scene. ``noise()`` builds (and caches) the procedural noise definition."""
+
+    path: str = "<memory>"
+    mesh: dict | None = None
+    shell: dict = field(default_factory=dict)
+    fields: dict = field(default_factory=dict)
+    kernels: dict = field(default_factory=dict)
+    impulse_list: list = field(default_factory=list)
+    impulse_file: str | None = None
+    camera: Camera = field(default_factory=Camera)
+    background: tuple = (0.0, 0.0, 0.0)
+    render: dict = field(default_factory=dict)
+    lights: list = field(default_factory=list)
+    material: Material = field(default_factory=Material)
+    name: str = ""
+    raw: dict = field(default_factory=dict, repr=False)
+    _noise: ShellNoise | None = field(default=None, repr=False)
+
+    @property
+    def base_dir(self) -> str:
+        return os.path.dirname(os.path.abspath(self.path)) if self.path != "<memory>" else "."
+
+    @property
+    def explicit(self) -> bool:
+        return self.mesh is None
+
+    def params(self) -> imp_mod.ShellParams:
+        s = self.shell
+        return imp_mod.ShellParams(
+            cell_size=float(s.get("cell_size", 0.05)),
+            impulses_per_cell=float(s.get("impulses_per_cell", 1.0)),
+            seed=int(s.get("seed", 0)),
+            height=tuple(float(v) for v in s.get("height", (0.0, 0.0))),
+            weight=tuple(float(v) for v in s.get("weight", (1.0, 1.0))),
+            spin_jitter=math.radians(float(s.get("spin_jitter", 180.0))),
+            bend_jitter=math.radians(float(s.get("bend_jitter", 0.0))),
+            scale_jitter=float(s.get("scale_jitter", 0.0)),
+            profile_tiles=float(s.get("profile_tiles", 1.0)),
+            truncation=float(s.get("truncation", 3.0)))
+
+    def kernel(self, name: str | None = None) -> Kernel:
+        spec = self.shell.get("kernel") if name is None else self.kernels.get(name)
+        where = "shell.kernel" if name is None else f"kernels.{name}"
+        if not spec:
+            raise SceneError(f"{self.path}: {where}: no kernel given (expected [[{where}]] "
+                             "tables with scales, mass, colour)")
+        try:
+            return Kernel.from_params(spec)
+        except (ValueError, KeyError, TypeError) as e:
+            raise SceneError(f"{self.path}: {where}: {e}") from None
+
+    def load_mesh(self):
+        m = self.mesh
+        key = "mesh"
+        try:
+            if "shape" in m:
+                shape = m["shape"]
+                if shape not in meshes.PROCEDURAL:
+                    raise SceneError(f"{self.path}: mesh.shape: expected one of "
+                                     f"{sorted(meshes.PROCEDURAL)}, got {shape!r}")
+                args = {k: m[k] for k in ("size", "divisions", "radius", "subdivisions",
+                                          "major_radius", "minor_radius") if k in m}
+                mesh = meshes.PROCEDURAL[shape](**args)
+            elif "file" in m:
+                f = m["file"]
+                path = f if f in ("bunny", "@bunny") else os.path.join(self.base_dir, f)
+                mesh = meshes.load_mesh(path)
+            else:
+                raise SceneError(f"{self.path}: mesh: expected file = \"...\" or shape = "
+                                 "\"plane\"|\"sphere\"|\"torus\"")
+        except (meshes.MeshError, TypeError) as e:
+            raise SceneError(f"{self.path}: {key}.file: {e}") from None
+        s = float(m.get("scale", 1.0))
+        if not (math.isfinite(s) and s > 0):
+            raise SceneError(f"{self.path}: mesh.scale: expected a positive number, got {s}")
+        R = euler_xyz_deg(np.asarray(m.get("rotate", (0, 0, 0)), float)[None])[0]
+        v = (np.asarray(mesh.vertices) * s) @ R.T + np.asarray(m.get("translate", (0, 0, 0)), float)
+        meta = dict(mesh.metadata)
+        mesh = type(mesh)(v, mesh.faces, process=False)
+        mesh.metadata.update(meta)
+        return mesh
+
+    def noise(self, time: float | None = None) -> ShellNoise:
+        """The procedural definition (cells + baked fields), or the explicit Gaussians."""
+        if self._noise is not None and time is None:
+            return self._noise
+        try:
+            if self.explicit:
+                gs = self.explicit_gaussians()
+                sn = ShellNoise(self.params(), self.kernel() if self.shell.get("kernel") else
+                                _unit_kernel(), np.ones((1, 1), np.float32), explicit=gs)
+            else:
+                prof = profile_mod.make(self.shell.get("profile"), self.base_dir)
+                t = self.render.get("time") if time is None else time
+                sn = build(self.load_mesh(), self.params(), self.kernel(), self.fields, prof,
+                           self.base_dir, t)
+        except (FieldError, CellSizeError, profile_mod.ProfileError) as e:
+            raise SceneError(f"{self.path}: {e}") from None
+        except ValueError as e:
+            if isinstance(e, SceneError):
+                raise
+            raise SceneError(f"{self.path}: shell: {e}") from None
+        if time is None:
+            self._noise = sn
+        return sn
+
+    def explicit_gaussians(self) -> GaussianSet:
+        """World Gaussians of [[impulse]] entries (through the model's ``to_gaussians``) and of
+        an [impulses] file."""
+        sets = []
+        trunc = self.params().truncation
+        for i, e in enumerate(self.impulse_list):
+            key = f"impulse[{i}]"
+            kern = self.kernel(e.get("kernel")) if (e.get("kernel") or not self.kernels) else \
+                self.kernel(next(iter(self.kernels)))
+            try:
+                if "axes" in e:
+                    frame = np.asarray(e["axes"], np.float64).T
+                    if frame.shape != (3, 3) or abs(np.linalg.det(frame)) < 1e-12:
+                        raise ValueError("axes: expected 3 independent column vectors")
+                    frame = frame / np.linalg.norm(frame, axis=0, keepdims=True)
+                else:
+                    frame = euler_xyz_deg(np.asarray(e.get("rotation", (0, 0, 0)), float)[None])[0]
+                sc = np.broadcast_to(np.asarray(e.get("scale", 1.0), np.float64), (3,))
+                pos = np.asarray(e["position"], np.float64).reshape(3)
+                w = float(e.get("weight", 1.0))
+                tint = np.broadcast_to(np.asarray(e.get("tint", 1.0), np.float64), (3,))
+            except KeyError as k:
+                raise SceneError(f"{self.path}: {key}.{k.args[0]}: required") from None
+            except (ValueError, TypeError) as err:
+                raise SceneError(f"{self.path}: {key}: {err}") from None
+            for name, v in (("position", pos), ("scale", sc), ("tint", tint)):
+                if not np.all(np.isfinite(v)):
+                    raise SceneError(f"{self.path}: {key}.{name}: expected finite numbers, got "
+                                     f"{v.tolist()}")
+            if np.any(sc <= 0):
+                raise SceneError(f"{self.path}: {key}.scale: expected positive numbers, got "
+                                 f"{sc.tolist()}")
+            if not math.isfinite(w):
+                raise SceneError(f"{self.path}: {key}.weight: expected a finite number, got {w}")
+            imp = imp_mod.Impulses(np.array([-1]), np.array([i]), pos[None], frame[None],
+                                   sc[None].copy(), np.array([w]), tint[None].copy())
+            sets.append(imp_mod.to_gaussians(imp, kern, trunc))
+        if self.impulse_file:
+            sets.append(load_gaussians_npz(os.path.join(self.base_dir, self.impulse_file),
+                                           trunc, self.path))
+        if not sets:
+            raise SceneError(f"{self.path}: no mesh and no impulses: expected a [mesh] table, "
+                             "[[impulse]] entries or [impulses] file = \"....npz\"")
+        gs = GaussianSet.concat(sets)
+        return gs
+
+    def content_hash(self) -> str:
+        """Hash of everything that defines the picture (scene data, referenced files, model
+        version): reference caches and EXR headers key on it."""
+        h = hashlib.sha256()
+        h.update(MODEL_VERSION.encode())
+        h.update(json.dumps(self.raw, sort_keys=True, default=str).encode())
+        for f in _referenced_files(self.raw):
+            p = os.path.join(self.base_dir, f)
+            if os.path.isfile(p):
+                with open(p, "rb") as fh:
+                    h.update(hashlib.sha256(fh.read()).digest())
+        return h.hexdigest()[:16]
+
+    def with_camera(self, **kw) -> "Scene":
+        """A copy with camera fields replaced (e.g. other views of the same noise)."""
+        import copy
+        s = copy.copy(self)
+        s.camera = Camera(**{**asdict(self.camera), **kw})
+        s.raw = json.loads(json.dumps(self.raw, default=list))
+        s.raw.setdefault("camera", {}).update({("fov_y" if k == "fov_y_deg" else k): list(v)
+                                               if isinstance(v, tuple) else v for k, v in kw.items()})
+        return s
+
+
+def _unit_kernel() -> Kernel:
+    return Kernel.from_params([{"scales": (1, 1, 1)}])
+
+
+def _referenced_files(raw):
+    out = []
+    if isinstance(raw, dict):
+        for k, v in raw.items():
+            if k == "file" and isinstance(v, str):
+                out.append(v)
+            else:
+                out += _referenced_files(v)
+    elif isinstance(raw, list):
+        for v in raw:
+            out += _referenced_files(v)
+    return out
+
+
+def load_gaussians_npz(path: str, truncation: float = 3.0, scene_path: str = "") -> GaussianSet:
+    """World Gaussians from an .npz of means (N,3), covariances (N,3,3), masses (N,),
+    colours (N,3) (the format ``shellnoise impulses`` writes)."""
+    where = f"{scene_path}: impulses.file: {path}" if scene_path else path
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrs = {k: np.asarray(z[k], np.float64) for k in ("means", "covariances", "masses",
+                                                                "colours")}
+    except FileNotFoundError:
+        raise SceneError(f"{where}: not found") from None
+    except KeyError as e:
+        raise SceneError(f"{where}: missing array {e}; expected means, covariances, masses, "
+                         "colours") from None
+    except (ValueError, OSError) as e:
+        raise SceneError(f"{where}: cannot read as a numeric .npz ({e})") from None
+    n = len(arrs["means"])
+    shapes = {"means": (n, 3), "covariances": (n, 3, 3), "masses": (n,), "colours": (n, 3)}
+    for k, s in shapes.items():
+        if arrs[k].shape != s:
+            raise SceneError(f"{where}: {k} has shape {arrs[k].shape}, expected {s}")
+        if not np.all(np.isfinite(arrs[k])):
+            raise SceneError(f"{where}: {k} has non-finite values")
+    if np.any(arrs["masses"] < 0):
+        raise SceneError(f"{where}: masses must be >= 0")
+    return GaussianSet.from_covariance(arrs["means"], arrs["covariances"], arrs["masses"],
+                                       arrs["colours"], truncation)
+
+
+# --------------------------------------------------------------------------- parsing
+
+def load(path: str) -> Scene:
+    """Read and validate a scene file."""
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise SceneError(f"{path}: scene file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{path}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise SceneError(f"{path}: cannot read: {e}") from None
+    return from_dict(raw, path)
+
+
+def loads(text: str, path: str = "<memory>") -> Scene:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{path}: not valid TOML: {e}") from None
+    return from_dict(raw, path)
+
+
+def _suggest(key, allowed):
+    m = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.5)
+    return f" (did you mean {m[0]!r}?)" if m else f"; valid keys: {', '.join(sorted(allowed))}"
+
+
+def _check_keys(path, where, table, allowed):
+    if not isinstance(table, dict):
+        raise SceneError(f"{path}: {where}: expected a table, got {type(table).__name__}")
+    for k in table:
+        if k not in allowed:
+            raise SceneError(f"{path}: {where}.{k}: unknown key{_suggest(k, allowed)}"
+                             if where else f"{path}: {k}: unknown key{_suggest(k, allowed)}")
+
+
+def _vec(path, key, v, n=3, positive=False, allow_scalar=False):
+    if allow_scalar and isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = [v] * n
+    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise SceneError(f"{path}: {key}: expected {n} numbers, got {v!r}")
+    a = tuple(float(x) for x in v)
+    if not all(math.isfinite(x) for x in a):
+        raise SceneError(f"{path}: {key}: expected finite numbers, got {list(v)}")
+    if positive and not all(x > 0 for x in a):
+        raise SceneError(f"{path}: {key}: expected positive numbers, got {list(v)}")
+    return a
+
+
+def _num(path, key, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise SceneError(f"{path}: {key}: expected a number, got {v!r}")
+    if integer and not isinstance(v, int):
+        raise SceneError(f"{path}: {key}: expected an integer, got {v!r}")
+    x = float(v)
+    if not math.isfinite(x) or x < lo or x > hi or (lo_open and x == lo):
+        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise SceneError(f"{path}: {key}: expected a finite number in {rng}, got {v!r}")
+    return v
+
+
+def _check_gaussians(path, where, gl):
+    if not isinstance(gl, list) or not gl:
+        raise SceneError(f"{path}: {where}: expected [[{where}]] tables (1 to 8 Gaussians)")
+    for i, g in enumerate(gl):
+        k = f"{where}[{i}]"
+        _check_keys(path, k, g, GAUSSIAN_KEYS)
+        if "scales" not in g:
+            raise SceneError(f"{path}: {k}.scales: required (3 numbers >= 0, at most one 0)")
+        sc = _vec(path, f"{k}.scales", g["scales"])
+        if any(s < 0 for s in sc):
+            raise SceneError(f"{path}: {k}.scales: expected numbers >= 0, got {list(sc)}")
+        if sum(s == 0 for s in sc) > 1:
+            raise SceneError(f"{path}: {k}.scales: at most one scale may be 0 (a sheet), got "
+                             f"{list(sc)}")
+        for name in ("offset", "rotation"):
+            if name in g:
+                _vec(path, f"{k}.{name}", g[name])
+        if "colour" in g:
+            c = _vec(path, f"{k}.colour", g["colour"], allow_scalar=True)
+            if min(c) < 0:
+                raise SceneError(f"{path}: {k}.colour: expected numbers >= 0, got {list(c)}")
+        if "mass" in g:
+            _num(path, f"{k}.mass", g["mass"], lo=0.0)
+
+
+def from_dict(raw: dict, path: str = "<memory>") -> Scene:
+    """Validate a parsed scene (the TOML's tables) and build a ``Scene``."""
+    _check_keys(path, "", raw, SCHEMA)
+    for t, allowed in SCHEMA.items():
+        if t in raw and allowed is not None:
+            items = raw[t] if t in ("impulse", "light") else [raw[t]]
+            if t in ("impulse", "light") and not isinstance(raw[t], list):
+                raise SceneError(f"{path}: {t}: expected [[{t}]] tables")
+            for i, item in enumerate(items):
+                _check_keys(path, t if len(items) == 1 and t not in ("impulse", "light")
+                            else f"{t}[{i}]", item, allowed)
+    sc = Scene(path=path, raw=raw)
+    sc.name = raw.get("scene", {}).get("name", os.path.splitext(os.path.basename(path))[0])
+    sc.mesh = raw.get("mesh")
+    if sc.mesh is not None:
+        for k in ("scale",):
+            if k in sc.mesh:
+                _num(path, f"mesh.{k}", sc.mesh[k], lo=0.0, lo_open=True)
+        for k in ("rotate", "translate"):
+            if k in sc.mesh:
+                _vec(path, f"mesh.{k}", sc.mesh[k])
+    sh = dict(raw.get("shell", {}))
+    sc.shell = sh
+    if "cell_size" in sh:
+        _num(path, "shell.cell_size", sh["cell_size"], lo=0.0, lo_open=True)
+    if "impulses_per_cell" in sh:
+        _num(path, "shell.impulses_per_cell", sh["impulses_per_cell"], 0.0, imp_mod.MAX_LAMBDA)
+    if "seed" in sh:
+        _num(path, "shell.seed", sh["seed"], 0, 2 ** 32 - 1, integer=True)
+    for k in ("height", "weight"):
+        if k in sh:
+            a = _vec(path, f"shell.{k}", sh[k], 2)
+            if a[1] < a[0]:
+                raise SceneError(f"{path}: shell.{k}: expected [min, max] with min <= max")
+    for k in ("spin_jitter", "bend_jitter"):
+        if k in sh:
+            _num(path, f"shell.{k}", sh[k], 0.0, 360.0)
+    if "scale_jitter" in sh:
+        _num(path, "shell.scale_jitter", sh["scale_jitter"], 0.0, 0.99)
+    if "truncation" in sh:
+        _num(path, "shell.truncation", sh["truncation"], 1.0, 6.0)
+    if "profile_tiles" in sh:
+        _num(path, "shell.profile_tiles", sh["profile_tiles"], 0.0, 64.0, lo_open=True)
+    if "kernel" in sh:
+        _check_gaussians(path, "shell.kernel", sh["kernel"])
+    kernels = raw.get("kernels", {})
+    if not isinstance(kernels, dict):
+        raise SceneError(f"{path}: kernels: expected [[kernels.NAME]] tables")
+    for name, gl in kernels.items():
+        _check_gaussians(path, f"kernels.{name}", gl)
+    sc.kernels = kernels
+    sc.fields = dict(raw.get("fields", {}))
+    sc.impulse_list = list(raw.get("impulse", []))
+    for i, e in enumerate(sc.impulse_list):
+        if "kernel" in e and e["kernel"] not in kernels:
+            raise SceneError(f"{path}: impulse[{i}].kernel: unknown kernel {e['kernel']!r}"
+                             f"{_suggest(e['kernel'], kernels) if kernels else '; no [kernels]'}")
+    sc.impulse_file = raw.get("impulses", {}).get("file")
+    if sc.mesh is None and not sc.impulse_list and not sc.impulse_file:
+        raise SceneError(f"{path}: expected a [mesh] table, [[impulse]] entries or "
+                         "[impulses] file = \"....npz\"")
+    if sc.mesh is not None and "kernel" not in sh:
+        raise SceneError(f"{path}: shell.kernel: a mesh scene needs [[shell.kernel]] tables")
+    cam = raw.get("camera", {})
+    res = cam.get("resolution", [256, 256])
+    if (not isinstance(res, list) or len(res) != 2 or not all(isinstance(r, int) and
+                                                              not isinstance(r, bool) and
+                                                              0 < r <= 16384 for r in res)):
+        raise SceneError(f"{path}: camera.resolution: expected [width, height] as integers in "
+                         f"1..16384, got {res!r}")
+    origin = _vec(path, "camera.origin", cam.get("origin", [0, 0, 5]))
+    target = _vec(path, "camera.target", cam.get("target", [0, 0, 0]))
+    up = _vec(path, "camera.up", cam.get("up", [0, 1, 0]))
+    fov = _num(path, "camera.fov_y", cam.get("fov_y", 40.0), 0.0, 179.0, lo_open=True)
+    f = np.subtract(target, origin)
+    if np.linalg.norm(f) == 0 or np.linalg.norm(np.cross(f, up)) <= 1e-9 * np.linalg.norm(f) * \
+            np.linalg.norm(up):
+        raise SceneError(f"{path}: camera: target must differ from origin and up must not be "
+                         "parallel to the view direction")
+    sc.camera = Camera(origin, target, up, float(fov), tuple(res))
+    rd = dict(raw.get("render", {}))
+    sc.render = rd
+    bg = _vec(path, "render.background", rd.get("background", [0, 0, 0]), allow_scalar=True)
+    if min(bg) < 0:
+        raise SceneError(f"{path}: render.background: expected numbers >= 0, got {list(bg)}")
+    sc.background = bg
+    for k, lo in (("spp", 1), ("max_depth", 1)):
+        if k in rd:
+            _num(path, f"render.{k}", rd[k], lo, 1 << 24, integer=True)
+    if "time" in rd:
+        _num(path, "render.time", rd["time"])
+    for i, L in enumerate(raw.get("light", [])):
+        k = f"light[{i}]"
+        typ = L.get("type", "directional")
+        if typ not in ("directional", "point"):
+            raise SceneError(f"{path}: {k}.type: expected \"directional\" or \"point\", got {typ!r}")
+        d = _vec(path, f"{k}.direction", L.get("direction", [0, -1, 0]))
+        if typ == "directional" and np.linalg.norm(d) == 0:
+            raise SceneError(f"{path}: {k}.direction: must not be zero")
+        p = _vec(path, f"{k}.position", L.get("position", [0, 0, 0]))
+        e = _vec(path, f"{k}.{'irradiance' if typ == 'directional' else 'intensity'}",
+                 L.get("irradiance", L.get("intensity", [1, 1, 1])), allow_scalar=True)
+        sc.lights.append(Light(typ, d, p, e))
+    mat = raw.get("material", {})
+    alb = _vec(path, "material.albedo", mat.get("albedo", [0, 0, 0]), allow_scalar=True)
+    if min(alb) < 0 or max(alb) > 1:
+        raise SceneError(f"{path}: material.albedo: expected numbers in [0, 1], got {list(alb)}")
+    phase = mat.get("phase", "isotropic")
+    if not (phase in ("isotropic", "fibre") or (isinstance(phase, dict) and
+                                               phase.get("type") in ("isotropic", "hg", "fibre"))):
+        raise SceneError(f"{path}: material.phase: expected \"isotropic\", \"fibre\", "
+                         f"{{type = \"hg\", g = ...}} or {{type = \"fibre\", ...}}, got {phase!r}")
+    if isinstance(phase, dict) and phase.get("type") == "hg":
+        _num(path, "material.phase.g", phase.get("g", 0.0), -0.99, 0.99)
+    sc.material = Material(alb, phase)
+    return sc
+
+
+def example_scene(name: str) -> str:
+    """Path of a shipped example scene (``validation/scenes/NAME.toml``)."""
+    from importlib import resources
+    return str(resources.files("validation") / "scenes" / f"{name}.toml")
+
+
+def default_scene() -> Scene:
+    """The embedded default scene that ``shellnoise demo`` runs: the fur bunny (paper Fig. 7)."""
+    return load(example_scene("fur_bunny"))
