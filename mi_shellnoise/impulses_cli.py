@@ -1,0 +1,56 @@
+"""``shellnoise impulses SCENE -o FILE.npz``: the generated Gaussians with the scene's camera.
+
+Arrays (world space, float64, one row per Gaussian): ``means`` (N,3), ``covariances`` (N,3,3),
+``masses`` (N,), ``colours`` (N,3), ``impulse`` (N,) (the impulse a Gaussian belongs to),
+``flat`` (N,) (sheets), ``truncation``; and ``camera_origin``, ``camera_target``, ``camera_up``,
+``camera_fov_y_deg``, ``resolution`` (width, height), ``background`` (rgb). The camera
+convention is the README's. Masses are the untruncated integrals (gaussian.py).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import imageio
+from .model.shell import explicit_bytes
+from .scene import load
+
+
+def configure(p):
+    p.add_argument("scene", help="scene TOML file")
+    p.add_argument("-o", "--output", required=True, help="output .npz")
+
+
+def export(sc, path: str) -> dict:
+    t0 = time.perf_counter()
+    sn = sc.noise()
+    t1 = time.perf_counter()
+    gs = sn.gaussians()
+    t2 = time.perf_counter()
+    cam = sc.camera
+    imageio.save_npz(path, means=gs.mean, covariances=gs.covariance(), masses=gs.mass,
+                     colours=gs.colour, impulse=gs.impulse, flat=gs.flat,
+                     truncation=np.float64(gs.truncation),
+                     camera_origin=np.asarray(cam.origin, float),
+                     camera_target=np.asarray(cam.target, float),
+                     camera_up=np.asarray(cam.up, float),
+                     camera_fov_y_deg=np.float64(cam.fov_y_deg),
+                     resolution=np.asarray(cam.resolution, np.int64),
+                     background=np.asarray(sc.background, float))
+    n_imp = len(np.unique(gs.impulse)) if len(gs) else 0
+    return {"cells": len(sn), "impulses": n_imp, "gaussians": len(gs),
+            "definition_bytes": sn.definition_bytes(), "explicit_bytes": explicit_bytes(len(gs)),
+            "cells_seconds": t1 - t0, "impulses_seconds": t2 - t1}
+
+
+def run(args):
+    st = export(load(args.scene), args.output)
+    print(f"{args.output}: {st['cells']} cells, {st['impulses']} impulses, {st['gaussians']} "
+          f"Gaussians")
+    print(f"memory: definition {st['definition_bytes'] / 1e6:.3f} MB (cells + tables) versus "
+          f"explicit list {st['explicit_bytes'] / 1e6:.3f} MB (13 float32 per Gaussian), ratio "
+          f"{st['explicit_bytes'] / max(st['definition_bytes'], 1):.1f}x")
+    print(f"time: cells + fields {st['cells_seconds']:.2f} s, impulses + Gaussians "
+          f"{st['impulses_seconds']:.2f} s")
+    return 0
