@@ -16,9 +16,9 @@ SUBCOMMANDS = {
     "impulses": ("mi_shellnoise.impulses_cli", "write a scene's generated Gaussians to .npz"),
     "reference": ("mi_shellnoise.reference", "converged Mitsuba reference render (EXR)"),
     "realtime": ("realtime.cli", "render one frame with a realtime method (headless)"),
-    "bench": ("realtime.bench", "print timings of the realtime methods (and references)"),
+    "bench": ("mi_shellnoise.bench", "print timings: bench realtime | bench reference"),
     "validate": ("validation.cli", "error against references versus time, with a report"),
-    "view": ("realtime.viewer", "interactive authoring viewer"),
+    "view": ("mi_shellnoise.viewer", "interactive authoring viewer"),
 }
 
 
