@@ -1,0 +1,63 @@
+"""``shellnoise bench {model,realtime,reference}``: commands that print figures (never tests).
+
+``model`` times the numpy specification on a scene (default: the fur bunny): building the
+cells and baking the fields, generating the impulses and expanding them to Gaussians, median of
+``--repeat`` runs, with the memory of the definition versus the explicit list.
+``realtime`` and ``reference`` are defined by ``realtime.bench`` and
+``mi_shellnoise.bench_reference``.
+"""
+from __future__ import annotations
+
+import importlib
+import platform
+import statistics
+import time
+
+TARGETS = {"realtime": "realtime.bench", "reference": "mi_shellnoise.bench_reference"}
+
+
+def configure(p):
+    sub = p.add_subparsers(dest="target", metavar="TARGET")
+    sub.required = True
+    m = sub.add_parser("model", help="cells + impulses of the numpy model (the specification)")
+    m.add_argument("scene", nargs="?", default=None, help="scene TOML (default: fur bunny)")
+    m.add_argument("--repeat", type=int, default=3)
+    for name, mod in TARGETS.items():
+        q = sub.add_parser(name, help=f"see {mod}")
+        try:
+            importlib.import_module(mod).configure(q)
+        except ModuleNotFoundError as e:
+            q.set_defaults(_missing_target=str(e))
+
+
+def run(args):
+    if args.target == "model":
+        return bench_model(args)
+    if getattr(args, "_missing_target", None):
+        print(f"bench {args.target}: not available in this build ({args._missing_target})")
+        return 2
+    return importlib.import_module(TARGETS[args.target]).run(args)
+
+
+def bench_model(args):
+    from .model.shell import explicit_bytes
+    from .scene import default_scene, load
+    cells_t, imp_t = [], []
+    for _ in range(max(1, args.repeat)):
+        sc = load(args.scene) if args.scene else default_scene()
+        t0 = time.perf_counter()
+        sn = sc.noise()
+        t1 = time.perf_counter()
+        gs = sn.gaussians()
+        t2 = time.perf_counter()
+        cells_t.append(t1 - t0)
+        imp_t.append(t2 - t1)
+    n_imp = len(set(gs.impulse.tolist()))
+    print(f"scene {sc.name}: {len(sn)} cells, {n_imp} impulses, {len(gs)} Gaussians")
+    print(f"device: CPU, {platform.processor() or platform.machine()}, numpy float64 "
+          f"(median of {len(cells_t)})")
+    print(f"cells + fields: {statistics.median(cells_t):.2f} s; impulses + Gaussians: "
+          f"{statistics.median(imp_t):.2f} s")
+    print(f"memory: definition {sn.definition_bytes() / 1e6:.2f} MB; explicit list "
+          f"{explicit_bytes(len(gs)) / 1e6:.2f} MB")
+    return 0
