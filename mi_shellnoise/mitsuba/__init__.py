@@ -8,5 +8,5 @@ def register():
     import mitsuba as mi
     if mi.variant() is None:
         raise RuntimeError("call mi.set_variant(...) before registering the shellnoise plugins")
-    from . import integrators
-    return integrators.register()
+    from . import ea_integrator
+    ea_integrator.register()

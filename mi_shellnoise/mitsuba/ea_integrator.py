@@ -1,0 +1,92 @@
+"""The ``shellnoise_ea`` integrator: exact emission-absorption ground truth (paper Eq. 5-6).
+
+.. pluginparameters::
+
+ * - filename
+   - |string|
+   - A scene TOML (its noise is generated with the numpy model) or an .npz of world Gaussians
+     (means, covariances, masses, colours). Or call ``set_gaussians(GaussianSet)`` after
+     loading. (Default: none)
+ * - background
+   - |rgb|
+   - Radiance behind the noise where a ray leaves the scene without hitting an emitter.
+     (Default: 0)
+ * - cell_factor
+   - |float|
+   - Candidate-grid cell side in units of the median Gaussian bounding-box side. (Default: 1)
+
+Unbiased, with exact transmittance (no Monte Carlo variance in T), flat kernels and grazing
+rays included; see ``tracer`` for the estimator. Scene surfaces end rays (their emitters
+count); environment emitters are seen through the noise. No scattering: lights other than
+emitters seen directly are ignored (``shellnoise_lit`` adds them).
+
+.. code-block:: python
+
+    mi.set_variant('llvm_ad_rgb'); import mi_shellnoise
+    integ = mi.load_dict({'type': 'shellnoise_ea', 'filename': 'grass.toml'})
+
+.. code-block:: xml
+
+    <integrator type="shellnoise_ea"><string name="filename" value="grass.toml"/></integrator>
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from .data import build_tracer, load_gaussians
+
+
+def _rgb(props, name, default=0.0):
+    if name not in props:
+        return [default] * 3
+    v = props.get(name)
+    try:
+        return [float(v[i]) for i in range(3)]
+    except TypeError:
+        return [float(v)] * 3
+
+
+class ShellNoiseEA(mi.SamplingIntegrator):
+    def __init__(self, props=mi.Properties()):
+        super().__init__(props)
+        self.background = _rgb(props, "background")
+        self.cell_factor = float(props.get("cell_factor", 1.0))
+        self.tracer = None
+        path = props.get("filename", "")
+        if path:
+            self.set_gaussians(load_gaussians(str(path)))
+
+    def set_gaussians(self, gs, cell_factor=None):
+        """Use these world Gaussians (a ``model.gaussian.GaussianSet``)."""
+        self.tracer = build_tracer(gs, self.cell_factor if cell_factor is None else cell_factor)
+        return self
+
+    def background_radiance(self, scene, ray, active):
+        """(radiance at the ray's end, tmax): a surface's emission, or environment + background."""
+        si = scene.ray_intersect(mi.Ray3f(ray), active)
+        em = si.emitter(scene, active)
+        Le = dr.select(dr.neq(em, None), em.eval(si, active), 0.0) if scene.emitters() else \
+            mi.Color3f(0.0)
+        Le = dr.select(si.is_valid(), Le, Le + mi.Color3f(self.background))
+        return Le, dr.select(si.is_valid(), si.t, dr.inf)
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        if self.tracer is None:
+            raise RuntimeError("shellnoise_ea: no Gaussians (give 'filename' or call "
+                               "set_gaussians)")
+        Lb, tmax = self.background_radiance(scene, ray, active)
+        L, T, _, _ = self.tracer.radiance(ray.o, ray.d, tmax, sampler, active)
+        L = L + T * Lb
+        return dr.select(active, L, 0.0), mi.Bool(active), []
+
+    def aov_names(self):
+        return []
+
+    def to_string(self):
+        n = self.tracer.rec.count if self.tracer else 0
+        return f"ShellNoiseEA[gaussians={n}]"
+
+
+def register():
+    mi.register_integrator("shellnoise_ea", lambda props: ShellNoiseEA(props))

@@ -1,0 +1,36 @@
+"""Mitsuba scenes from the project's camera convention, and one-call renders (numpy out)."""
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+
+from ..camera import Camera
+
+
+def sensor_dict(camera: Camera, spp: int = 1, shift=(0.0, 0.0, 0.0)) -> dict:
+    """A ``perspective`` sensor equal to ``camera`` (camera.py: look_at, fov_axis y), box
+    pixel filter (a sample counts for its own pixel only, as the oracle's ``spp_grid``)."""
+    s = np.asarray(shift, np.float64)
+    o, t = np.asarray(camera.origin, float) - s, np.asarray(camera.target, float) - s
+    return {"type": "perspective", "fov": float(camera.fov_y_deg), "fov_axis": "y",
+            "near_clip": 1e-4, "far_clip": 1e7,
+            "to_world": mi.ScalarTransform4f().look_at(origin=o.tolist(), target=t.tolist(),
+                                                       up=list(map(float, camera.up))),
+            "sampler": {"type": "independent", "sample_count": int(spp)},
+            "film": {"type": "hdrfilm", "width": camera.width, "height": camera.height,
+                     "rfilter": {"type": "box"}, "pixel_format": "rgb",
+                     "component_format": "float32"}}
+
+
+def scene_dict(camera: Camera, spp: int = 1, shift=(0.0, 0.0, 0.0), extra=None) -> dict:
+    d = {"type": "scene", "sensor": sensor_dict(camera, spp, shift)}
+    d.update(extra or {})
+    return d
+
+
+def render(integrator, camera: Camera, spp: int = 1, seed: int = 0, shift=(0.0, 0.0, 0.0),
+           extra=None, scene=None) -> np.ndarray:
+    """(H, W, 3) float32 image of ``integrator`` (a loaded plugin object)."""
+    scene = scene or mi.load_dict(scene_dict(camera, spp, shift, extra))
+    img = mi.render(scene, integrator=integrator, spp=spp, seed=seed)
+    return np.array(img)[..., :3]
