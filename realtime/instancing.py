@@ -1,0 +1,45 @@
+"""``instancing``: opaque kernels with a depth test (paper Fig. 4 left).
+
+Every kernel is drawn as the opaque shape where its opacity along the ray exceeds
+``alpha_cut`` (default 0.5), with its extinction-weighted colour, depth-tested at its
+tau-weighted depth (log depth, relative resolution 1.6e-6). No transparency, aliases by design:
+the speed baseline.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import context
+from .oit import r_lowpass
+
+
+def closest_pass(r, timer, alpha_cut, ns=0, lowpass=None, name="closest"):
+    """Depth-tested pass: (colour, id, depth) targets; id = kernel + 1, 0 where none."""
+    import moderngl
+    ctx = r.ctx
+    colour, ids, depth = r.target("opaque"), r.target("id", 1, "i4"), r.target("depth", dtype="depth")
+    fbo = ctx.framebuffer(color_attachments=[colour, ids], depth_attachment=depth)
+    prog = r.program("splat.vert", "closest.frag")
+    u = r.uniforms(ns, r_lowpass(lowpass))
+    u["alpha_cut"] = float(alpha_cut)
+    context.set_uniforms(prog, u)
+
+    def draw():
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.disable(moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        r.draw_splats(prog)
+        ctx.disable(moderngl.DEPTH_TEST)
+
+    timer.run(name, draw, samples=True)
+    fbo.release()
+    return colour, ids
+
+
+def render(r, timer, alpha_cut=0.5, ns=0, lowpass=None):
+    colour, _ = closest_pass(r, timer, alpha_cut, ns, lowpass, "instancing")
+    img = timer.run("readback", lambda: context.read_rgba(colour))
+    img[..., :3] += np.asarray(r.background, np.float32) * (1.0 - img[..., 3:])
+    return img

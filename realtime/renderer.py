@@ -1,0 +1,208 @@
+"""``Renderer``: one scene's kernels on the GPU, rendered by any realtime method.
+
+    r = Renderer(gaussian_set_or_shell_noise, camera, background=(0, 0, 0))
+    img = r.render("oit", weight=7)          # float32 (H, W, 4), top row first
+    r.last_stats                             # per-pass GPU/wall ms, kernels, fragments
+    r.set_camera(cam); r.update_kernel(k); r.update_fields(fields)   # GPU regeneration only
+
+Image: rgb = radiance with the background composited, a = 1 - transmittance. Methods (names
+are the CLI's ``--method``): ``instancing``, ``oit``, ``hybrid``, ``sorted``, ``raymarch``; each
+is a module of this package with ``render(renderer, timer, **knobs) -> image``. Knobs common to
+the splatting methods: ``ns`` (0: analytic optical depth per kernel; N: Eq. 10 with N samples),
+``lowpass`` (EWA pixel-filter variance in px^2, MODEL.md Eq. 4; 0 turns the filter off).
+
+Kernels: ``group`` consecutive Gaussians of the Gaussian buffer (binding 0); a ShellNoise's
+impulses are generated and expanded on the GPU (``gpu_impulses``), so a field or kernel edit
+reruns two compute shaders and uploads no impulse; a GaussianSet is uploaded as is.
+"""
+from __future__ import annotations
+
+import importlib
+import time
+
+import numpy as np
+
+from . import context, gaussians
+
+METHODS = ("instancing", "oit", "hybrid", "sorted", "raymarch")
+LOWPASS = 0.3           # px^2, as 3D Gaussian Splatting's screen-space dilation
+
+
+class Renderer:
+    def __init__(self, source, camera, background=(0.0, 0.0, 0.0), ctx=None):
+        self.ctx = ctx or context.create()
+        self.camera = camera
+        self.background = tuple(float(x) for x in background)
+        self._programs: dict = {}
+        self._targets: dict = {}
+        self.buffers: dict = {}         # name -> moderngl.Buffer (memory report)
+        self.noise = None
+        self.generator = None
+        self.grid = None                # raymarch's cell lists (built on first use)
+        self.last_stats: dict = {}
+        self._dummy = self.ctx.buffer(reserve=16)
+        if hasattr(source, "impulses") and hasattr(source, "ijk"):
+            self.set_noise(source)
+        else:
+            self.set_gaussians(source)
+
+    # ------------------------------------------------------------------ content
+    def set_gaussians(self, gs):
+        """Upload an explicit GaussianSet (the explicit-impulse and fallback path)."""
+        self.noise, self.generator = None, None
+        rec = gaussians.pack(gs)
+        self.group = gaussians.group_size(gs)
+        self.truncation = float(gs.truncation)
+        self._set_buffer("gaussians", rec.tobytes() if len(rec) else np.zeros(20, np.float32).tobytes())
+        self.n_gaussians = len(gs)
+        mean, rad = gaussians.unpack_means(rec) if len(rec) else (np.zeros((1, 3)), np.zeros(1))
+        r = rad * self.truncation
+        self.bounds = (np.min(mean - r[:, None], 0), np.max(mean + r[:, None], 0))
+        self.grid = None
+
+    def set_noise(self, noise):
+        """Generate a ShellNoise's impulses and Gaussians on the GPU (compute shaders)."""
+        from .gpu_impulses import Generator
+        self.noise = noise
+        self.generator = Generator(self.ctx, noise)
+        self._regenerate()
+
+    def update_fields(self, fields=None):
+        """Re-run GPU generation after a field edit (per-cell arrays re-uploaded, no impulses)."""
+        if fields is not None:
+            self.noise.fields.update(fields)
+        self.generator.upload_cells(self.noise)
+        self._regenerate()
+
+    def update_kernel(self, kernel):
+        """Re-expand impulses into Gaussians on the GPU after a kernel edit."""
+        self.noise.kernel = kernel
+        self.generator.set_kernel(kernel)
+        self._regenerate(impulses=False)
+
+    def _regenerate(self, impulses=True):
+        g = self.generator
+        t0 = time.perf_counter()
+        if impulses:
+            g.run_impulses()
+        g.run_expand()
+        self.ctx.finish()
+        self.generate_ms = (time.perf_counter() - t0) * 1e3
+        self.buffers.update(g.buffers())
+        self.group = g.group
+        self.truncation = g.truncation
+        self.n_gaussians = g.n_gaussians
+        self.bounds = g.bounds
+        self.grid = None
+
+    def _set_buffer(self, name, data):
+        old = self.buffers.pop(name, None)
+        if old is not None:
+            old.release()
+        self.buffers[name] = self.ctx.buffer(data)
+
+    @property
+    def gauss_buffer(self):
+        return self.buffers["gaussians"]
+
+    @property
+    def n_kernels(self) -> int:
+        return self.n_gaussians // self.group
+
+    def set_camera(self, camera):
+        self.camera = camera
+
+    # ------------------------------------------------------------------ GPU plumbing
+    def program(self, vert, frag=None, defines=None):
+        key = (vert, frag, tuple(sorted((defines or {}).items())))
+        if key not in self._programs:
+            self._programs[key] = (context.compute(self.ctx, vert, defines) if frag is None
+                                   else context.program(self.ctx, vert, frag, defines))
+        return self._programs[key]
+
+    def target(self, name, components=4, dtype="f4"):
+        """A render target of the camera's resolution (cached, nearest filtering)."""
+        size = (self.camera.width, self.camera.height)
+        key = (name, size)
+        if key not in self._targets:
+            import moderngl
+            if dtype == "depth":
+                tex = self.ctx.depth_texture(size)
+            else:
+                tex = self.ctx.texture(size, components, dtype=dtype)
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._targets[key] = tex
+        return self._targets[key]
+
+    def uniforms(self, ns=0, lowpass=LOWPASS) -> dict:
+        cam = self.camera
+        r, u, f = cam.basis()
+        return {"cam_o": tuple(map(float, cam.origin)), "cam_r": tuple(r), "cam_u": tuple(u),
+                "cam_f": tuple(f), "cam_tan": float(np.tan(np.radians(cam.fov_y_deg) / 2)),
+                "viewport": (float(cam.width), float(cam.height)), "group": int(self.group),
+                "rc": self.truncation, "lowpass": float(lowpass), "ns": int(ns),
+                "background": self.background}
+
+    def depth_range(self):
+        """(near, far) distances of the content's bounding box from the camera."""
+        lo, hi = self.bounds
+        o = np.asarray(self.camera.origin, np.float64)
+        far = float(np.linalg.norm(np.maximum(np.abs(lo - o), np.abs(hi - o))))
+        near = float(np.linalg.norm(np.maximum(0, np.maximum(lo - o, o - hi))))
+        return max(near, 1e-6 * far, 1e-12), max(far, 1e-12)
+
+    def draw_splats(self, prog, order=None):
+        """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices."""
+        import moderngl
+        self.gauss_buffer.bind_to_storage_buffer(0)
+        (order or self._dummy).bind_to_storage_buffer(1)
+        if "use_order" in prog:
+            prog["use_order"].value = order is not None
+        vao = self.ctx.vertex_array(prog, [])
+        vao.render(moderngl.TRIANGLE_STRIP, vertices=4, instances=self.n_kernels)
+        vao.release()
+
+    def draw_fullscreen(self, prog):
+        import moderngl
+        self.gauss_buffer.bind_to_storage_buffer(0)
+        vao = self.ctx.vertex_array(prog, [])
+        vao.render(moderngl.TRIANGLES, vertices=3)
+        vao.release()
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, method: str, **knobs) -> np.ndarray:
+        """Render one frame: float32 (H, W, 4), top row first; stats in ``last_stats``."""
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}: one of {', '.join(METHODS)}")
+        mod = importlib.import_module(f"realtime.{method}")
+        timer = context.Timer(self.ctx)
+        self.ctx.viewport = (0, 0, self.camera.width, self.camera.height)
+        t0 = time.perf_counter()
+        img = mod.render(self, timer, **knobs)
+        wall = (time.perf_counter() - t0) * 1e3
+        frags = sum(p.get("fragments", 0) for p in timer.passes.values())
+        self.last_stats = {"method": method, "kernels": self.n_kernels,
+                           "gaussians": self.n_gaussians, "fragments": frags,
+                           "resolution": (self.camera.width, self.camera.height),
+                           "wall_ms": wall, "passes": timer.passes, "memory": self.memory(),
+                           "knobs": knobs}
+        return img
+
+    def memory(self) -> dict:
+        """Bytes of every GPU buffer and render target this renderer holds."""
+        out = {k: b.size for k, b in self.buffers.items()}
+        if self.grid is not None:
+            out.update(self.grid.memory())
+        for (name, size), tex in self._targets.items():
+            bpc = {"f4": 4, "i4": 4, "f2": 2, "f1": 1}.get(getattr(tex, "dtype", "f4"), 4)
+            out[f"target:{name}"] = size[0] * size[1] * max(tex.components, 1) * bpc
+        return out
+
+    def release(self):
+        for b in self.buffers.values():
+            b.release()
+        for t in self._targets.values():
+            t.release()
+        for p in self._programs.values():
+            p.release()
+        self.buffers, self._targets, self._programs = {}, {}, {}
