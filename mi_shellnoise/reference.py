@@ -1,0 +1,172 @@
+"""``shellnoise reference SCENE -o out.exr``: a converged Mitsuba render, progressive and
+resumable.
+
+The render is a sequence of passes of ``--pass-spp`` samples each; pass k uses the Mitsuba
+seed ``pass_seed(seed, k)`` whatever happened before, so an interrupted render continued with
+``--resume`` is the same image as an uninterrupted one of the same total spp (the running mean
+is rounded to float32 after every pass on both paths, so they agree bit for bit). After every
+pass the running mean is written atomically (temporary file + rename) to the EXR, whose
+header carries ``spp``, ``passes``, ``pass_spp``, ``seed``, ``scene_hash``, ``method``,
+``seconds`` and the resolution; ``--resume`` checks them against the command line.
+
+Methods (``--method``): ``ea`` the exact emission-absorption integrator (``shellnoise_ea``),
+``lit`` the lit integrator (``shellnoise_lit``: the scene's lights, material and phase),
+``auto`` (default: ``lit`` when the scene has lights or an albedo, else ``ea``), ``volprim``
+Mitsuba's own ``volprim_rf_basic`` on the kernels exported to an ``ellipsoids`` shape (the
+baseline a Mitsuba user reaches for: approximate), ``medium`` ``volpath`` with the
+``shellnoise`` medium (volumetric kernels only).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+from . import imageio
+
+METHODS = ("auto", "ea", "lit", "volprim", "medium")
+VERSION = "1"
+
+
+def configure(p):
+    p.add_argument("scene", help="scene TOML file")
+    p.add_argument("-o", "--output", required=True, help="output EXR (linear rgb)")
+    p.add_argument("--spp", type=int, default=None, help="total samples per pixel "
+                   "(default: the scene's render.spp, else 256)")
+    p.add_argument("--pass-spp", type=int, default=16, help="samples per progressive pass")
+    p.add_argument("--seed", type=int, default=None, help="base seed (default: render.seed or 0)")
+    p.add_argument("--method", choices=METHODS, default="auto")
+    p.add_argument("--resume", action="store_true", help="continue the render in OUTPUT")
+    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), default=None)
+    p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant")
+    p.add_argument("--png", default=None, help="also write a PNG for viewing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def pass_seed(seed: int, k: int) -> int:
+    """Mitsuba seed of pass k (distinct for every (seed, k) with k < 2^20)."""
+    return (int(seed) * 1048576 + int(k)) % (2 ** 32)
+
+
+def choose_method(scene, method: str) -> str:
+    if method != "auto":
+        return method
+    lit = bool(scene.lights) or any(float(a) > 0 for a in scene.material.albedo)
+    return "lit" if lit else "ea"
+
+
+class Renderer:
+    """A prepared Mitsuba scene + integrator for one scene and method; ``render(spp, seed)``
+    returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
+
+    def __init__(self, scene, method: str = "auto", variant: str = "llvm_ad_rgb",
+                 camera=None, gaussians=None, cell_factor: float = 1.0):
+        import mitsuba as mi
+        if mi.variant() != variant:
+            mi.set_variant(variant)
+        from . import register
+        register()
+        from .mitsuba import render as mrender
+        self.mi, self.scene = mi, scene
+        self.method = choose_method(scene, method)
+        self.camera = camera or scene.camera
+        gs = scene.noise().gaussians() if gaussians is None else gaussians
+        self.gaussians = gs
+        # float64 shift of the whole scene: kernels far from the origin keep float32 precision
+        self.shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
+        local = type(gs)(gs.mean - self.shift, gs.frame, gs.scale, gs.mass, gs.colour,
+                         gs.truncation, gs.impulse)
+        bg = [float(v) for v in scene.background]
+        extra = {}
+        if self.method in ("ea", "lit"):
+            props = {"type": "shellnoise_" + self.method, "background": mi.ScalarColor3f(bg)}
+            if self.method == "lit":
+                from .mitsuba.lit_integrator import lit_props, scene_lights
+                props.update(lit_props(scene))
+                extra = scene_lights(scene, self.shift)
+            self.integrator = mi.load_dict(props)
+            self.integrator.set_gaussians(local, cell_factor)
+        elif self.method == "volprim":
+            from .mitsuba.ellipsoids import ellipsoids_dict
+            extra = {"noise": ellipsoids_dict(local)}
+            if any(bg):
+                extra["bg"] = {"type": "constant", "radiance": {"type": "rgb", "value": bg}}
+            self.integrator = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,
+                                            "srgb_primitives": False})
+        elif self.method == "medium":
+            from .mitsuba.medium import medium_scene
+            extra, integ = medium_scene(local, bg, scene)
+            self.integrator = mi.load_dict(integ)
+        else:
+            raise ValueError(f"unknown method {self.method!r}")
+        self.mi_scene = mi.load_dict(mrender.scene_dict(self.camera, 1, self.shift, extra))
+
+    def render(self, spp: int, seed: int) -> np.ndarray:
+        img = self.mi.render(self.mi_scene, integrator=self.integrator, spp=int(spp),
+                             seed=int(seed))
+        return np.array(img, np.float32)[..., :3]
+
+
+def header_of(scene, method, seed, pass_spp, cam) -> dict:
+    return {"scene_hash": scene.content_hash(), "method": method, "seed": str(seed),
+            "pass_spp": str(pass_spp), "resolution": f"{cam.width}x{cam.height}",
+            "shellnoise_reference": VERSION}
+
+
+def run_passes(renderer, out: str, spp: int, pass_spp: int, seed: int, header: dict,
+               resume: bool = False, quiet: bool = False, stop_after: int | None = None,
+               png: str | None = None) -> dict:
+    """Render passes until ``spp``, writing the running mean after each (see module doc).
+    ``stop_after``: stop after that many new passes (tests simulate an interruption)."""
+    from tqdm import tqdm
+    mean, done, k, seconds = None, 0, 0, 0.0
+    if resume and os.path.exists(out):
+        img, hdr = imageio.read_exr(out)
+        for key, val in header.items():
+            if hdr.get(key) != val:
+                raise SystemExit(f"error: --resume: {out} was rendered with {key}="
+                                 f"{hdr.get(key)!r}, this command has {val!r}")
+        mean, done, k = img.astype(np.float32), int(hdr["spp"]), int(hdr["passes"])
+        seconds = float(hdr.get("seconds", 0.0))
+    bar = tqdm(total=spp, initial=min(done, spp), unit="spp", disable=quiet, file=sys.stderr,
+               desc=os.path.basename(out))
+    new = 0
+    while done < spp and (stop_after is None or new < stop_after):
+        n = min(pass_spp, spp - done)
+        t = time.perf_counter()
+        img = renderer.render(n, pass_seed(seed, k))
+        seconds += time.perf_counter() - t
+        if not np.all(np.isfinite(img)):
+            raise RuntimeError(f"pass {k}: non-finite pixels (a bug: please report)")
+        prev = np.zeros_like(img, np.float64) if mean is None else mean.astype(np.float64)
+        mean = ((prev * done + img.astype(np.float64) * n) / (done + n)).astype(np.float32)
+        done, k, new = done + n, k + 1, new + 1
+        imageio.write_exr(out, mean, dict(header, spp=done, passes=k, seconds=f"{seconds:.3f}"))
+        bar.update(n)
+    bar.close()
+    if png and mean is not None:
+        imageio.write_png(png, mean)
+    return {"spp": done, "passes": k, "seconds": seconds, "image": mean}
+
+
+def run(args) -> int:
+    from . import scene as scene_mod
+    sc = scene_mod.load(args.scene)
+    if args.resolution:
+        sc = sc.with_camera(resolution=tuple(args.resolution))
+    spp = int(args.spp or sc.render.get("spp", 256))
+    seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
+    if spp < 1 or args.pass_spp < 1:
+        raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")
+    t = time.perf_counter()
+    r = Renderer(sc, args.method, args.variant)
+    prep = time.perf_counter() - t
+    hdr = header_of(sc, r.method, seed, args.pass_spp, r.camera)
+    res = run_passes(r, args.output, spp, args.pass_spp, seed, hdr, args.resume, args.quiet,
+                     png=args.png)
+    per = res["seconds"] / max(res["spp"], 1)
+    print(f"{args.output}: {res['spp']} spp, method {r.method}, {len(r.gaussians)} Gaussians, "
+          f"setup {prep:.2f} s, {per * 1e3:.1f} ms/spp")
+    return 0
