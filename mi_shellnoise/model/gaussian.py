@@ -8,7 +8,9 @@ of which at most one is 0 (always the last: a sheet, the grass-blade case) and a
     g(x) = a |det Q| / ((2 pi)^(3/2) sx sy sz) exp(-1/2 |diag(s)^-1 Q (x - mu)|^2),  Q = M^-1
 
 Truncation: every Gaussian of the model is cut at Mahalanobis radius ``r_c`` (the scene's
-``shell.truncation``, 3 by default), as the paper truncates its kernels. This is part of the
+``shell.truncation``, 3 by default), as the paper truncates its kernels. A sheet is the
+flat limit of that truncated Gaussian: its in-plane density is
+``a N2D(u, v) erf(sqrt((r_c^2 - u^2 - v^2) / 2))`` (u, v in sigmas), which fades to 0 at the rim. This is part of the
 model, not an approximation of a renderer: a kernel has compact support, the cell grid's
 neighbour rule is exact and every renderer can be exact. ``a`` stays the untruncated mass;
 the truncated Gaussian carries ``a * P(chi_3 < r_c)`` (0.971 at r_c = 3).
@@ -89,8 +91,9 @@ class GaussianSet:
         cov = np.asarray(cov, np.float64)
         w, v = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
         w, v = w[:, ::-1], v[:, :, ::-1]                    # largest first, flat axis last
+        # numerically flat -> exact sheet: an eigenvalue within rounding (1e-14 relative) of 0
+        w = np.where(w <= 1e-14 * np.maximum(w[:, :1], 1e-300), 0.0, w)
         s = np.sqrt(np.clip(w, 0, None))
-        s[s < 1e-12 * np.maximum(s[:, :1], 1e-300)] = 0.0   # numerically flat -> exact sheet
         return GaussianSet(mean, v, s, mass, colour, truncation)
 
 
@@ -159,8 +162,10 @@ class RayGaussians:
         t = np.asarray(t, np.float64)
         dt = t - self.t_c
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.where(self.sigma > 0, dt / (np.where(self.sigma > 0, self.sigma, 1.0) * SQRT2),
-                         np.sign(dt) * np.inf)
+            # a sheet (sigma 0) is a step at t_c: intervals are half-open, (t0, t1] counts it
+            u = np.where(self.sigma > 0,
+                         dt / (np.where(self.sigma > 0, self.sigma, 1.0) * SQRT2),
+                         np.where(dt >= 0, np.inf, -np.inf))
         lim = self.w / SQRT2
         return np.clip(u, -lim, lim)
 
@@ -204,8 +209,19 @@ def along_ray(gs: GaussianSet, o, d) -> RayGaussians:
     ok = szd > 0
     szd_safe = np.where(ok, szd, 1.0)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        e2 = np.where(ok, cs2 / szd_safe ** 2, np.where(cs2 > 0, np.inf, 0.0))  # Mahalanobis^2
+        e2 = np.where(ok, cs2 / szd_safe ** 2, np.inf)              # Mahalanobis^2 of the ray
         t_c = np.where(ok, -sod / szd_safe ** 2, 0.0)
+        if not np.all(ok):
+            # a ray parallel to a sheet: it misses unless it lies in the sheet's plane and
+            # passes through the disc; then the optical depth is infinite (capped) from the
+            # ray's closest approach to the centre on
+            a2 = (qd[:, 0] / sx) ** 2 + (qd[:, 1] / sy) ** 2
+            a2s = np.where(a2 > 0, a2, 1.0)
+            cr = (qo[:, 0] * qd[:, 1] - qo[:, 1] * qd[:, 0]) / (sx * sy)
+            in_plane = ~ok & (qo[:, 2] == 0) & (a2 > 0)
+            e2 = np.where(in_plane, cr ** 2 / a2s, e2)
+            t_c = np.where(in_plane, -(qo[:, 0] * qd[:, 0] / sx ** 2
+                                       + qo[:, 1] * qd[:, 1] / sy ** 2) / a2s, t_c)
         sigma = np.where(ok, sz / szd_safe, 0.0)
         rc2 = gs.truncation ** 2
         hit = e2 < rc2
