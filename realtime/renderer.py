@@ -41,7 +41,9 @@ class Renderer:
         self.grid = None                # raymarch's cell lists (built on first use)
         self.last_stats: dict = {}
         self._dummy = self.ctx.buffer(reserve=16)
-        if hasattr(source, "impulses") and hasattr(source, "ijk"):
+        if getattr(source, "explicit", None) is not None:       # explicit shell: its Gaussians
+            self.set_gaussians(source.explicit)
+        elif getattr(source, "cells", None) is not None:        # ShellNoise: GPU generation
             self.set_noise(source)
         else:
             self.set_gaussians(source)

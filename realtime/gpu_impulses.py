@@ -1,0 +1,146 @@
+"""Impulses generated on the GPU (compute shaders), bit-identical in their integer parts.
+
+``shaders/impulses.comp`` is the GLSL port of ``mi_shellnoise.model.impulses`` (its docstring
+is the spec): one invocation per shell cell hashes the cell, draws the candidate count from
+the same integer CDF table and keeps candidates by the cell test and the density test, in
+float32 cell-local coordinates. ``shaders/expand.comp`` turns impulses into world Gaussians
+(``impulses.to_gaussians``) with orthonormal frames (one-sided Jacobi SVD). The host uploads
+per-cell arrays (cells + baked fields) and the kernel as uniforms, never an impulse: a field
+edit reruns both shaders, a kernel edit reruns ``expand`` only.
+
+Impulses are appended with an atomic counter, so their buffer order is not numpy's; each
+carries its (cell, candidate) identity (``read_impulses``) for comparisons.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import context
+
+IMP_RECORD = 24          # 6 vec4: pos+w, 3 frame columns + scale, tint, (cell, candidate)
+CELL_RECORD = 28         # 7 vec4
+
+
+class Generator:
+    def __init__(self, ctx, noise):
+        self.ctx = ctx
+        self.cs_imp = context.compute(ctx, "impulses.comp")
+        self.cs_exp = context.compute(ctx, "expand.comp")
+        self.bufs: dict = {}
+        self.truncation = float(noise.params.truncation)
+        self.n_impulses = 0
+        self.n_gaussians = 0
+        self.capacity = 0
+        self.upload_cells(noise)
+        self.set_kernel(noise.kernel)
+
+    # ---------------------------------------------------------------- uploads
+    def _buf(self, name, data=None, reserve=0):
+        old = self.bufs.pop(name, None)
+        if old is not None:
+            old.release()
+        self.bufs[name] = (self.ctx.buffer(data) if data is not None
+                           else self.ctx.buffer(reserve=max(int(reserve), 16)))
+        return self.bufs[name]
+
+    def upload_cells(self, noise):
+        """Per-cell arrays and shell parameters (what a field edit changes)."""
+        p, f = noise.params, noise.fields
+        C = len(noise.ijk)
+        rec = np.zeros((C, CELL_RECORD), np.float32)
+        rec[:, 0:3] = np.asarray(noise.ijk, np.int64).astype(np.int32).view(np.float32)
+        rec[:, 4:7] = noise.P_local
+        rec[:, 8:11] = noise.N
+        rec[:, 12:15] = noise.T
+        rec[:, 16] = f["density"]
+        rec[:, 17] = f["bend"]
+        rec[:, 18] = f["spin"]
+        rec[:, 20:23] = f["scale"]
+        rec[:, 24:27] = f["tint"]
+        self._buf("cells", rec.tobytes() if C else np.zeros(CELL_RECORD, np.float32).tobytes())
+        prof = np.asarray(noise.profile, np.float32)
+        self._buf("profile", np.ascontiguousarray(prof).tobytes())
+        self.n_cells = C
+        self.h = float(noise.h)
+        ijk = np.asarray(noise.ijk, np.float64).reshape(-1, 3)
+        lo = (ijk.min(0) - 1) * self.h if C else np.zeros(3)
+        hi = (ijk.max(0) + 2) * self.h if C else np.zeros(3)
+        self.bounds = (lo, hi)          # a kernel reaches at most h out of its cell
+        table = noise.count_table().astype(np.uint32)
+        u = {"h": self.h, "seed": int(p.seed) & 0xFFFFFFFF,
+             "height_rng": tuple(map(float, p.height)), "weight_rng": tuple(map(float, p.weight)),
+             "spin_jitter": float(p.spin_jitter), "bend_jitter": float(p.bend_jitter),
+             "scale_jitter": float(p.scale_jitter), "tiles": float(p.profile_tiles),
+             "prof_size": (int(prof.shape[1]), int(prof.shape[0]))}
+        context.set_uniforms(self.cs_imp, u)
+        self.cs_imp["count_table"].write(table.tobytes())
+        mean_kept = 3.0 * p.impulses_per_cell
+        self._guess = int(C * (mean_kept + 4.0 * np.sqrt(mean_kept + 1.0))) + 1024
+
+    def set_kernel(self, kernel):
+        """The kernel's Gaussians as uniforms of expand.comp (what a kernel edit changes)."""
+        G = len(kernel)
+        axes = kernel.rotation * kernel.scale[:, None, :]            # R_g diag(s_g)
+        pad = lambda a, shape: np.concatenate([a, np.zeros((8 - G,) + shape)]).astype(np.float32)
+        self.cs_exp["k_offset"].write(pad(kernel.offset, (3,)).tobytes())
+        # mat3 uniforms are column-major: write each matrix transposed
+        self.cs_exp["k_axes"].write(pad(np.swapaxes(axes, 1, 2), (3, 3)).tobytes())
+        self.cs_exp["k_mass"].write(pad(kernel.mass, ()).tobytes())
+        self.cs_exp["k_colour"].write(pad(kernel.colour, (3,)).tobytes())
+        self.group = G
+
+    # ---------------------------------------------------------------- runs
+    def run_impulses(self):
+        """Generate the kept impulses; grows the buffer and reruns if the guess was short."""
+        cap = max(self.capacity, self._guess)
+        for _ in range(2):
+            if cap != self.capacity or "impulses" not in self.bufs:
+                self._buf("impulses", reserve=cap * IMP_RECORD * 4)
+                self.capacity = cap
+            counter = self._buf("counter", np.zeros(4, np.uint32).tobytes())
+            self.bufs["cells"].bind_to_storage_buffer(3)
+            self.bufs["impulses"].bind_to_storage_buffer(4)
+            counter.bind_to_storage_buffer(5)
+            self.bufs["profile"].bind_to_storage_buffer(6)
+            self.cs_imp["capacity"].value = cap
+            context.dispatch(self.cs_imp, self.n_cells)
+            self.ctx.memory_barrier()
+            n = int(np.frombuffer(counter.read(4), np.uint32)[0])
+            if n <= cap:
+                break
+            cap = n + 1024
+        self.n_impulses = n
+        return n
+
+    def run_expand(self):
+        n = self.n_impulses * self.group
+        if "gaussians" not in self.bufs or self.bufs["gaussians"].size < max(n, 1) * 80:
+            self._buf("gaussians", reserve=max(n, 1) * 80)
+        self.bufs["impulses"].bind_to_storage_buffer(4)
+        self.bufs["gaussians"].bind_to_storage_buffer(7)
+        self.cs_exp["group"].value = self.group
+        context.dispatch(self.cs_exp, n)
+        self.ctx.memory_barrier()
+        self.n_gaussians = n
+
+    def buffers(self) -> dict:
+        return dict(self.bufs)
+
+    # ---------------------------------------------------------------- readback (tests)
+    def read_impulses(self) -> dict:
+        """The kept impulses as numpy arrays sorted by (cell, candidate)."""
+        M = self.n_impulses
+        a = np.frombuffer(self.bufs["impulses"].read(M * IMP_RECORD * 4), np.float32)
+        a = a.reshape(M, IMP_RECORD)
+        ids = a[:, 20:22].copy().view(np.uint32).astype(np.int64)
+        order = np.lexsort((ids[:, 1], ids[:, 0]))
+        a, ids = a[order], ids[order]
+        frame = np.stack([a[:, 4:7], a[:, 8:11], a[:, 12:15]], -1)   # columns
+        return {"cell": ids[:, 0], "candidate": ids[:, 1], "position": a[:, 0:3],
+                "weight": a[:, 3], "frame": frame, "scale": a[:, [7, 11, 15]],
+                "tint": a[:, 16:19], "order": order}
+
+    def read_gaussians(self) -> np.ndarray:
+        """(N, 20) float32 Gaussian records in buffer order (gaussians.pack's layout)."""
+        n = self.n_gaussians
+        return np.frombuffer(self.bufs["gaussians"].read(n * 80), np.float32).reshape(n, 20)

@@ -1,0 +1,16 @@
+// GLSL twin of mi_shellnoise/model/hashing.py (PCG-RXS-M-XS, Jarzynski and Olano 2020):
+// uint arithmetic wraps mod 2^32 as numpy's uint32; golden values pinned by
+// tests/test_realtime_gpu_impulses.py.
+uint pcg(uint v) {
+    uint s = v * 747796405u + 2891336453u;
+    uint w = ((s >> ((s >> 28u) + 4u)) ^ s) * 277803737u;
+    return (w >> 22u) ^ w;
+}
+uint cell_key(ivec3 c, uint seed) {
+    uint h = pcg(seed);
+    h = pcg(h + uint(c.x));        // uint(int): the two's complement bits
+    h = pcg(h + uint(c.y));
+    return pcg(h + uint(c.z));
+}
+uint rand_u32(uint key, uint n) { return pcg(key ^ pcg(n)); }
+float rand01(uint x) { return float(x >> 8u) * (1.0 / 16777216.0); }   // exact in float32
