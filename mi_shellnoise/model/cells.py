@@ -158,7 +158,9 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
     ln = np.linalg.norm(nrm, axis=1, keepdims=True)
     fn = np.asarray(mesh.face_normals, np.float64)[face]
     nrm = np.where(ln > 1e-12, nrm / np.maximum(ln, 1e-300), fn)
-    return Cells(float(h), ijk, q - ijk * h, nrm, face, bary, d)
+    # (q / h - ijk) is exact (Sterbenz) and monotone rounding keeps a point on a cell face in
+    # exactly one of the two cells: P_local(k - 1) = h (rejected), P_local(k) = 0 (kept)
+    return Cells(float(h), ijk, (q / h - ijk) * h, nrm, face, bary, d)
 
 
 def _split(V, F, max_edge):

@@ -5,7 +5,8 @@ numbers in brackets are the stream counters of ``hashing.rand_u32``.
 
 Inputs per cell c (``cells.Cells`` and the fields baked at its surface point, ``fields``):
 integer coordinates ``ijk`` (the cell covers [ijk h, (ijk + 1) h)), the closest surface point
-``P`` relative to the cell's corner ``ijk h`` (``P_local``), the unit normal ``N`` and unit
+``P`` relative to the cell's corner ``ijk h`` (``P_local = (P / h - ijk) h``: exact, so a
+surface point on a cell face belongs to exactly one cell), the unit normal ``N`` and unit
 tangent ``T`` there, and the field values ``density d`` in [0, 1], ``bend theta`` and
 ``spin phi`` (radians), ``scale`` (3 positive factors) and ``tint`` (rgb). Shell parameters:
 seed, mean impulses per cell ``lam`` (impulses per h^2 of surface), height range

@@ -1,0 +1,71 @@
+"""Shell cells cover the surface (bunny, open meshes, duplicated vertices) and are exact."""
+import numpy as np
+import pytest
+import trimesh
+
+from mi_shellnoise.model import cells as C
+from mi_shellnoise.model import meshes
+
+
+def covered(cells, pts):
+    keys = set(map(tuple, cells.ijk.tolist()))
+    ijk = np.floor(pts / cells.h).astype(np.int64)
+    return np.array([tuple(k) in keys for k in ijk.tolist()])
+
+
+@pytest.mark.parametrize("h", [0.15, 0.4])
+def test_bunny_surface_covered_and_closest_points_exact(h):
+    m = meshes.load_mesh("bunny")
+    cl = C.shell_cells(m, h, (0.0, 0.05))
+    pts, fi = trimesh.sample.sample_surface(m, 20000, seed=1)
+    assert covered(cl, pts).all()
+    lifted = pts + 0.05 * m.face_normals[fi]          # the top of the shell too
+    assert covered(cl, lifted).all()
+    sel = np.random.default_rng(0).choice(len(cl), 300, replace=False)
+    _, d, _ = trimesh.proximity.closest_point(m, cl.centres()[sel])
+    assert np.allclose(d, cl.distance[sel], atol=1e-9)
+    assert np.allclose(np.linalg.norm(cl.N, axis=1), 1)
+    reach = 0.05 + 0.5 * np.sqrt(3) * h                     # P is within reach of the centre
+    assert np.all(np.linalg.norm(cl.P_local - 0.5 * h, axis=1) <= reach + 1e-12)
+
+
+def test_open_mesh_and_duplicated_vertices():
+    s = meshes.sphere(1.0, 3)
+    keep = s.triangles_center[:, 1] > 0                # an open hemisphere
+    soup = trimesh.Trimesh(s.triangles[keep].reshape(-1, 3),
+                           np.arange(3 * keep.sum()).reshape(-1, 3), process=False)  # STL-like
+    m = meshes.clean(soup, "soup")
+    assert len(m.vertices) < len(soup.vertices)        # duplicates merged
+    cl = C.shell_cells(m, 0.1)
+    pts, _ = trimesh.sample.sample_surface(m, 20000, seed=2)
+    assert covered(cl, pts).all()
+    # smooth normals across the merged seams: the normal at P is close to the radial direction
+    P = cl.P
+    radial = P / np.linalg.norm(P, axis=1, keepdims=True)
+    assert np.min(np.sum(cl.N * radial, 1)) > 0.97
+
+
+def test_plane_cells_straddle():
+    cl = C.shell_cells(meshes.plane((1.0, 1.0)), 0.1)
+    assert set(np.unique(cl.ijk[:, 1]).tolist()) == {-1, 0}
+    assert np.allclose(cl.N, [0, 1, 0])
+
+
+def test_tangent_frame_projects_orientation():
+    N = np.array([[0, 0, 1.0], [0, 0, 1.0], [0, 1.0, 0]])
+    T = C.tangent_frame(N, np.array([[1.0, 0, 1], [0, 0, 1], [0, 1, 0]]))
+    assert np.allclose(T[0], [1, 0, 0])
+    assert np.allclose(np.sum(T * N, 1), 0) and np.allclose(np.linalg.norm(T, axis=1), 1)
+
+
+def test_bad_meshes(tmp_path):
+    with pytest.raises(meshes.MeshError, match="not found"):
+        meshes.load_mesh(str(tmp_path / "nope.obj"))
+    bad = tmp_path / "bad.obj"
+    bad.write_text("this is not a mesh\n")
+    with pytest.raises(meshes.MeshError, match="bad.obj"):
+        meshes.load_mesh(str(bad))
+    empty = tmp_path / "empty.obj"
+    empty.write_text("v 0 0 0\nv 1 0 0\n")
+    with pytest.raises(meshes.MeshError, match="empty.obj"):
+        meshes.load_mesh(str(empty))
