@@ -1,33 +1,52 @@
 """Exact emission-absorption along rays through a candidate grid (paper Eq. 5-6, MODEL.md s4).
 
-    L = (1 - T) * E[ n_rgb(x(t*)) ] + T * L_bg,   T = exp(-A(l)) exactly (closed form),
-    t* ~ n_a(x(t)) exp(-A(t)) / (1 - T)            (the free-flight distance, conditioned on an
-                                                    event before l, sampled exactly)
+    L = (1 - T) * E[ c(t*) ] + T * L_bg,   T = exp(-A(l)) exactly (closed form),
+    t* ~ n_a(x(t)) exp(-A(t)) / (1 - T)     (the first event, conditioned on one before l,
+                                             sampled exactly; c(t*): colour of its Gaussian)
 
-This is Eq. 5 rewritten as an expectation: the integrand c(t) n_a exp(-A) equals
-(1 - T) n_rgb(t) p(t). One pass of the 3D-DDA sums the closed-form optical depth tau_k of
-every cell segment (the exact sum of its candidates' truncated erf differences; sheets are
-jumps) and picks the event cell k with probability exp(-A_k)(1 - exp(-tau_k)) / (1 - T) by
-weighted reservoir sampling (one uniform per cell, no second walk). Inside the chosen cell the
-conditional cumulative depth is inverted by bisection (``BISECT`` halvings: the event is
-located to 2^-BISECT of the segment; sheets, being jumps, are bracketed exactly), and the
-colour is the extinction-weighted mean over the final bracket: volumetric Gaussians weigh
-g_i(t*) |bracket|, a sheet inside the bracket its whole jump. Hence: transmittance has no
-variance, a single-colour scene has none at all, and the only variance left is the colour
-mixing of overlapping kernels of different colours along the ray (plus pixel anti-aliasing).
+This is Eq. 5 rewritten as an expectation: the integrand n_rgb n_a exp(-A) is
+(1 - T) p(t) n_rgb(t), and n_rgb(t) is the mean colour of the Gaussian that causes an event at
+t (chosen with probability g_i(t) / n_a(t)). Two exact steps:
 
-The walk stops once A exceeds ``A_STOP`` (the rest weighs below exp(-A_STOP) = 4e-18).
+1. One pass of the 3D-DDA sums the closed-form optical depth tau_k of every cell segment (the
+   exact sum of its candidates' truncated erf differences; sheets are jumps) and picks the
+   event cell k with probability exp(-A_k)(1 - exp(-tau_k)) / (1 - T) by weighted reservoir
+   sampling (one uniform per cell, no second walk).
+2. Inside the chosen cell, ``sample_in_cell`` draws the first event of the superposition of
+   the candidates' independent event processes, conditioned on at least one (no root finding:
+   each Gaussian's own closed form is inverted with erf^-1; a sheet fires at its plane).
+
+So transmittance has no variance, a single-colour scene has none at all, and the only variance
+left is which of overlapping differently coloured kernels causes the event (plus pixel
+anti-aliasing). Random numbers inside the loops come from the project's counter-based hash
+keyed per lane (``uniform``); a Mitsuba sampler in loop state makes Dr.Jit fall back to slow
+evaluated loops (measured 10x here).
+
+The walk stops once A exceeds ``A_STOP`` (what is left weighs below exp(-A_STOP) = 4e-18).
 """
 from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
 
-from .gaussian import TAU_MAX, GaussianRecords, along_ray, neg_log_one_minus, one_minus_exp
+from .gaussian import SQRT2, TAU_MAX, GaussianRecords, along_ray, neg_log_one_minus, one_minus_exp
+from . import hashing
 from .grid import CandidateGrid
 
 A_STOP = 40.0
-BISECT = 20
+
+
+def lane_key(sampler, active=True):
+    """A 32-bit per-lane key from two sampler dimensions (drawn outside any loop)."""
+    hi = mi.UInt32(sampler.next_1d(active) * 65536.0)
+    lo = mi.UInt32(sampler.next_1d(active) * 65536.0)
+    return hashing.pcg((hi << 16) | lo)
+
+
+def uniform(key, n):
+    """Counter-based uniform number n of a lane (the project's hash: cheap inside loops,
+    where a Mitsuba sampler in the loop state forces slow evaluated loops)."""
+    return hashing.rand01(hashing.rand_u32(key, n)) + 2.0 ** -25
 
 
 class Tracer:
@@ -52,18 +71,42 @@ class Tracer:
                                lambda i, acc: i < end, body, label="segment_depth")
         return dr.minimum(acc, TAU_MAX)
 
-    def bracket_colour(self, start, end, o, d, lo, hi, active=True):
-        """Extinction-weighted colour over a tiny bracket [lo, hi] (see module docstring)."""
-        mid, width = 0.5 * (lo + hi), hi - lo
+    def sample_in_cell(self, start, end, o, d, ta, tb, key, active=True):
+        """Exact first event inside [ta, tb] given that there is one, and who caused it.
 
-        def body(i, col, wsum):
-            rg, c = self._ray_gaussian(i, o, d, i < end)
-            wgt = dr.select(rg.sigma > 0, rg.extinction(mid) * width, rg.optical_depth(lo, hi))
-            return i + 1, col + c * wgt, wsum + wgt
-        _, col, wsum = dr.while_loop((mi.UInt32(dr.select(active, start, end)),
-                                      mi.Color3f(0.0), mi.Float(0.0)),
-                                     lambda i, col, wsum: i < end, body, label="bracket_colour")
-        return dr.select(wsum > 0, col / dr.select(wsum > 0, wsum, 1.0), 0.0)
+        The candidates are independent Poisson processes of events (their extinctions add):
+        the first event is the earliest of their first events. Conditioned on at least one,
+        the first candidate J to fire has P(J = j) proportional to exp(-S_j)(1 - exp(-tau_j))
+        (S_j: depth of the candidates before j), chosen by weighted reservoir sampling; each
+        candidate after J fires independently with probability 1 - exp(-tau_i). A firing
+        candidate's time inverts its own closed form: erf^-1 (a sheet fires at its plane).
+        One loop over the cell's candidates; returns (t*, colour of the Gaussian at t*).
+        """
+        def body(i, S, Wsum, t_min, col):
+            act = i < end
+            rg, c = self._ray_gaussian(i, o, d, act)
+            tau = rg.optical_depth(ta, tb)
+            p = one_minus_exp(tau)
+            w = dr.exp(-S) * p
+            Wsum += w
+            n = 3 * (i - start) + (1 << 20)      # counters apart from sample_event's
+            first = act & (w > 0) & (uniform(key, n) * Wsum < w)
+            fires = first | (act & (uniform(key, n + 1) < p))
+            # time of this candidate's first event given that it fires in [ta, tb]
+            y = dr.minimum(neg_log_one_minus(uniform(key, n + 2) * p), tau)
+            ua = rg.u(ta)
+            v = dr.clip(dr.erf(ua) + 2.0 * y / dr.maximum(rg.line, 1e-30), -1.0, 1.0)
+            ti = dr.select(rg.sigma > 0, rg.t_c + rg.sigma * SQRT2 * dr.erfinv(v), rg.t_c)
+            ti = dr.clip(ti, ta, tb)
+            take = first | (fires & (ti < t_min))
+            t_min = dr.select(take, ti, t_min)
+            col = dr.select(take, c, col)
+            return i + 1, dr.minimum(S + tau, TAU_MAX), Wsum, t_min, col
+        state = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0),
+                               mi.Float(0.0), mi.Float(dr.inf), mi.Color3f(0.0)),
+                              lambda i, *_: i < end, body, label="sample_in_cell")
+        _, _, _, t_min, col = state
+        return t_min, col
 
     # ---------------------------------------------------------------- along a ray
     def depth(self, o, d, tmax, active=True):
@@ -83,7 +126,7 @@ class Tracer:
                                       lambda act, *_: act, body, label="depth")
         return A
 
-    def sample_event(self, o, d, tmax, sampler, active=True):
+    def sample_event(self, o, d, tmax, key, active=True):
         """One pass: total depth A and a reservoir-chosen event cell.
 
         Returns (A, chosen, start, end, ta, tb, tau) of the chosen cell segment.
@@ -94,13 +137,13 @@ class Tracer:
         z = mi.Float(0.0)
         zu = mi.UInt32(0)
 
-        def body(act, t, cell, t_next, A, Wsum, chosen, s0, s1, ta, tb, tau_k, sampler):
+        def body(act, t, cell, t_next, A, Wsum, chosen, s0, s1, ta, tb, tau_k, n):
             start, end = g.cell_range(cell, act)
             t_out = dr.minimum(dr.min(t_next), t_exit)
             tau = self.segment_depth(start, end, o, d, t, t_out, act)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w
-            pick = act & (w > 0) & (sampler.next_1d(act) * Wsum < w)
+            pick = act & (w > 0) & (uniform(key, n) * Wsum < w)
             chosen |= pick
             s0, s1 = dr.select(pick, start, s0), dr.select(pick, end, s1)
             ta, tb, tau_k = dr.select(pick, t, ta), dr.select(pick, t_out, tb), \
@@ -108,31 +151,17 @@ class Tracer:
             A = dr.minimum(A + tau, TAU_MAX)
             cell, t_next = g.dda_advance(cell, t_next, t_step, step)
             act &= (t_out < t_exit) & (A < A_STOP) & g.in_grid(cell)
-            return act, t_out, cell, t_next, A, Wsum, chosen, s0, s1, ta, tb, tau_k, sampler
+            return act, t_out, cell, t_next, A, Wsum, chosen, s0, s1, ta, tb, tau_k, n + 1
         state = dr.while_loop((act, t, cell, t_next, z, z, mi.Bool(False), zu, zu, z, z, z,
-                               sampler), lambda act, *_: act, body, label="sample_event")
+                               mi.UInt32(0)), lambda act, *_: act, body, label="sample_event")
         _, _, _, _, A, _, chosen, s0, s1, ta, tb, tau_k, _ = state
         return A, chosen, s0, s1, ta, tb, tau_k
 
-    def locate(self, start, end, o, d, ta, tb, y, active=True):
-        """Bracket [lo, hi] of width (tb - ta) 2^-BISECT where the cell's depth crosses y."""
-        def body(k, lo, hi, A_lo):
-            mid = 0.5 * (lo + hi)
-            dA = self.segment_depth(start, end, o, d, lo, mid, active)
-            below = A_lo + dA < y
-            return k + 1, dr.select(below, mid, lo), dr.select(below, hi, mid), \
-                dr.select(below, A_lo + dA, A_lo)
-        _, lo, hi, _ = dr.while_loop((mi.UInt32(0), mi.Float(ta), mi.Float(tb), mi.Float(0.0)),
-                                     lambda k, *_: k < BISECT, body, label="locate")
-        return lo, hi
-
     def radiance(self, o, d, tmax, sampler, active=True):
         """(emitted radiance (1 - T) n_rgb(t*), transmittance T) of rays o + t d, t < tmax."""
-        A, chosen, s0, s1, ta, tb, tau_k = self.sample_event(o, d, tmax, sampler, active)
+        key = lane_key(sampler, active)
+        A, chosen, s0, s1, ta, tb, tau_k = self.sample_event(o, d, tmax, key, active)
         chosen &= mi.Bool(active)
-        y = neg_log_one_minus(sampler.next_1d(chosen) * one_minus_exp(tau_k))
-        y = dr.minimum(y, tau_k)
-        lo, hi = self.locate(s0, s1, o, d, ta, tb, y, chosen)
-        col = self.bracket_colour(s0, s1, o, d, lo, hi, chosen)
+        t_ev, col = self.sample_in_cell(s0, s1, o, d, ta, tb, key, chosen)
         T = dr.exp(-A)
-        return dr.select(chosen, col * one_minus_exp(A), 0.0), T, 0.5 * (lo + hi), chosen
+        return dr.select(chosen, col * one_minus_exp(A), 0.0), T, t_ev, chosen
