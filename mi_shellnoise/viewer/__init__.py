@@ -1,0 +1,24 @@
+"""``shellnoise view SCENE``: the interactive authoring viewer (docs/VIEWER.md).
+
+Modules: ``edits`` (the document: every UI action, undo/redo, atomic comment-keeping save),
+``paint`` (brushes writing per-vertex fields), ``camera`` (orbit/fly), ``live`` (the scene's
+noise and realtime renderer kept in step with the document), ``background`` (the Mitsuba
+reference in a subprocess), ``app`` (window and UI: moderngl-window + Dear ImGui).
+"""
+from __future__ import annotations
+
+
+def configure(parser):
+    parser.add_argument("scene", help="scene file (TOML) to open; created from --like if missing")
+    parser.add_argument("--method", default="oit", help="realtime method to start with")
+    parser.add_argument("--size", type=int, nargs=2, default=(1280, 800), metavar=("W", "H"),
+                        help="window size")
+    parser.add_argument("--script", help="run a Python script of viewer actions, then quit "
+                        "(tests; see docs/VIEWER.md)")
+    parser.add_argument("--frames", type=int, default=0,
+                        help="quit after this many frames (0: run until closed)")
+
+
+def run(args) -> int:
+    from .app import main
+    return main(args)
