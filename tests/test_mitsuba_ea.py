@@ -49,8 +49,10 @@ def trace(tr, o, d, spp, seed=0):
 @pytest.mark.parametrize("kind", ["isolated", "overlapping", "flat", "volumetric"])
 def test_unbiased_and_exact_transmittance(kind):
     """Per ray: T equals the oracle's to float32 precision at 1 spp; the mean radiance over
-    256 spp is within its Monte Carlo error of the oracle (z-scores with the sample standard
-    deviation, floored at 2e-5 relative for float32 rounding: mean z^2 ~ 1, no |z| > 5.5)."""
+    256 spp is within its Monte Carlo error of the oracle: with the pooled variance
+    v = mean_rays(sd^2) (sd: sample standard error), E[mean((est - ref)^2)] = v exactly when
+    unbiased, so mean z^2 ~ 1 (bound 1.6); per ray |z| < 6 with sd floored at 0.3 sqrt(v)
+    (rare events, e.g. a sheet seen through a 0.997-opaque one, can be absent from 256 spp)."""
     rng = np.random.default_rng(7)
     gs = make_set(kind, rng)
     tr = build_tracer(gs)
@@ -59,11 +61,13 @@ def test_unbiased_and_exact_transmittance(kind):
     Lr, Tr = np.array([r[0] for r in ref]), np.array([r[1] for r in ref])
     L, T = trace(tr, o, d, 256)
     assert np.all(np.isfinite(L)) and np.all(np.isfinite(T))
-    assert np.abs(T - Tr[:, None]).max() < 2e-6 + 1e-5 * 0     # exact, no variance
+    assert np.abs(T - Tr[:, None]).max() < 2e-6                 # exact, no variance
     assert np.ptp(T, axis=1).max() < 1e-6
     est, sd = L.mean(1), L.std(1) / np.sqrt(L.shape[1])
-    z = (est - Lr) / np.sqrt(sd ** 2 + (2e-5 * np.abs(Lr) + 1e-7) ** 2)
-    assert np.abs(z).max() < 5.5 and np.mean(z ** 2) < 1.6, (np.abs(z).max(), np.mean(z ** 2))
+    v = np.mean(sd ** 2) + (1e-5 * np.abs(Lr).mean()) ** 2      # + float32 rounding
+    zp = (est - Lr) / np.sqrt(v)
+    z = (est - Lr) / np.sqrt(np.maximum(sd ** 2, 0.09 * v))
+    assert np.mean(zp ** 2) < 1.6 and np.abs(z).max() < 6, (np.mean(zp ** 2), np.abs(z).max())
     assert np.mean(np.abs(T[:, 0] - Tr) < 1) == 1.0
     assert (Tr < 0.9).mean() > 0.2          # the rays do see the noise
 
