@@ -1,0 +1,46 @@
+"""``shellnoise reference``: progressive passes, EXR header, --resume equals uninterrupted."""
+import numpy as np
+import pytest
+
+import mi_shellnoise  # noqa: F401
+from mi_shellnoise import cli, imageio, reference
+from mi_shellnoise import scene as scene_mod
+
+
+@pytest.fixture(scope="module")
+def small_scene():
+    sc = scene_mod.load(scene_mod.example_scene("explicit"))
+    return sc.with_camera(resolution=(24, 16))
+
+
+def test_resume_equals_uninterrupted(small_scene, tmp_path):
+    r = reference.Renderer(small_scene, "ea")
+    hdr = reference.header_of(small_scene, r.method, 3, 2, r.camera)
+    full = tmp_path / "full.exr"
+    part = tmp_path / "part.exr"
+    a = reference.run_passes(r, str(full), 8, 2, 3, hdr, quiet=True)
+    b = reference.run_passes(r, str(part), 8, 2, 3, hdr, quiet=True, stop_after=2)
+    assert b["spp"] == 4
+    img, h = imageio.read_exr(str(part))
+    assert h["spp"] == "4" and h["passes"] == "2" and h["seed"] == "3"
+    assert h["scene_hash"] == small_scene.content_hash()
+    c = reference.run_passes(r, str(part), 8, 2, 3, hdr, resume=True, quiet=True)
+    assert c["spp"] == 8 and c["passes"] == 4
+    ia, _ = imageio.read_exr(str(full))
+    ib, hb = imageio.read_exr(str(part))
+    assert np.array_equal(ia, ib) and hb["spp"] == "8"
+    assert np.all(np.isfinite(ia)) and ia.mean() > 0
+    # a different seed is refused on resume
+    with pytest.raises(SystemExit):
+        reference.run_passes(r, str(part), 10, 2, 4, dict(hdr, seed="4"), resume=True, quiet=True)
+
+
+def test_cli_reference(tmp_path):
+    out = tmp_path / "e.exr"
+    argv = ["reference", scene_mod.example_scene("explicit"), "-o", str(out), "--spp", "4",
+            "--pass-spp", "2", "--resolution", "16", "12", "--quiet"]
+    assert cli.main(argv) == 0
+    img, h = imageio.read_exr(str(out))
+    assert img.shape == (12, 16, 3) and h["spp"] == "4" and h["method"] == "ea"
+    assert cli.main(argv[:5] + ["8"] + argv[6:] + ["--resume"]) == 0
+    assert imageio.read_exr(str(out))[1]["spp"] == "8"
