@@ -22,10 +22,6 @@ SUBCOMMANDS = {
 }
 
 
-class SceneError(Exception):
-    """Bad user input: printed as one clear line, exit status 2."""
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="shellnoise", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -51,10 +47,14 @@ def main(argv=None) -> int:
         print(f"shellnoise {args.command}: not available in this build ({args._missing})",
               file=sys.stderr)
         return 2
-    from .scene import SceneError as _SceneError
+    import os
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
-    except _SceneError as e:
+    except (ValueError, RuntimeError, OSError) as e:
+        # bad input (SceneError, model errors, a missing libLLVM): one clear line, exit 2;
+        # SHELLNOISE_DEBUG=1 shows the traceback
+        if os.environ.get("SHELLNOISE_DEBUG"):
+            raise
         print(f"error: {e}", file=sys.stderr)
         return 2
 

@@ -43,7 +43,8 @@ def density_slice(sc, gs, res=256):
     k = int(np.argmax(P[:, 1] - 0.3 * np.abs(P[:, 0])))
     n, t = sn.N[k], sn.T[k]
     size = 4 * sn.h
-    return spatial.slice_image(gs, P[k] + 0.3 * size * n, t, n, size, (res, res))
+    return spatial.slice_image(gs, P[k] + 0.3 * size * n, t, n, size, (res, res),
+                               sheet_thickness=size / res)
 
 
 def kernel_preview(sc, res=128):

@@ -31,10 +31,17 @@ def point_values(gs: GaussianSet, x, chunk: int = 4096):
     return na, rgb
 
 
-def slice_image(gs: GaussianSet, centre, axis_u, axis_v, size, resolution=(256, 256)):
+def slice_image(gs: GaussianSet, centre, axis_u, axis_v, size, resolution=(256, 256),
+                sheet_thickness: float | None = None):
     """n_a and n_rgb on a square slice: centre + s axis_u + t axis_v, s, t in [-size/2, size/2]
-    (row 0 at t = +size/2). Returns (n_a (H, W), n_rgb (H, W, 3))."""
+    (row 0 at t = +size/2). Returns (n_a (H, W), n_rgb (H, W, 3)).
+
+    Sheets have no point values (they are surface densities); with ``sheet_thickness`` they are
+    drawn as Gaussians of that thickness and the same mass (a visualization, not the model)."""
     W, H = resolution
+    if sheet_thickness and np.any(gs.flat):
+        gs = gs.subset(np.arange(len(gs)))
+        gs.scale[gs.flat, 2] = sheet_thickness
     s = (np.arange(W) + 0.5) / W - 0.5
     t = 0.5 - (np.arange(H) + 0.5) / H
     S, Tt = np.meshgrid(s * size, t * size)
