@@ -1,9 +1,9 @@
 """``instancing``: opaque kernels with a depth test (paper Fig. 4 left).
 
-Every kernel is drawn as the opaque shape where its opacity along the ray exceeds
-``alpha_cut`` (default 0.5), with its extinction-weighted colour, depth-tested at its
-tau-weighted depth (log depth, relative resolution 1.6e-6). No transparency, aliases by design:
-the speed baseline.
+Every kernel is drawn as an opaque shape: the union of its Gaussians' ellipsoids of
+Mahalanobis radius ``radius`` (default 1: the 1-sigma ellipsoids, whatever the mass), with its
+extinction-weighted colour along the ray, depth-tested at the closest Gaussian's depth (log
+depth, relative resolution 1.6e-6). No transparency, aliases by design: the speed baseline.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from . import context
 from .oit import r_lowpass
 
 
-def closest_pass(r, timer, alpha_cut, ns=0, lowpass=None, name="closest"):
+def closest_pass(r, timer, alpha_cut=0.0, ns=0, lowpass=None, name="closest", shape_r=0.0):
     """Depth-tested pass: (colour, id, depth) targets; id = kernel + 1, 0 where none."""
     import moderngl
     ctx = r.ctx
@@ -21,7 +21,7 @@ def closest_pass(r, timer, alpha_cut, ns=0, lowpass=None, name="closest"):
     fbo = ctx.framebuffer(color_attachments=[colour, ids], depth_attachment=depth)
     prog = r.program("splat.vert", "closest.frag")
     u = r.uniforms(ns, r_lowpass(lowpass))
-    u["alpha_cut"] = float(alpha_cut)
+    u.update(alpha_cut=float(alpha_cut), shape_r=float(shape_r))
     context.set_uniforms(prog, u)
 
     def draw():
@@ -38,8 +38,10 @@ def closest_pass(r, timer, alpha_cut, ns=0, lowpass=None, name="closest"):
     return colour, ids
 
 
-def render(r, timer, alpha_cut=0.5, ns=0, lowpass=None):
-    colour, _ = closest_pass(r, timer, alpha_cut, ns, lowpass, "instancing")
+def render(r, timer, radius=1.0, ns=0, lowpass=None):
+    if not radius > 0:
+        raise ValueError(f"radius must be > 0, got {radius}")
+    colour, _ = closest_pass(r, timer, 0.0, ns, lowpass, "instancing", shape_r=radius)
     img = timer.run("readback", lambda: context.read_rgba(colour))
     img[..., :3] += np.asarray(r.background, np.float32) * (1.0 - img[..., 3:])
     return img

@@ -90,46 +90,63 @@ float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (cl
 }
 
 // A kernel (group consecutive Gaussians) seen along one ray: premultiplied colour C, opacity
-// alpha, optical depth tau and its tau-weighted depth t (Eq. 10's K~(d, p_j)).
-struct KEval { vec3 C; float alpha; float tau; float t; };
+// alpha, optical depth tau and its tau-weighted depth t (Eq. 10's K~(d, p_j)); e2 / te: the
+// smallest squared Mahalanobis distance of the ray to a Gaussian centre, and that Gaussian's
+// depth (instancing's opaque shape).
+struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; };
 const int MAXG = 8;
 
-KEval kernel_eval(int k, vec3 o, vec3 d) {
-    KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0);
+// Analytic (ns = 0): exact opacity 1 - exp(-sum tau_g); colour = extinction-weighted mean.
+KEval kernel_analytic(int k, vec3 o, vec3 d) {
+    KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0);
+    float ttau = 0.0;
+    vec3 ctau = vec3(0.0);
+    for (int i = 0; i < group; ++i) {
+        Gauss g = gs[k * group + i];
+        Seg r = gauss_seg(g, o, d);
+        if (r.half_len < 0.0) continue;
+        float e2 = rc * rc - (r.half_len / r.sig) * (r.half_len / r.sig);
+        if (e2 < e.e2) { e.e2 = e2; e.te = r.tc; }
+        float tau = seg_tau(r, 0.0, 3.4e38);
+        e.tau += tau;
+        ttau += tau * r.tc;
+        ctau += tau * g.colour.rgb;
+    }
+    if (!(e.tau > 0.0)) return e;
+    e.t = ttau / e.tau;
+    e.alpha = opacity(e.tau);
+    e.C = e.alpha * ctau / e.tau;
+    return e;
+}
+
+// Eq. 10: ns midpoint slices of the kernel's ray segment, composited front to back; a
+// Gaussian thinner than a slice (a sheet) is one sample at the ray-sheet crossing.
+KEval kernel_sampled(int k, vec3 o, vec3 d) {
+    KEval e = kernel_analytic(k, o, d);       // depth, e2 and the support come from it
+    if (!(e.tau > 0.0)) return e;
     Seg sg[MAXG];
     vec3 col[MAXG];
-    float lo = 3.4e38, hi = 0.0, ttau = 0.0;
-    vec3 ctau = vec3(0.0);
+    float lo = 3.4e38, hi = -3.4e38;
     for (int i = 0; i < group; ++i) {
         Gauss g = gs[k * group + i];
         sg[i] = gauss_seg(g, o, d);
         col[i] = g.colour.rgb;
-        float tau = seg_tau(sg[i], 0.0, 3.4e38);
-        e.tau += tau;
-        ttau += tau * sg[i].tc;
-        ctau += tau * col[i];
-        if (tau > 0.0) {
+        if (sg[i].half_len >= 0.0 && sg[i].tc + sg[i].half_len > 0.0) {
             lo = min(lo, max(sg[i].tc - sg[i].half_len, 0.0));
             hi = max(hi, sg[i].tc + sg[i].half_len);
         }
     }
-    if (!(e.tau > 0.0)) return e;
-    e.t = ttau / e.tau;
-    if (ns <= 0 || !(hi > lo)) {      // analytic: exact opacity; colour is the extinction-weighted mean
-        e.alpha = opacity(e.tau);
-        e.C = e.alpha * ctau / e.tau;
-        return e;
-    }
-    // Eq. 10: ns midpoint slices of the kernel's ray segment, composited front to back; a
-    // Gaussian thinner than a slice (a sheet) is one sample at the ray-sheet crossing.
-    float dt = (hi - lo) / float(ns), T = 1.0, tau_sum = 0.0;
+    float dt = (hi - lo) / float(ns);
+    if (!(dt > 0.0)) return e;                  // all thinner than float32 resolves: analytic
+    float T = 1.0, tau_sum = 0.0;
+    e.C = vec3(0.0);
     for (int u = 0; u < ns; ++u) {
         float a = lo + dt * float(u), b = a + dt, tm = a + 0.5 * dt;
         float tau_u = 0.0;
         vec3 c_u = vec3(0.0);
         for (int i = 0; i < group; ++i) {
-            float ti;
             if (sg[i].half_len < 0.0) continue;
+            float ti;
             if (2.0 * sg[i].half_len < dt) {           // thin: its whole depth at its crossing
                 ti = (sg[i].tc >= a && sg[i].tc < b) ? seg_tau(sg[i], 0.0, 3.4e38) : 0.0;
             } else {                                   // point sample of the extinction
@@ -147,9 +164,13 @@ KEval kernel_eval(int k, vec3 o, vec3 d) {
             tau_sum += tau_u;
         }
     }
-    e.tau = tau_sum;
-    e.alpha = opacity(tau_sum);          // = 1 - prod(1 - alpha_u), without 1 - T cancellation
+    e.tau = min(tau_sum, TAU_CAP);
+    e.alpha = opacity(e.tau);          // = 1 - prod(1 - alpha_u), without 1 - T cancellation
     return e;
+}
+
+KEval kernel_eval(int k, vec3 o, vec3 d) {
+    return ns > 0 ? kernel_sampled(k, o, d) : kernel_analytic(k, o, d);
 }
 
 // Depth mapped to [0, 1] for depth tests: log scale over [1e-6, 1e6] (24-bit buffer:
