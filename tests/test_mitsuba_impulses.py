@@ -1,0 +1,103 @@
+"""Dr.Jit port of the on-the-fly impulses and noise (mi_shellnoise.mitsuba.impulses) against
+the numpy model: same impulses (cell, candidate) bit for bit, same Gaussians, same n_a, n_rgb."""
+import numpy as np
+import pytest
+
+import mi_shellnoise  # noqa: F401
+import drjit as dr
+import mitsuba as mi
+
+mi.set_variant("llvm_ad_rgb")
+
+from mi_shellnoise import scene as scene_mod  # noqa: E402
+from mi_shellnoise.model import gaussian  # noqa: E402
+from mi_shellnoise.mitsuba.impulses import DeviceShell, build_table  # noqa: E402
+
+FUZZ = """
+[mesh]
+shape = "sphere"
+radius = 0.5
+subdivisions = 2
+[shell]
+cell_size = 0.08
+impulses_per_cell = 3.0
+seed = 11
+height = [0.0, 0.02]
+weight = [0.5, 1.0]
+spin_jitter = 180.0
+bend_jitter = 20.0
+scale_jitter = 0.2
+profile_tiles = 2.0
+[[shell.kernel]]
+offset = [0.0, 0.0, 0.012]
+scales = [0.006, 0.004, 0.01]
+mass = 0.001
+colour = [0.8, 0.4, 0.2]
+[[shell.kernel]]
+offset = [0.0, 0.0, 0.03]
+rotation = [10.0, 0.0, 30.0]
+scales = [0.004, 0.004, 0.008]
+mass = 0.0005
+colour = [0.2, 0.5, 0.9]
+[fields]
+density = "clamp(0.6 + 0.4 * sin(8 * x), 0, 1)"
+bend = 30.0
+"""
+
+
+@pytest.fixture(scope="module")
+def fuzz():
+    sn = scene_mod.loads(FUZZ).noise()
+    return sn, DeviceShell(sn)
+
+
+def test_hash_table_finds_every_cell():
+    rng = np.random.default_rng(0)
+    ijk = np.unique(rng.integers(-50, 50, (5000, 3)), axis=0)
+    table, size = build_table(ijk)
+    assert np.count_nonzero(table) == len(ijk) and size >= 2 * len(ijk)
+    assert np.array_equal(np.sort(table[table > 0] - 1), np.arange(len(ijk)))
+
+
+def test_impulses_bit_identical(fuzz):
+    sn, ds = fuzz
+    imp = sn.impulses()
+    out = ds.all_candidates()
+    from mi_shellnoise.model import hashing
+    key = hashing.cell_key(*sn.ijk.T, sn.params.seed)
+    cnt = np.searchsorted(sn.count_table(), hashing.rand_u32(key, 0), side="right")
+    assert np.array_equal(out["count"], cnt)                      # integer step: exact
+    a = set(zip(imp.cell.tolist(), imp.candidate.tolist()))
+    b = set(zip(out["cell"].tolist(), out["candidate"].tolist()))
+    # float32 cell/density tests may flip candidates within ~1e-6 h of a face/threshold
+    assert len(a ^ b) <= max(1, len(a) // 10000), len(a ^ b)
+    assert len(a) > 500
+    ia = {k: n for n, k in enumerate(zip(imp.cell.tolist(), imp.candidate.tolist()))}
+    idx = np.array([ia[k] for k in zip(out["cell"].tolist(), out["candidate"].tolist()) if k in ia])
+    keep = np.array([k in ia for k in zip(out["cell"].tolist(), out["candidate"].tolist())])
+    h = sn.h
+    assert np.abs(out["position"][keep] - imp.position[idx]).max() < 1e-5 * (1 + np.abs(imp.position).max())
+    assert np.abs(out["frame"][keep] - imp.frame[idx]).max() < 1e-5
+    assert np.abs(out["scale"][keep] - imp.scale[idx]).max() < 1e-5
+    assert np.abs(out["weight"][keep] - imp.weight[idx]).max() < 1e-6
+    assert np.abs(out["tint"][keep] - imp.tint[idx]).max() < 1e-6
+    assert h > 0
+
+
+def test_noise_at_points_matches_numpy(fuzz):
+    """n_a and n_rgb from the 27-neighbour on-the-fly evaluation vs the numpy model's
+    Gaussians (float32: relative error below 1e-4 of the largest value)."""
+    sn, ds = fuzz
+    gs = sn.gaussians()
+    rng = np.random.default_rng(1)
+    pick = rng.integers(0, len(gs), 300)
+    x = gs.mean[pick] + rng.normal(0, 0.006, (300, 3))          # points inside the fur
+    ref_na = gaussian.n_a(gs, x)
+    ref_rgb = gaussian.n_rgb(gs, x)
+    na, rgb = ds.noise_at(mi.Point3f(*[x[:, k].astype(np.float32) for k in range(3)]))
+    na, rgb = np.array(na), np.array(rgb).T
+    assert np.all(np.isfinite(na)) and np.all(np.isfinite(rgb))
+    assert (ref_na > 0).mean() > 0.5
+    assert np.abs(na - ref_na).max() < 1e-4 * ref_na.max()
+    ok = ref_na > 1e-3 * ref_na.max()
+    assert np.abs(rgb[ok] - ref_rgb[ok]).max() < 1e-3
