@@ -1,0 +1,194 @@
+"""Adapters: every renderer seen through one small interface, so the suite runs whatever exists.
+
+A *method* renders a case (scene, view) with knob values and says what a frame cost:
+
+    m = METHODS["oit"]; m.missing()            -> None, or why it cannot run here
+    s = m.open(case)                           # upload / compile once per case
+    img, ms = s.frame(**knobs)                 # float32 (H, W, 3) linear radiance, ms per frame
+    s.close()
+
+``family``: "realtime" (realtime.Renderer: frame time = wall clock around ``Renderer.render``,
+GPU work finished and the image read back), "reference" (Mitsuba emission-absorption: frame
+time = one ``render(spp)`` call) or "oracle" (the float64 model, mi_shellnoise.model.oracle).
+A *reference* adapter (refcache) has ``name``, ``version()`` and ``render(case, spp, seed)``.
+A renderer whose module is missing is reported by ``missing()``, never an exception.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import time
+from pathlib import Path
+
+import numpy as np
+
+SWEEP_SEED = 1 << 20          # reference-family sweep points use seeds the references never use
+
+
+def _missing(module: str):
+    try:
+        importlib.import_module(module)
+        return None
+    except Exception as e:                          # ImportError, or a broken module
+        return f"{module}: {type(e).__name__}: {e}"
+
+
+def _source_hash(*modules) -> str:
+    h = hashlib.sha256()
+    for mod in modules:
+        m = importlib.import_module(mod)
+        p = Path(m.__file__)
+        files = sorted(p.parent.glob("*.py")) if p.name == "__init__.py" else [p]
+        for f in files:
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+# --------------------------------------------------------------------------- realtime
+
+class _RealtimeSession:
+    def __init__(self, method, case):
+        from realtime.renderer import Renderer
+        self.method = method
+        self.r = Renderer(case.gaussians(), case.camera, case.background)
+
+    def frame(self, **knobs):
+        t = time.perf_counter()
+        img = self.r.render(self.method, **knobs)
+        ms = (time.perf_counter() - t) * 1e3
+        return np.asarray(img[..., :3], np.float32), ms
+
+    def close(self):
+        self.r.release()
+        try:
+            self.r.ctx.release()
+        except Exception:
+            pass
+
+
+class RealtimeMethod:
+    family = "realtime"
+
+    def __init__(self, name):
+        self.name = name
+
+    def missing(self):
+        why = _missing("realtime.renderer")
+        if why:
+            return why
+        from realtime import renderer
+        if self.name not in renderer.METHODS:
+            return f"realtime.renderer.METHODS has no {self.name!r}"
+        return _missing(f"realtime.{self.name}")
+
+    def open(self, case):
+        return _RealtimeSession(self.name, case)
+
+
+# --------------------------------------------------------------------------- Mitsuba
+
+class _MitsubaSession:
+    def __init__(self, case, method):
+        from mi_shellnoise.reference import Renderer
+        self.r = Renderer(case.scene_obj(), method, camera=case.camera, gaussians=case.gaussians())
+        self.k = 0
+
+    def frame(self, spp=1):
+        t = time.perf_counter()
+        img = self.r.render(int(spp), SWEEP_SEED + self.k)
+        self.k += 1                               # every frame an independent image
+        return np.asarray(img, np.float32), (time.perf_counter() - t) * 1e3
+
+    def close(self):
+        pass
+
+
+class MitsubaMethod:
+    """Mitsuba's exact emission-absorption integrator (``ea``) or its ``volprim`` baseline."""
+
+    family = "reference"
+
+    def __init__(self, name="mitsuba_ea", integrator="ea"):
+        self.name, self.integrator = name, integrator
+        self._sessions = {}
+
+    def missing(self):
+        return _missing("mi_shellnoise.reference")
+
+    def open(self, case):
+        return _MitsubaSession(case, self.integrator)
+
+    # reference adapter (refcache)
+    def version(self) -> str:
+        from mi_shellnoise import reference
+        return f"{reference.VERSION}-{self.integrator}-" + _source_hash(
+            "mi_shellnoise.reference", "mi_shellnoise.mitsuba")
+
+    def render(self, case, spp, seed):
+        key = id(case)
+        if key not in self._sessions:
+            self._sessions = {key: _MitsubaSession(case, self.integrator)}
+        return self._sessions[key].r.render(int(spp), int(seed))
+
+
+# --------------------------------------------------------------------------- float64 oracle
+
+def oracle_jittered(gs, camera, background, spp: int, seed: int) -> np.ndarray:
+    """Box-filtered pixels by ``spp`` uniform random positions in each pixel (float64 oracle):
+    an unbiased estimate of what a box-filtered reference converges to."""
+    from mi_shellnoise.model import oracle
+    rng = np.random.default_rng([seed, 0x5EED])
+    H, W = camera.height, camera.width
+    o = np.asarray(camera.origin, np.float64)
+    out = np.zeros((H, W, 3))
+    for j in range(H):
+        for i in range(W):
+            jit = rng.random((spp, 2))
+            d = camera.ray_directions(i + jit[:, 0], j + jit[:, 1])
+            for k in range(spp):
+                out[j, i] += oracle.ray_radiance(gs, o, d[k], background=background)[0]
+    return (out / spp).astype(np.float32)
+
+
+class _OracleSession:
+    def __init__(self, case):
+        self.case = case
+
+    def frame(self, spp_grid=1):
+        from mi_shellnoise.model import oracle
+        t = time.perf_counter()
+        img = oracle.render(self.case.gaussians(), self.case.camera, self.case.background,
+                            spp_grid=int(spp_grid))
+        return img.astype(np.float32), (time.perf_counter() - t) * 1e3
+
+    def close(self):
+        pass
+
+
+class OracleMethod:
+    """The float64 oracle: as a method (``spp_grid``^2 box-filtered grid per pixel) and as the
+    stand-in reference of small cases (jittered, so its halves are independent)."""
+
+    family = "oracle"
+    name = "oracle"
+
+    def missing(self):
+        return _missing("mi_shellnoise.model.oracle")
+
+    def open(self, case):
+        return _OracleSession(case)
+
+    def version(self) -> str:
+        return "oracle-jittered-1"
+
+    def render(self, case, spp, seed):
+        return oracle_jittered(case.gaussians(), case.camera, case.background, spp, seed)
+
+
+def registry() -> dict:
+    """All methods by name (available or not: ``missing()`` says)."""
+    out = {n: RealtimeMethod(n) for n in ("instancing", "oit", "hybrid", "sorted", "raymarch")}
+    out["mitsuba_ea"] = MitsubaMethod("mitsuba_ea", "ea")
+    out["mitsuba_volprim"] = MitsubaMethod("mitsuba_volprim", "volprim")
+    out["oracle"] = OracleMethod()
+    return out

@@ -1,0 +1,188 @@
+"""Accuracy against time: every method's knob grid on every case, against a converged reference.
+
+For each case:
+1. the reference (``refcache``: cached, else rendered at the suite's ``reference_spp``);
+2. every available method at every point of its knob grid (the product of the suite's lists):
+   ``warmup`` frames, then ``repeats`` timed frames, all on this device in this run; the point's
+   time is the median, its image the last frame; a non-finite image is recorded, never scored;
+3. the smallest RMSE any non-reference method reaches, e_min: the reference is refined until
+   its noise estimate is under ``noise_ratio`` e_min (or its spp/time caps; the result says
+   which), then every point is scored again against the refined reference;
+4. Pareto fronts (ms, error) per metric, and for each FLIP target the fastest point reaching it;
+5. an oracle spot check of the reference at a few pixels (box filter by a 4x4 grid of the float64
+   oracle), where the case is small enough for the oracle.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import time
+
+import numpy as np
+
+from . import metrics, pareto
+from .refcache import RefCache
+
+ORACLE_CHECK_MAX_GAUSSIANS = 20000
+ORACLE_CHECK_PIXELS = 8
+
+
+def knob_points(grid: dict | None) -> list[dict]:
+    """Product of the knob lists, in the given order ({} -> one point with no knobs)."""
+    if not grid:
+        return [{}]
+    names = list(grid)
+    return [dict(zip(names, vals)) for vals in itertools.product(*(
+        v if isinstance(v, list) else [v] for v in grid.values()))]
+
+
+def label(method: str, knobs: dict) -> str:
+    return method + ("" if not knobs else " " + " ".join(f"{k}={v}" for k, v in knobs.items()))
+
+
+def time_point(session, knobs, warmup: int, repeats: int):
+    """(last image, median ms, all ms) of one knob point."""
+    img = None
+    for _ in range(warmup):
+        img, _ = session.frame(**knobs)
+    ms = []
+    for _ in range(max(1, repeats)):
+        img, t = session.frame(**knobs)
+        ms.append(t)
+    return img, float(np.median(ms)), ms
+
+
+def score(points, ref_img):
+    for p in points:
+        if p.get("image") is not None and p["finite"]:
+            p["metrics"] = metrics.compare(ref_img, p["image"])
+
+
+def fronts(points, families) -> dict:
+    """{metric: [indices on the front]} over all finite scored points."""
+    idx = [i for i, p in enumerate(points) if p.get("metrics")]
+    out = {}
+    for m in metrics.ERROR_METRICS:
+        ms = [points[i]["ms"] for i in idx]
+        err = [metrics.error_value(points[i]["metrics"], m) for i in idx]
+        out[m] = [idx[k] for k in pareto.front(ms, err)]
+    return out
+
+
+def oracle_check(case, ref, n=ORACLE_CHECK_PIXELS, grid=4, seed=0) -> dict | None:
+    """Reference vs the float64 oracle (``grid``^2 box-filter samples) at ``n`` pixels that
+    hold content (pixels differing from the background most), plus the reference noise there."""
+    gs = case.gaussians()
+    if len(gs) > ORACLE_CHECK_MAX_GAUSSIANS:
+        return None
+    from mi_shellnoise.model import oracle
+    img = ref.image.astype(np.float64)
+    dev = np.abs(img - np.asarray(case.background)).sum(-1).ravel()
+    rng = np.random.default_rng(seed)
+    cand = np.argsort(dev)[::-1][: max(4 * n, 1)]
+    pick = rng.choice(cand, size=min(n, len(cand)), replace=False)
+    W = case.camera.width
+    ij = np.stack([pick % W, pick // W], -1)
+    t = time.perf_counter()
+    orc = oracle.render(gs, case.camera, case.background, pixels=ij, spp_grid=grid)
+    r = img[ij[:, 1], ij[:, 0]]
+    half = 0.5 * np.abs(ref.a[ij[:, 1], ij[:, 0]].astype(np.float64) - ref.b[ij[:, 1], ij[:, 0]])
+    return {"pixels": ij.tolist(), "oracle": orc.tolist(), "reference": r.tolist(),
+            "mean_abs_diff": float(np.abs(orc - r).mean()),
+            "max_abs_diff": float(np.abs(orc - r).max()),
+            "reference_noise_at_pixels": float(half.mean()), "grid": grid,
+            "seconds": time.perf_counter() - t}
+
+
+def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, log=print) -> dict:
+    """Sweep one case; returns its results (images kept in memory under ``image`` keys)."""
+    s = settings
+    t0 = time.perf_counter()
+    gs = case.gaussians()
+    log(f"[{case.name}] {len(gs)} Gaussians, {case.camera.width}x{case.camera.height}")
+    ref = cache.get(case, reference, int(s.get("reference_spp", 64)))
+    log(f"[{case.name}] reference {reference.name}: {ref.spp} spp, noise {ref.noise_rmse:.2e}"
+        f"{' (cached)' if ref.cached else ''}")
+    points, problems = [], []
+    for mname, grid in methods.items():
+        m = s["_registry"][mname]
+        try:
+            sess = m.open(case)
+        except Exception as e:
+            problems.append({"method": mname, "error": f"open: {type(e).__name__}: {e}"})
+            log(f"[{case.name}] {mname}: cannot open: {e}")
+            continue
+        for knobs in knob_points(grid):
+            rec = {"method": mname, "family": m.family, "knobs": knobs,
+                   "label": label(mname, knobs)}
+            try:
+                img, ms, all_ms = time_point(sess, knobs, int(s.get("warmup", 1)),
+                                             int(s.get("repeats", 3)))
+                rec.update(ms=ms, ms_all=all_ms, image=img,
+                           finite=bool(np.all(np.isfinite(img))))
+            except Exception as e:
+                rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
+            points.append(rec)
+        sess.close()
+    score(points, ref.image)
+    # 3. refine the reference to a tenth of the smallest error of a non-reference method
+    ratio = float(s.get("noise_ratio", 0.1))
+    errs = [p["metrics"]["rmse"] for p in points if p.get("metrics") and p["family"] == "realtime"]
+    if not errs:
+        errs = [p["metrics"]["rmse"] for p in points if p.get("metrics")]
+    e_min = min(errs) if errs else None
+    if e_min is not None:
+        target = ratio * e_min
+        if ref.noise_rmse > target:
+            log(f"[{case.name}] refining reference: noise {ref.noise_rmse:.2e} -> target "
+                f"{target:.2e}")
+            ref = cache.refine(case, reference, ref, target, int(s.get("reference_max_spp", 4096)),
+                               float(s.get("reference_budget_s", 60)))
+            score(points, ref.image)
+        else:
+            ref.meta.update(target_noise=target, converged=True)
+    f = fronts(points, None)
+    for i, p in enumerate(points):
+        p["pareto"] = [m for m, idx in f.items() if i in idx]
+    fastest = {}
+    for target in s.get("flip_targets", [0.05, 0.1]):
+        ok = [(p["ms"], i) for i, p in enumerate(points)
+              if p.get("metrics") and p["metrics"]["flip"] <= target]
+        fastest[str(target)] = points[min(ok)[1]]["label"] if ok else None
+    check = None
+    if s.get("oracle_check", True):
+        try:
+            check = oracle_check(case, ref)
+        except Exception as e:
+            check = {"error": f"{type(e).__name__}: {e}"}
+    refrec = {"renderer": reference.name, "key": ref.key, "spp": ref.spp,
+              "noise_rmse": ref.noise_rmse, "noise_flip": ref.noise_flip(),
+              "target_noise": ref.meta.get("target_noise"), "e_min": e_min,
+              "noise_ratio": ratio, "converged": ref.meta.get("converged"),
+              "seconds": ref.seconds, "cached": ref.cached, "oracle_check": check,
+              "image": ref.image, "a": ref.a, "b": ref.b}
+    log(f"[{case.name}] done in {time.perf_counter() - t0:.1f} s; reference {ref.spp} spp, "
+        f"noise {ref.noise_rmse:.2e} vs e_min {e_min if e_min is None else f'{e_min:.2e}'}")
+    return {"scene": case.scene, "view": case.view, "name": case.name,
+            "scene_file": case.scene_file, "description": case.description,
+            "gaussians": len(gs), "resolution": [case.camera.width, case.camera.height],
+            "camera": {"origin": list(map(float, case.camera.origin)),
+                       "target": list(map(float, case.camera.target)),
+                       "fov_y": float(case.camera.fov_y_deg)},
+            "reference": refrec, "points": points, "fronts": f, "fastest_flip": fastest,
+            "problems": problems, "seconds": time.perf_counter() - t0}
+
+
+def strip_images(obj):
+    """A JSON-ready copy without numpy images."""
+    if isinstance(obj, dict):
+        return {k: strip_images(v) for k, v in obj.items() if not isinstance(v, np.ndarray)}
+    if isinstance(obj, list):
+        return [strip_images(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def dumps(obj) -> str:
+    return json.dumps(strip_images(obj), indent=1, allow_nan=False)
