@@ -90,9 +90,12 @@ class Renderer:
             self.integrator.set_gaussians(local, cell_factor)
         elif self.method == "volprim":
             from .mitsuba.ellipsoids import ellipsoids_dict
-            extra = {"noise": ellipsoids_dict(local)}
-            if any(bg):
-                extra["bg"] = {"type": "constant", "radiance": {"type": "rgb", "value": bg}}
+            eye = np.asarray(self.camera.origin, float) - self.shift
+            extra = {"noise": ellipsoids_dict(local, eye)}
+            self.bg = np.asarray(bg, np.float32)
+            if np.any(self.bg):          # volprim adds no background: composite it
+                self.alpha_scene = mi.load_dict(mrender.scene_dict(
+                    self.camera, 1, self.shift, {"noise": ellipsoids_dict(local, eye, True)}))
             self.integrator = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,
                                             "srgb_primitives": False})
         elif self.method == "medium":
@@ -106,7 +109,12 @@ class Renderer:
     def render(self, spp: int, seed: int) -> np.ndarray:
         img = self.mi.render(self.mi_scene, integrator=self.integrator, spp=int(spp),
                              seed=int(seed))
-        return np.array(img, np.float32)[..., :3]
+        img = np.array(img, np.float32)[..., :3]
+        if getattr(self, "alpha_scene", None) is not None:
+            alpha = np.array(self.mi.render(self.alpha_scene, integrator=self.integrator,
+                                            spp=int(spp), seed=int(seed)), np.float32)[..., :1]
+            img = img + (1.0 - np.clip(alpha, 0.0, 1.0)) * self.bg
+        return img
 
 
 def header_of(scene, method, seed, pass_spp, cam) -> dict:
