@@ -165,3 +165,27 @@ def test_llvm_refuses_old_library(monkeypatch):
     monkeypatch.setattr(llvm, "candidates", lambda: [])
     with pytest.raises(RuntimeError, match="apt-get install libllvm19"):
         llvm.require()
+
+
+def eval_translate(t):
+    return [float(v) for v in t.strip("[]").split(",")]
+
+
+def test_shell_far_from_origin_matches_origin():
+    """The same plane at 1e5 units: the same impulse statistics, positions inside their cells."""
+    counts = []
+    for t in ("[0.0, 0.0, 0.0]", "[1.0e5, -1.0e5, 1.0e5]"):
+        sc = S.loads(GOOD.replace('size = [1.0, 1.0]', f'size = [2.0, 2.0]\ntranslate = {t}'),
+                     "far.toml")
+        sn = sc.noise()
+        imp = sn.impulses()
+        cell = sn.ijk[imp.cell]
+        local = imp.position - cell * sn.h
+        assert np.all((local >= -1e-9) & (local <= sn.h + 1e-9))
+        assert np.all(np.abs(sn.P_local) < 2 * sn.h)
+        rel = imp.position - np.array(eval_translate(t))
+        inside = np.all(np.abs(rel[:, [0, 2]]) < 1.0, axis=1)   # open mesh: the boundary cells'
+        counts.append(int(inside.sum()))                         # planes overhang by < h
+        assert np.all(np.abs(rel[:, [0, 2]]) < 1.0 + sn.h)
+    expect = 2.0 * 400           # impulses_per_cell x (2 / 0.1)^2
+    assert all(abs(c - expect) < 5 * np.sqrt(expect) for c in counts), counts
