@@ -194,3 +194,15 @@ def test_save_as_elsewhere_and_temporary_copy(tmp_path):
     st = scene_mod.load(p)
     assert os.path.isabs(st.mesh["file"]) and st.camera.origin == (0.3, 1.0, 0.3)
     assert len(st.noise()) > 0
+
+
+def test_a_drag_is_one_undo_entry(grass):
+    doc = Document(grass)
+    t0 = doc.text()
+    doc.merging = True
+    for m in (0.0041, 0.0042, 0.0043):
+        doc.set_gaussian(0, mass=m)
+    doc.end_merge()
+    doc.set_gaussian(0, mass=0.005)
+    assert doc.undo() and doc.scene.kernel().mass[0] == 0.0043
+    assert doc.undo() and doc.text() == t0 and not doc.can_undo

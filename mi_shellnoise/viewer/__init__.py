@@ -9,12 +9,14 @@ from __future__ import annotations
 
 
 def configure(parser):
-    parser.add_argument("scene", help="scene file (TOML) to open; created from --like if missing")
+    parser.add_argument("scene", help="scene file (TOML) to open")
     parser.add_argument("--method", default="oit", help="realtime method to start with")
     parser.add_argument("--size", type=int, nargs=2, default=(1280, 800), metavar=("W", "H"),
                         help="window size")
     parser.add_argument("--script", help="run a Python script of viewer actions, then quit "
                         "(tests; see docs/VIEWER.md)")
+    parser.add_argument("--screenshots", default=None,
+                        help="folder for F12 screenshots (default: screenshots/ beside the scene)")
     parser.add_argument("--frames", type=int, default=0,
                         help="quit after this many frames (0: run until closed)")
 

@@ -48,7 +48,9 @@ class ViewCamera:
         d = d / dist
         pitch = math.asin(float(np.clip(d @ u, -1.0, 1.0)))
         yaw = math.atan2(float(d @ e2), float(d @ e1))
-        return cls(t, dist, yaw, pitch, u, float(cam.fov_y_deg), tuple(cam.resolution))
+        v = cls(t, dist, yaw, pitch, u, float(cam.fov_y_deg), tuple(cam.resolution))
+        v._exact = cam          # until navigated, the view is exactly this camera (no trig)
+        return v
 
     def direction(self) -> np.ndarray:
         e1, e2, u = _frame(self.up)
@@ -60,6 +62,10 @@ class ViewCamera:
         return np.asarray(self.target, np.float64) + self.distance * self.direction()
 
     def camera(self, resolution=None) -> Camera:
+        ex = getattr(self, "_exact", None)
+        if ex is not None:
+            return Camera(ex.origin, ex.target, ex.up, ex.fov_y_deg,
+                          tuple(resolution or self.resolution))
         return Camera(tuple(map(float, self.origin)), tuple(map(float, self.target)),
                       tuple(map(float, self.up)), self.fov_y_deg,
                       tuple(resolution or self.resolution))
@@ -67,6 +73,7 @@ class ViewCamera:
     # navigation ----------------------------------------------------------------
     def orbit(self, dyaw: float, dpitch: float):
         """Turn about the target (radians)."""
+        self._exact = None
         self.yaw = (self.yaw + dyaw) % (2 * math.pi)
         self.pitch = float(np.clip(self.pitch + dpitch, -PITCH_LIMIT, PITCH_LIMIT))
 
@@ -78,15 +85,18 @@ class ViewCamera:
 
     def zoom(self, factor: float):
         """Move the eye towards (factor < 1) or away from the target."""
+        self._exact = None
         self.distance = float(np.clip(self.distance * factor, 1e-6, 1e9))
 
     def pan(self, dx: float, dy: float):
         """Slide eye and target in the image plane, in units of the distance."""
         r, u, _ = self.camera().basis()
+        self._exact = None
         self.target = np.asarray(self.target, np.float64) + self.distance * (dx * r + dy * u)
 
     def fly(self, forward: float, right: float, upward: float):
         """Move eye and target together (world units)."""
-        r, u, f = self.camera().basis()
-        self.target = np.asarray(self.target, np.float64) + forward * f + right * r + upward * \
-            np.asarray(self.up, np.float64)
+        r, _, f = self.camera().basis()
+        self._exact = None
+        self.target = (np.asarray(self.target, np.float64) + forward * f + right * r
+                       + upward * np.asarray(self.up, np.float64))

@@ -89,6 +89,7 @@ class Document:
         self.last_label = ""
         self._written: set[str] = set()             # sidecar files this session wrote
         self._stroke = None                         # (field, state before, array) while painting
+        self.merging, self._merge_label = False, None
         self.scene = self._validate()               # the file as loaded must itself be valid
         self._saved = self._key()
         self.version = 0                            # bumped by every change (the app rebuilds)
@@ -106,7 +107,7 @@ class Document:
         raw = self.toml.unwrap()
         paint = dict(self.paint)
         if self._stroke is not None:
-            paint[self._stroke[0]] = self._stroke[2]
+            paint[self._stroke[0]] = self._stroke[2].copy()   # a new object per change
         for name, arr in paint.items():
             raw.setdefault("fields", {})[name] = {"type": "vertex", "values": arr}
         return raw
@@ -149,7 +150,9 @@ class Document:
     # ------------------------------------------------------------------ edits
     @contextlib.contextmanager
     def edit(self, label: str):
-        """One undoable edit: rolled back (and ``SceneError`` raised) when the result is invalid."""
+        """One undoable edit: rolled back (and ``SceneError`` raised) when the result is invalid.
+        While ``merging`` (a slider being dragged), consecutive edits of the same label make
+        one undo entry."""
         before = self._state()
         try:
             yield self.toml
@@ -162,15 +165,23 @@ class Document:
         if self._state()[0] == before[0] and self.paint.keys() == before[1].keys() and all(
                 self.paint[k] is before[1][k] for k in self.paint):
             return                                   # nothing changed: no undo entry
-        self._undo.append((label, before))
-        del self._undo[:-UNDO_DEPTH]
+        if not (self.merging and self._merge_label == label and self._undo and
+                self._undo[-1][0] == label):
+            self._undo.append((label, before))
+            del self._undo[:-UNDO_DEPTH]
+        self._merge_label = label if self.merging else None
         self._redo.clear()
         self.last_label = label
         self.version += 1
 
+    def end_merge(self):
+        """The drag is over: the next edit starts a new undo entry."""
+        self.merging, self._merge_label = False, None
+
     def undo(self) -> str | None:
         if not self._undo:
             return None
+        self.end_merge()
         label, state = self._undo.pop()
         self._redo.append((label, self._state()))
         self._restore(state)

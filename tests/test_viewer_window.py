@@ -1,0 +1,133 @@
+"""The scripted run of the real viewer window under Xvfb (Debian's xvfb package, llvmpipe).
+
+The script opens a scene, edits it through the functions the UI calls (kernel, shell, fields,
+wind, camera, painting at frame pixels, undo/redo), checks the unsaved-changes prompt, saves,
+reloads and takes a screenshot; the test compares the screenshot with a headless render
+(EGL) of the saved scene, and the window's pixels with the screenshot.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import mi_shellnoise  # noqa: F401
+from mi_shellnoise import imageio
+from mi_shellnoise import scene as scene_mod
+
+SCENES = os.path.join(os.path.dirname(__file__), "..", "validation", "scenes")
+
+SCRIPT = textwrap.dedent('''
+    import json
+    def run(viewer):
+        out = {}
+        yield
+        doc = viewer.doc
+        out["first_frame"] = viewer.frame is not None
+        viewer.act(doc.set_gaussian, 0, colour=[0.55, 0.45, 0.12], mass=0.005)
+        viewer.act(doc.add_gaussian, 0, offset=[0.0, 0.0, 0.02], scales=[0.004, 0.015, 0.0])
+        viewer.act(doc.set_shell, seed=4, impulses_per_cell=6.0)
+        viewer.act(doc.set_field, "bend", 15.0)
+        viewer.act(doc.set_wind, strength=0.3)
+        out["refused"] = not viewer.act(doc.set_shell, cell_size=0.001)   # kernel overflows
+        viewer.view.orbit(0.15, 0.05)
+        viewer.act(viewer.view_to_scene)
+        yield
+        # paint density down along a row of frame pixels (the same calls as a mouse drag)
+        viewer.brush.field, viewer.brush.radius = "density", 0.25
+        viewer.brush.strength, viewer.brush.value = 1.0, (0.0,)
+        w, h = viewer.frame.shape[1], viewer.frame.shape[0]
+        out["hit"] = viewer.paint_at(0.3 * w, 0.8 * h, new_stroke=True)
+        for k in range(1, 6):
+            viewer.paint_at((0.3 + 0.08 * k) * w, 0.8 * h)
+        viewer.end_paint()
+        yield
+        viewer.brush.field = "orientation"
+        viewer.paint_at(0.2 * w, 0.6 * h, new_stroke=True)
+        viewer.paint_at(0.5 * w, 0.6 * h)
+        viewer.end_paint()
+        viewer.undo()
+        viewer.redo()
+        yield
+        # unsaved changes guard quitting
+        out["quit_dirty"] = viewer.request_quit()
+        out["prompt"] = viewer.prompt
+        yield
+        viewer.answer("cancel")
+        out["closed_after_cancel"] = viewer.closed
+        out["saved"] = viewer.save()
+        out["reloaded"] = viewer.reload()
+        viewer.reset_view()
+        yield
+        yield
+        out["shots"] = viewer.screenshot("scripted")
+        out["layout"] = viewer.layout()
+        out["method"], out["knobs"] = viewer.method, viewer.knobs_for()
+        out["stats"] = viewer.frame_stats()
+        out["dirty"] = viewer.doc.dirty
+        json.dump(out, open(OUT, "w"), default=str)
+        viewer.request_quit()
+        yield
+''')
+
+
+def have_xvfb():
+    return shutil.which("xvfb-run") is not None
+
+
+@pytest.mark.skipif(not have_xvfb(), reason="needs xvfb-run (Debian package xvfb)")
+def test_scripted_window_run(tmp_path):
+    pytest.importorskip("moderngl_window")
+    pytest.importorskip("imgui_bundle")
+    scene = tmp_path / "grass.toml"
+    text = open(os.path.join(SCENES, "grass.toml")).read().replace(
+        "resolution = [256, 256]", "resolution = [96, 80]")
+    scene.write_text(text)
+    out = tmp_path / "out.json"
+    script = tmp_path / "script.py"
+    script.write_text(f"OUT = {str(out)!r}\n" + SCRIPT)
+    cmd = ["xvfb-run", "-a", "-s", "-screen 0 1280x800x24", sys.executable, "-m",
+           "mi_shellnoise.cli", "view", str(scene), "--script", str(script), "--size", "760",
+           "420", "--screenshots", str(tmp_path / "shots")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=240, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert res["first_frame"] and res["refused"] and res["hit"]
+    assert res["quit_dirty"] is False and res["prompt"] == "quit"
+    assert res["closed_after_cancel"] is False and res["reloaded"] is True
+    assert res["dirty"] is False
+    # the saved file: comments kept, every edit there, painted fields beside it
+    saved = scene.read_text()
+    assert "# the blade reaches 0.1 from its root" in saved
+    sc = scene_mod.load(str(scene))
+    assert len(sc.kernel()) == 2 and sc.shell["seed"] == 4 and sc.fields["bend"] == 15.0
+    assert sc.fields["density"]["type"] == "vertex" and sc.fields["orientation"]["type"] == "vertex"
+    for f in ("density", "orientation"):
+        assert os.path.exists(os.path.join(sc.base_dir, sc.fields[f]["file"]))
+    assert sc.camera.origin != scene_mod.loads(text).camera.origin      # the view was saved
+    # the screenshot against a headless (EGL) render of the saved scene
+    shot, _ = imageio.read_exr(res["shots"]["exr"])
+    from realtime import Renderer, context
+    try:
+        ctx = context.create()
+    except Exception as e:     # noqa: BLE001
+        pytest.skip(f"no headless OpenGL 4.3: {e}")
+    rr = Renderer(sc.noise(), sc.camera, sc.background, ctx=ctx)
+    head = rr.render(res["method"], **res["knobs"])
+    assert shot.shape == head.shape == (80, 96, 4)
+    assert np.all(np.isfinite(shot))
+    assert np.abs(shot - head).max() < 1e-4, np.abs(shot - head).max()
+    d = scene_mod.loads(text).noise().fields["density"]
+    assert np.min(sc.noise().fields["density"]) < 0.5 * np.min(d)      # the paint is there
+    # the window showed exactly the frame's pixels (integer zoom, nearest)
+    win = np.asarray(__import__("PIL.Image").Image.open(res["shots"]["window"]))[..., :3]
+    name, x, y, w, h = res["layout"][0]
+    assert name == "frame" and w % 96 == 0 and h % 80 == 0
+    crop = win[y:y + h, x:x + w]
+    s = w // 96
+    expect = np.repeat(np.repeat(imageio.to_srgb8(shot[..., :3]), s, 0), s, 1)
+    assert np.abs(crop.astype(int) - expect).max() <= 1
