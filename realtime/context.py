@@ -83,7 +83,7 @@ def read_rgba(tex) -> np.ndarray:
     """A float RGBA texture as (H, W, 4) float32, top row first (GL reads bottom row first)."""
     w, h = tex.size
     a = np.frombuffer(tex.read(), np.float32).reshape(h, w, tex.components)
-    return np.ascontiguousarray(a[::-1])
+    return a[::-1].copy()
 
 
 class Timer:

@@ -1,0 +1,110 @@
+"""``raymarch``: per-pixel ray marching through cells (paper Eq. 7-9), ``step`` controlled.
+
+The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
+median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS``) with, per cell,
+the list of Gaussians whose support (dilated by the low-pass sigma at the farthest content)
+reaches it: CSR lists built with numpy from the Gaussian records (read back once when the GPU
+generated them; rebuilt when the content changes or the camera moves so far that the filter
+outgrows the padding). shaders/raymarch.frag marches a global lattice of samples ``step`` apart
+and stops where the transmittance is below ``t_stop`` (bias at most t_stop x the radiance
+behind). Exact in the limit step -> 0 up to the low-pass filter; sheets need step < the
+filter's thickness, i.e. a fraction of a pixel's footprint.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import context, gaussians
+from .oit import r_lowpass
+
+MAX_CELLS = 1 << 22
+
+
+class CellGrid:
+    def __init__(self, ctx, records: np.ndarray, truncation: float, pad: float, cell=None):
+        r = records.reshape(-1, 5, 4).astype(np.float64)
+        mean = r[:, 0, :3]
+        R = np.stack([r[:, i, :3] for i in (1, 2, 3)], -1)            # columns
+        s = np.sqrt(r[:, 1:4, 3] ** 2 + pad ** 2)
+        ext = truncation * np.sqrt(np.einsum("nij,nj->ni", R ** 2, s ** 2))   # AABB half sides
+        if len(mean) == 0:
+            mean, ext = np.zeros((1, 3)), np.zeros((1, 3))
+        lo, hi = (mean - ext).min(0), (mean + ext).max(0)
+        size = np.maximum(hi - lo, 1e-9)
+        c = float(cell) if cell else 2.0 * float(np.median(ext.max(1)))
+        c = max(c, float(np.prod(size) / MAX_CELLS) ** (1 / 3), float(size.max()) / 1024, 1e-9)
+        dims = np.maximum(np.ceil(size / c).astype(np.int64), 1)
+        a = np.clip(np.floor((mean - ext - lo) / c).astype(np.int64), 0, dims - 1)
+        b = np.clip(np.floor((mean + ext - lo) / c).astype(np.int64), 0, dims - 1)
+        n = np.prod(b - a + 1, axis=1) if len(records) else np.zeros(0, np.int64)
+        gid = np.repeat(np.arange(len(n)), n)
+        k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)          # rank within its box
+        span = (b - a + 1)[gid]
+        ix = a[gid, 0] + k % span[:, 0]
+        iy = a[gid, 1] + (k // span[:, 0]) % span[:, 1]
+        iz = a[gid, 2] + k // (span[:, 0] * span[:, 1])
+        cid = (iz * dims[1] + iy) * dims[0] + ix
+        order = np.argsort(cid, kind="stable")
+        start = np.zeros(int(np.prod(dims)) + 1, np.uint32)
+        np.cumsum(np.bincount(cid, minlength=int(np.prod(dims))), out=start[1:])
+        self.entries = ctx.buffer(gid[order].astype(np.uint32).tobytes() or b"\0" * 4)
+        self.start = ctx.buffer(start.tobytes())
+        self.lo, self.c, self.dims, self.pad = lo, c, dims, pad
+        self.n_entries = int(n.sum())
+
+    def memory(self) -> dict:
+        return {"grid:cell_start": self.start.size, "grid:entries": self.entries.size}
+
+    def release(self):
+        self.start.release()
+        self.entries.release()
+
+
+def far_pad(r, lowpass) -> float:
+    """The filter sigma at the farthest content point (what the lists must hold)."""
+    _, far = r.depth_range()
+    cam = r.camera
+    return float(np.sqrt(lowpass) * 2 * far * np.tan(np.radians(cam.fov_y_deg) / 2) / cam.height)
+
+
+def grid(r, timer, lowpass):
+    need = far_pad(r, lowpass)
+    g = r.grid
+    if g is None or need > g.pad * (1 + 1e-6):
+        if g is not None:
+            g.release()
+
+        def build():
+            rec = (r.generator.read_gaussians() if r.generator is not None
+                   else np.frombuffer(r.gauss_buffer.read(), np.float32)[:r.n_gaussians * 20])
+            cell = r.generator.h if r.generator is not None else None
+            return CellGrid(r.ctx, rec, r.truncation, 1.5 * need, cell)
+
+        r.grid = timer.cpu("grid_build", build)
+    return r.grid
+
+
+def render(r, timer, step=None, lowpass=None, t_stop=1e-4, max_samples=1 << 14):
+    lp = r_lowpass(lowpass)
+    g = grid(r, timer, lp)
+    step = float(step) if step else g.c / 16
+    if not step > 0:
+        raise ValueError(f"step must be > 0, got {step}")
+    ctx = r.ctx
+    out = r.target("colour")
+    fbo = ctx.framebuffer(color_attachments=[out])
+    prog = r.program("fullscreen.vert", "raymarch.frag")
+    u = r.uniforms(0, lp)
+    u.update(grid_lo=tuple(g.lo), grid_c=g.c, grid_dims=tuple(int(x) for x in g.dims),
+             pad=g.pad, step_len=step, t_stop=float(t_stop), max_samples=int(max_samples))
+    context.set_uniforms(prog, u)
+
+    def draw():
+        fbo.use()
+        g.start.bind_to_storage_buffer(8)
+        g.entries.bind_to_storage_buffer(9)
+        r.draw_fullscreen(prog)
+
+    timer.run("raymarch", draw, samples=True)
+    fbo.release()
+    return timer.run("readback", lambda: context.read_rgba(out))
