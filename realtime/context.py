@@ -105,7 +105,9 @@ class Timer:
             out = fn()
         self.ctx.finish()
         wall = time.perf_counter() - t0
-        rec = {"gpu_ms": q.elapsed * 1e-6, "wall_ms": wall * 1e3}
+        gpu = q.elapsed * 1e-6
+        # a query longer than the finish()-bracketed wall time is invalid (llvmpipe's wraps)
+        rec = {"gpu_ms": gpu if gpu <= wall * 1e3 * 1.1 + 1.0 else None, "wall_ms": wall * 1e3}
         if samples:
             rec["fragments"] = int(q.samples)
         self.passes[name] = rec

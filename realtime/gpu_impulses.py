@@ -91,9 +91,10 @@ class Generator:
 
     # ---------------------------------------------------------------- runs
     def run_impulses(self):
-        """Generate the kept impulses; grows the buffer and reruns if the guess was short."""
-        cap = max(self.capacity, self._guess)
-        for _ in range(2):
+        """Generate the kept impulses: the buffer grows (and the run repeats) when the count
+        exceeds it, and shrinks to 1.25 x the count (a copy) when the first guess was large."""
+        cap = self.capacity or self._guess
+        while True:
             if cap != self.capacity or "impulses" not in self.bufs:
                 self._buf("impulses", reserve=cap * IMP_RECORD * 4)
                 self.capacity = cap
@@ -108,7 +109,13 @@ class Generator:
             n = int(np.frombuffer(counter.read(4), np.uint32)[0])
             if n <= cap:
                 break
-            cap = n + 1024
+            cap = int(1.25 * n) + 1024
+        if cap > 2 * n + 4096:
+            small = self.ctx.buffer(reserve=(int(1.25 * n) + 1024) * IMP_RECORD * 4)
+            self.ctx.copy_buffer(small, self.bufs["impulses"], n * IMP_RECORD * 4)
+            self.bufs.pop("impulses").release()
+            self.bufs["impulses"] = small
+            self.capacity = int(1.25 * n) + 1024
         self.n_impulses = n
         return n
 

@@ -1,0 +1,100 @@
+"""``shellnoise realtime SCENE -o out.exr --method M``: one frame, headless (EGL).
+
+Writes linear float32 RGBA EXR (``.exr``) or sRGB PNG (``.png``; ``--png`` adds one next to an
+EXR) and prints the frame's timings (GPU query and wall time per pass), kernel count,
+fragments shaded and GPU memory. Impulses are generated on the GPU unless
+``--numpy-impulses`` (upload the numpy model's Gaussians instead: the fallback path).
+"""
+from __future__ import annotations
+
+import json
+import os
+
+from .renderer import METHODS
+
+KNOBS = ("ns", "lowpass", "weight", "depth_unit", "alpha_cut", "radius", "step", "t_stop")
+APPLIES = {"instancing": {"ns", "lowpass", "radius"},
+           "oit": {"ns", "lowpass", "weight", "depth_unit"},
+           "hybrid": {"ns", "lowpass", "weight", "depth_unit", "alpha_cut"},
+           "sorted": {"ns", "lowpass"},
+           "raymarch": {"lowpass", "step", "t_stop"}}
+
+
+def configure(p):
+    p.add_argument("scene", help="scene TOML")
+    p.add_argument("-o", "--output", required=True, help="output image (.exr linear, .png sRGB)")
+    p.add_argument("--method", choices=METHODS, default="hybrid")
+    p.add_argument("--ns", type=int, help="samples per kernel ray, Eq. 10 (0: analytic; default 0)")
+    p.add_argument("--weight", type=int, choices=(0, 7, 8, 9, 10),
+                   help="OIT depth weight: 0 constant, 7-10 McGuire-Bavoil 2013 Eq. 7-10 (default 7)")
+    p.add_argument("--depth-unit", type=float, dest="depth_unit",
+                   help="world length of the weight functions' depth unit (default 1)")
+    p.add_argument("--lowpass", type=float, help="EWA pixel-filter variance, px^2 (default 0.3)")
+    p.add_argument("--alpha-cut", type=float, dest="alpha_cut",
+                   help="hybrid: opacity above which a kernel can be the closest (default 1e-3)")
+    p.add_argument("--radius", type=float,
+                   help="instancing: opaque shape radius in sigmas (default 1)")
+    p.add_argument("--step", type=float, help="raymarch: step length, world units (default h/16)")
+    p.add_argument("--t-stop", type=float, dest="t_stop",
+                   help="raymarch: stop below this transmittance (default 1e-4)")
+    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
+    p.add_argument("--numpy-impulses", action="store_true",
+                   help="generate impulses with numpy and upload them (fallback path)")
+    p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")
+    p.add_argument("--json", action="store_true", help="print the frame's stats as JSON")
+
+
+def run(args) -> int:
+    from mi_shellnoise import scene as scene_mod
+    from mi_shellnoise.imageio import write_exr, write_png
+    from .renderer import Renderer
+    ext = os.path.splitext(args.output)[1].lower()
+    if ext not in (".exr", ".png"):
+        raise scene_mod.SceneError(f"--output: expected a .exr or .png file name, got {args.output!r}")
+    sc = scene_mod.load(args.scene)
+    if args.resolution:
+        if min(args.resolution) < 1:
+            raise scene_mod.SceneError("--resolution: expected two positive integers")
+        sc = sc.with_camera(resolution=tuple(args.resolution))
+    noise = sc.noise()
+    knobs = {k: getattr(args, k) for k in KNOBS if getattr(args, k) is not None}
+    ignored = sorted(set(knobs) - APPLIES[args.method])
+    if ignored:
+        raise scene_mod.SceneError(f"--method {args.method} takes no "
+                                   + ", ".join("--" + k.replace("_", "-") for k in ignored))
+    src = noise.gaussians() if args.numpy_impulses else noise
+    r = Renderer(src, sc.camera, sc.background)
+    try:
+        img = r.render(args.method, **knobs)
+    except ValueError as e:
+        raise scene_mod.SceneError(str(e)) from None
+    st = r.last_stats
+    hdr = {"method": args.method, "knobs": json.dumps(knobs), "scene": sc.path,
+           "scene_hash": sc.content_hash(), "kernels": st["kernels"]}
+    if ext == ".exr":
+        write_exr(args.output, img, hdr)
+        if args.png:
+            write_png(os.path.splitext(args.output)[0] + ".png", img)
+    else:
+        write_png(args.output, img)
+    if args.json:
+        print(json.dumps(st, default=str))
+    else:
+        print(format_stats(st, getattr(r, "generate_ms", None)))
+    return 0
+
+
+def format_stats(st, generate_ms=None) -> str:
+    w, h = st["resolution"]
+    lines = [f"{st['method']}: {w}x{h}, {st['kernels']} kernels ({st['gaussians']} Gaussians), "
+             f"{st['fragments']} fragments, {st['wall_ms']:.1f} ms wall"]
+    if generate_ms is not None:
+        lines.append(f"  GPU impulse generation: {generate_ms:.1f} ms")
+    for name, p in st["passes"].items():
+        q = "      n/a" if p["gpu_ms"] is None else f"{p['gpu_ms']:9.2f}"
+        lines.append(f"  {name:16s} {p['wall_ms']:9.2f} ms wall  {q} ms GPU query"
+                     + (f"  {p['fragments']} fragments" if "fragments" in p else ""))
+    mem = st["memory"]
+    lines.append("  GPU memory: " + ", ".join(f"{k} {v / 2**20:.2f} MiB" for k, v in mem.items())
+                 + f" (total {sum(mem.values()) / 2**20:.2f} MiB)")
+    return "\n".join(lines)
