@@ -137,3 +137,15 @@ def test_integrator_image_matches_oracle():
     assert np.all(np.isfinite(img))
     rel = np.sqrt(np.mean((img - ref) ** 2)) / ref.mean()
     assert rel < 0.015, rel
+
+
+def test_sheet_on_grid_faces_exact():
+    """A lone sheet (zero-thickness support box) and rays that end the grid walk at it:
+    padding of the boxes keeps its jump inside a listed segment (regression: T was random)."""
+    gs = GaussianSet([[0, 0, 0]], [np.eye(3)], [[0.5, 0.5, 0.0]], [1.0], [[1, 1, 1]])
+    rng = np.random.default_rng(0)
+    o, d = rays(64, rng, o=(0.0, 0.0, 3.0), spread=0.01)
+    Tr = np.array([oracle.ray_radiance(gs, o, di)[1] for di in d])
+    for cf in (1.0, 0.37):
+        _, T = trace(build_tracer(gs, cell_factor=cf), o, d, 2)
+        assert np.abs(T - Tr[:, None]).max() < 2e-6

@@ -8,5 +8,6 @@ def register():
     import mitsuba as mi
     if mi.variant() is None:
         raise RuntimeError("call mi.set_variant(...) before registering the shellnoise plugins")
-    from . import ea_integrator
+    from . import ea_integrator, lit_integrator
     ea_integrator.register()
+    lit_integrator.register()

@@ -66,8 +66,7 @@ class ShellNoiseEA(mi.SamplingIntegrator):
         """(radiance at the ray's end, tmax): a surface's emission, or environment + background."""
         si = scene.ray_intersect(mi.Ray3f(ray), active)
         em = si.emitter(scene, active)
-        Le = dr.select(dr.neq(em, None), em.eval(si, active), 0.0) if scene.emitters() else \
-            mi.Color3f(0.0)
+        Le = em.eval(si, active) if scene.emitters() else mi.Color3f(0.0)  # null: zero
         Le = dr.select(si.is_valid(), Le, Le + mi.Color3f(self.background))
         return Le, dr.select(si.is_valid(), si.t, dr.inf)
 

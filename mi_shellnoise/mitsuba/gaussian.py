@@ -49,7 +49,7 @@ def records_numpy(gs: GaussianSet, centre):
 class GaussianRecords:
     """N Gaussian records in device arrays (current variant), gathered by index."""
 
-    def __init__(self, gs: GaussianSet, centre=None):
+    def __init__(self, gs: GaussianSet, centre=None, with_axis: bool = False):
         if centre is None:
             centre = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
         self.centre = np.asarray(centre, np.float64)
@@ -61,10 +61,11 @@ class GaussianRecords:
         self.sz = mi.Float(r["sz"])
         self.pref = mi.Float(r["pref"])
         self.colour = mi.Float(r["colour"].ravel())
+        self.axis = mi.Float(long_axis(gs).astype(np.float32).ravel()) if with_axis else None
 
     @property
     def nbytes(self) -> int:
-        return 4 * FLOATS_PER_RECORD * self.count
+        return 4 * (FLOATS_PER_RECORD + (3 if self.axis is not None else 0)) * self.count
 
     def gather(self, idx, active=True):
         """(W, mean, sz, pref, colour) of the Gaussians ``idx`` (mi.UInt32)."""
@@ -73,6 +74,14 @@ class GaussianRecords:
                 dr.gather(mi.Float, self.sz, idx, active),
                 dr.gather(mi.Float, self.pref, idx, active),
                 dr.gather(mi.Color3f, self.colour, idx, active))
+
+
+def long_axis(gs: GaussianSet) -> np.ndarray:
+    """Unit direction of each Gaussian's longest axis (a fibre's tangent, a blade's length)."""
+    ms = gs.frame * gs.scale[:, None, :]
+    k = np.argmax(np.linalg.norm(ms, axis=1), axis=1)
+    a = ms[np.arange(len(gs)), :, k]
+    return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)
 
 
 @dataclass

@@ -6,8 +6,9 @@ Every Gaussian is listed in every cell that its truncated support's bounding box
 of a ray over a cell segment is exactly the sum of its candidates' closed forms over that
 segment: the grid decides only which Gaussians are evaluated, never what they contribute.
 Storage is CSR: ``offsets`` (cells + 1, uint32) and ``items`` (entries, uint32 record index).
-Cells are cubes; the default side is the median bounding-box side of the Gaussians (about 8
-entries per Gaussian), enlarged when the dense grid would exceed ``max_cells``.
+Cells are cubes; the default side is ``cell_factor`` times the median bounding-box side of
+the Gaussians (about 8 entries per Gaussian at 1), enlarged when the dense grid would exceed
+``max_cells``.
 """
 from __future__ import annotations
 
@@ -33,11 +34,16 @@ class CandidateGrid:
         lo, hi = support_boxes(gs, centre)
         if len(gs) == 0:
             lo, hi = np.zeros((1, 3)), np.ones((1, 3))
-        blo, bhi = lo.min(0), hi.max(0)
-        ext = np.maximum(bhi - blo, 1e-9 * max(1.0, np.abs(blo).max()))
         if cell is None:
             side = np.max(hi - lo, axis=1)
-            cell = cell_factor * float(np.median(side)) if len(gs) else float(ext.max())
+            cell = cell_factor * float(np.median(side))
+        # Pad every box (a sheet's has zero thickness) by more than float32 rounding of the
+        # walk, so a Gaussian on or near a cell face is listed on both sides: the segment that
+        # holds its jump then always lists it, and the walk never ends exactly on a sheet.
+        eps = 1e-4 * cell + 4e-7 * float(np.abs(np.concatenate([lo, hi])).max())
+        lo, hi = lo - eps, hi + eps
+        blo, bhi = lo.min(0), hi.max(0)
+        ext = bhi - blo
         cell = max(float(cell), float(ext.max()) / 4096)
         while np.prod(np.ceil(ext / cell)) > max_cells:
             cell *= 1.25
@@ -46,7 +52,7 @@ class CandidateGrid:
         # cells overlapped by each box, then CSR by linear cell index
         c0 = np.clip(np.floor((lo - blo) / cell).astype(np.int64), 0, res - 1)
         c1 = np.clip(np.floor((hi - blo) / cell).astype(np.int64), 0, res - 1)
-        n = np.prod(c1 - c0 + 1, axis=1) if len(gs) else np.zeros(0, np.int64)
+        n = np.prod(c1 - c0 + 1, axis=1) * (len(gs) > 0)
         g = np.repeat(np.arange(len(n)), n)
         k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)     # rank within box
         span = (c1 - c0 + 1)[g]

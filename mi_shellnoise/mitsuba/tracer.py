@@ -57,21 +57,23 @@ class Tracer:
         self.rc = records.truncation
 
     # ---------------------------------------------------------------- per-cell sums
-    def _ray_gaussian(self, i, o, d, active):
-        W, mean, sz, pref, colour = self.rec.gather(dr.gather(mi.UInt32, self.grid.items, i,
-                                                              active), active)
+    def _ray_gaussian(self, i, o, d, active, skip=None):
+        gid = dr.gather(mi.UInt32, self.grid.items, i, active)
+        W, mean, sz, pref, colour = self.rec.gather(gid, active)
+        if skip is not None:         # a ray leaving a sheet it scattered on ignores that sheet
+            pref = dr.select(gid == skip, 0.0, pref)
         return along_ray(W, mean, sz, pref, o, d, self.rc), colour
 
-    def segment_depth(self, start, end, o, d, t0, t1, active=True):
+    def segment_depth(self, start, end, o, d, t0, t1, active=True, skip=None):
         """Sum of the candidates' optical depths over [t0, t1] (closed form, exact)."""
         def body(i, acc):
-            rg, _ = self._ray_gaussian(i, o, d, i < end)
+            rg, _ = self._ray_gaussian(i, o, d, i < end, skip)
             return i + 1, acc + rg.optical_depth(t0, t1)
         _, acc = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0)),
                                lambda i, acc: i < end, body, label="segment_depth")
         return dr.minimum(acc, TAU_MAX)
 
-    def sample_in_cell(self, start, end, o, d, ta, tb, key, active=True):
+    def sample_in_cell(self, start, end, o, d, ta, tb, key, active=True, skip=None):
         """Exact first event inside [ta, tb] given that there is one, and who caused it.
 
         The candidates are independent Poisson processes of events (their extinctions add):
@@ -80,11 +82,12 @@ class Tracer:
         (S_j: depth of the candidates before j), chosen by weighted reservoir sampling; each
         candidate after J fires independently with probability 1 - exp(-tau_i). A firing
         candidate's time inverts its own closed form: erf^-1 (a sheet fires at its plane).
-        One loop over the cell's candidates; returns (t*, colour of the Gaussian at t*).
+        One loop over the cell's candidates; returns (t*, colour of the Gaussian at t*, its
+        record index).
         """
-        def body(i, S, Wsum, t_min, col):
+        def body(i, S, Wsum, t_min, col, gid):
             act = i < end
-            rg, c = self._ray_gaussian(i, o, d, act)
+            rg, c = self._ray_gaussian(i, o, d, act, skip)
             tau = rg.optical_depth(ta, tb)
             p = one_minus_exp(tau)
             w = dr.exp(-S) * p
@@ -101,15 +104,16 @@ class Tracer:
             take = first | (fires & (ti < t_min))
             t_min = dr.select(take, ti, t_min)
             col = dr.select(take, c, col)
-            return i + 1, dr.minimum(S + tau, TAU_MAX), Wsum, t_min, col
+            gid = dr.select(take, dr.gather(mi.UInt32, self.grid.items, i, act), gid)
+            return i + 1, dr.minimum(S + tau, TAU_MAX), Wsum, t_min, col, gid
         state = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0),
-                               mi.Float(0.0), mi.Float(dr.inf), mi.Color3f(0.0)),
+                               mi.Float(0.0), mi.Float(dr.inf), mi.Color3f(0.0), mi.UInt32(0)),
                               lambda i, *_: i < end, body, label="sample_in_cell")
-        _, _, _, t_min, col = state
-        return t_min, col
+        _, _, _, t_min, col, gid = state
+        return t_min, col, gid
 
     # ---------------------------------------------------------------- along a ray
-    def depth(self, o, d, tmax, active=True):
+    def depth(self, o, d, tmax, active=True, skip=None):
         """Total optical depth A(tmax) of rays (shadow rays, absorption-only images)."""
         g = self.grid
         t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
@@ -118,7 +122,8 @@ class Tracer:
         def body(act, t, cell, t_next, A):
             start, end = g.cell_range(cell, act)
             t_out = dr.minimum(dr.min(t_next), t_exit)
-            A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act), TAU_MAX)
+            A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act, skip),
+                           TAU_MAX)
             cell, t_next = g.dda_advance(cell, t_next, t_step, step)
             act &= (t_out < t_exit) & (A < A_STOP) & g.in_grid(cell)
             return act, t_out, cell, t_next, A
@@ -126,7 +131,7 @@ class Tracer:
                                       lambda act, *_: act, body, label="depth")
         return A
 
-    def sample_event(self, o, d, tmax, key, active=True):
+    def sample_event(self, o, d, tmax, key, active=True, skip=None):
         """One pass: total depth A and a reservoir-chosen event cell.
 
         Returns (A, chosen, start, end, ta, tb, tau) of the chosen cell segment.
@@ -140,7 +145,7 @@ class Tracer:
         def body(act, t, cell, t_next, A, Wsum, chosen, s0, s1, ta, tb, tau_k, n):
             start, end = g.cell_range(cell, act)
             t_out = dr.minimum(dr.min(t_next), t_exit)
-            tau = self.segment_depth(start, end, o, d, t, t_out, act)
+            tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w
             pick = act & (w > 0) & (uniform(key, n) * Wsum < w)
@@ -157,11 +162,15 @@ class Tracer:
         _, _, _, _, A, _, chosen, s0, s1, ta, tb, tau_k, _ = state
         return A, chosen, s0, s1, ta, tb, tau_k
 
-    def radiance(self, o, d, tmax, sampler, active=True):
-        """(emitted radiance (1 - T) n_rgb(t*), transmittance T) of rays o + t d, t < tmax."""
-        key = lane_key(sampler, active)
-        A, chosen, s0, s1, ta, tb, tau_k = self.sample_event(o, d, tmax, key, active)
+    def first_event(self, o, d, tmax, key, active=True, skip=None):
+        """Exact first event of rays conditioned on one before tmax: (A, event exists, t*,
+        colour and record index of the Gaussian that caused it)."""
+        A, chosen, s0, s1, ta, tb, _ = self.sample_event(o, d, tmax, key, active, skip)
         chosen &= mi.Bool(active)
-        t_ev, col = self.sample_in_cell(s0, s1, o, d, ta, tb, key, chosen)
-        T = dr.exp(-A)
-        return dr.select(chosen, col * one_minus_exp(A), 0.0), T, t_ev, chosen
+        t_ev, col, gid = self.sample_in_cell(s0, s1, o, d, ta, tb, key, chosen, skip)
+        return A, chosen, t_ev, col, gid
+
+    def radiance(self, o, d, tmax, sampler, active=True):
+        """(emitted radiance (1 - T) n_rgb(t*), transmittance T, t*, event) of rays o + t d."""
+        A, chosen, t_ev, col, _ = self.first_event(o, d, tmax, lane_key(sampler, active), active)
+        return dr.select(chosen, col * one_minus_exp(A), 0.0), dr.exp(-A), t_ev, chosen

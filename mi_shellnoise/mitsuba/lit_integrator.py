@@ -1,0 +1,181 @@
+"""The ``shellnoise_lit`` integrator: production renders of the noise with light.
+
+.. pluginparameters::
+
+ * - filename, background, cell_factor
+   - as ``shellnoise_ea``
+ * - albedo
+   - |rgb|
+   - Single-scattering albedo; an event caused by Gaussian i scatters albedo * c_i (the
+     kernel's colour is the pigment). (Default: 0)
+ * - emission
+   - |float|
+   - Scale of the emission-absorption term c_i (paper Eq. 5). (Default: 1 without emitters
+     in the scene, 0 with)
+ * - phase, g, beta
+   - |string|, |float|
+   - ``isotropic``, ``hg`` (asymmetry ``g``) or ``fibre`` (lobe width ``beta``, aligned with
+     each Gaussian's long axis; see ``phase``). (Default: isotropic)
+ * - max_depth
+   - |int|
+   - 1: emission only; 2: + single scattering (one shadow ray per event); > 2: + multiple
+     scattering, max_depth - 1 scattering events. (Default: 2)
+
+Only what the scene asks for is traced: no emitter and no albedo gives exactly the
+``shellnoise_ea`` kernel; emitters with max_depth 2 add one light sample and one shadow walk
+per pixel sample; the bounce loop exists in the kernel only when max_depth > 2 (Python-level
+branches, decided when the kernel is traced).
+
+Estimator: the camera ray's first event is drawn exactly as in ``shellnoise_ea`` (conditioned
+on an event, weight 1 - T, transmittance exact); at the event a light is sampled by Mitsuba
+(``scene.sample_emitter_direction``), its transmittance through the noise is the closed form
+(``Tracer.depth``), surfaces occlude by ``scene.ray_test``. A path continues by sampling the
+phase function exactly and drawing the next event the same way (forced events weighted by
+1 - T, so no path is lost to escape; light escaping to an environment emitter after a bounce
+is not added). A ray leaving a sheet it scattered on ignores that sheet (a blade is lit from
+both sides). Unbiased for the model + phase stated; no Russian roulette.
+
+.. code-block:: python
+
+    integ = mi.load_dict({'type': 'shellnoise_lit', 'filename': 'fur_bunny.toml',
+                          'albedo': mi.ScalarColor3f(0.8, 0.7, 0.6), 'phase': 'fibre',
+                          'max_depth': 4})
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import hashing
+from .data import build_tracer
+from .ea_integrator import ShellNoiseEA, _rgb
+from .gaussian import GaussianRecords, one_minus_exp
+from .grid import CandidateGrid
+from .phase import Phase
+from .tracer import Tracer, lane_key, uniform
+
+NO_SKIP = 0xFFFFFFFF
+
+
+class ShellNoiseLit(ShellNoiseEA):
+    def __init__(self, props=mi.Properties()):
+        self.albedo = _rgb(props, "albedo")
+        self.emission = float(props.get("emission", -1.0))
+        self.phase = Phase(str(props.get("phase", "isotropic")), float(props.get("g", 0.0)),
+                           float(props.get("beta", 0.3)))
+        self.max_depth = int(props.get("max_depth", 2))
+        super().__init__(props)
+
+    def set_gaussians(self, gs, cell_factor=None):
+        cf = self.cell_factor if cell_factor is None else cell_factor
+        rec = GaussianRecords(gs, (0.0, 0.0, 0.0), with_axis=self.phase.needs_axis)
+        self.tracer = Tracer(rec, CandidateGrid(gs, (0.0, 0.0, 0.0), cell_factor=cf))
+        self.sheet = mi.Bool(np.asarray(gs.flat))
+        return self
+
+    def _lights(self, scene):
+        return [e for e in scene.emitters() if not e.is_environment()]
+
+    def _axis(self, gid, active):
+        if not self.phase.needs_axis:
+            return None
+        return dr.gather(mi.Vector3f, self.tracer.rec.axis, gid, active)
+
+    def _skip(self, gid, active):
+        return dr.select(active & dr.gather(mi.Bool, self.sheet, gid, active), gid, NO_SKIP)
+
+    def _direct(self, scene, x, d, gid, key, n, active):
+        """Light arriving at event x (direction of travel d) and scattered towards -d... i.e.
+        phase(d_light -> -d) * L_light * T_noise * visibility, one light sample."""
+        it = dr.zeros(mi.Interaction3f)
+        it.p = x
+        u = mi.Point2f(uniform(key, n), uniform(key, n + 1))
+        ds, w_em = scene.sample_emitter_direction(it, u, False, active)
+        ok = active & (ds.pdf > 0)
+        shadow = mi.Ray3f(x, ds.d, ds.dist * (1 - 1e-4), mi.Float(0.0), it.wavelengths)
+        vis = ~scene.ray_test(shadow, ok) if self._has_shapes(scene) else mi.Bool(True)
+        T = dr.exp(-self.tracer.depth(x, ds.d, ds.dist, ok, self._skip(gid, ok)))
+        # light travels along -ds.d into the event and leaves along -d (towards the viewer)
+        ph = self.phase.eval(-ds.d, -d, self._axis(gid, ok))
+        return dr.select(ok & vis, w_em * T * ph, 0.0)
+
+    @staticmethod
+    def _has_shapes(scene):
+        return len(scene.shapes()) > 0
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        lights = self._lights(scene)
+        albedo = mi.Color3f(self.albedo)
+        scatter = bool(lights) and max(self.albedo) > 0 and self.max_depth >= 2
+        emission = self.emission if self.emission >= 0 else (0.0 if lights else 1.0)
+        if not scatter and emission == 1.0:
+            return super().sample(scene, sampler, ray, medium, active)   # the EA kernel
+        active = mi.Bool(active)
+        Lb, tmax = self.background_radiance(scene, ray, active)
+        key = lane_key(sampler, active)
+        A, ev, t, col, gid = self.tracer.first_event(ray.o, ray.d, tmax, key, active)
+        w = one_minus_exp(A)
+        L = dr.exp(-A) * Lb + dr.select(ev, w * emission * col, 0.0)
+        if scatter:
+            x = ray.o + t * ray.d
+            beta = dr.select(ev, w * albedo * col, 0.0)
+            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev)
+            if self.max_depth > 2:
+                L = self._bounces(scene, x, mi.Vector3f(ray.d), gid, beta, L, key, ev,
+                                  albedo, emission)
+        return dr.select(active, L, 0.0), active, []
+
+    def _bounces(self, scene, x, d, gid, beta, L, key, active, albedo, emission):
+        """Multiple scattering: events 2 .. max_depth - 1 (phase sampled exactly)."""
+        tr = self.tracer
+
+        def body(depth, x, d, gid, beta, L, act):
+            k = hashing.pcg(key + depth * 0x9E3779B9)
+            t_axis = self._axis(gid, act)
+            wo = self.phase.sample(d, uniform(k, 1 << 22), uniform(k, (1 << 22) + 1), t_axis)
+            A, ev, t, col, g2 = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
+                                               self._skip(gid, act))
+            ev &= act
+            w = one_minus_exp(A)
+            L += dr.select(ev, beta * w * emission * col, 0.0)
+            beta = dr.select(ev, beta * w * albedo * col, 0.0)
+            x = dr.select(ev, x + t * wo, x)
+            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev)
+            act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1)
+            return depth + 1, x, wo, g2, beta, L, act
+        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active)),
+                              lambda depth, x, d, gid, beta, L, act: act, body,
+                              label="bounces")
+        return state[5]
+
+    def to_string(self):
+        return (f"ShellNoiseLit[albedo={self.albedo}, phase={self.phase.kind}, "
+                f"max_depth={self.max_depth}]")
+
+
+def lit_props(scene) -> dict:
+    """``shellnoise_lit`` properties from a scene's [material] and [render] tables."""
+    m = scene.material
+    ph = Phase.from_scene(m.phase)
+    return {"albedo": mi.ScalarColor3f([float(v) for v in m.albedo]), "phase": ph.kind,
+            "g": ph.g, "beta": ph.beta, "max_depth": int(scene.render.get("max_depth", 2))}
+
+
+def scene_lights(scene, shift=(0.0, 0.0, 0.0)) -> dict:
+    """Mitsuba emitters of a scene's [[light]] tables (positions shifted like the camera)."""
+    out = {}
+    for i, L in enumerate(scene.lights):
+        e = {"type": "rgb", "value": [float(v) for v in L.irradiance]}
+        if L.type == "directional":
+            out[f"light{i}"] = {"type": "directional", "direction": [float(v) for v in
+                                                                     L.direction],
+                                "irradiance": e}
+        else:
+            p = np.asarray(L.position, float) - np.asarray(shift, float)
+            out[f"light{i}"] = {"type": "point", "position": p.tolist(), "intensity": e}
+    return out
+
+
+def register():
+    mi.register_integrator("shellnoise_lit", lambda props: ShellNoiseLit(props))
