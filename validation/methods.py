@@ -53,17 +53,20 @@ class _RealtimeSession:
         self.r = Renderer(case.gaussians(), case.camera, case.background)
 
     def frame(self, **knobs):
+        if "step_rel" in knobs:              # raymarch step as a fraction of its grid's cell
+            from realtime import context, raymarch
+            from realtime.oit import r_lowpass
+            knobs = dict(knobs)
+            rel = float(knobs.pop("step_rel"))
+            g = raymarch.grid(self.r, context.Timer(self.r.ctx), r_lowpass(knobs.get("lowpass")))
+            knobs["step"] = rel * g.c
         t = time.perf_counter()
         img = self.r.render(self.method, **knobs)
         ms = (time.perf_counter() - t) * 1e3
         return np.asarray(img[..., :3], np.float32), ms
 
     def close(self):
-        self.r.release()
-        try:
-            self.r.ctx.release()
-        except Exception:
-            pass
+        self.r.release()                    # the GL context is process-wide: kept
 
 
 class RealtimeMethod:

@@ -1,0 +1,170 @@
+"""``shellnoise validate [SUITE] -o DIR [--full] [--compare A B]``: error against converged
+references versus time, with a report (DIR/report.md, report.html, results.json).
+
+SUITE is a name in validation/suites/ (default: ``default``; ``--full`` means ``full``) or a
+path to a suite TOML. ``--compare A B`` prints what got better or worse between two runs (A, B:
+result directories or results.json files) and renders nothing.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+from . import cases as cases_mod
+from . import hardcases, methods as methods_mod, report, sweep
+from .refcache import RefCache
+
+
+def configure(p):
+    p.add_argument("suite", nargs="?", default=None, help="suite name or TOML (default: default)")
+    p.add_argument("-o", "--output", help="report directory")
+    p.add_argument("--full", action="store_true", help="the full suite (paper scenes, full size)")
+    p.add_argument("--compare", nargs=2, metavar=("A", "B"), help="compare two runs and exit")
+    p.add_argument("--cache", default=None, help="reference cache directory (default: "
+                   "$SHELLNOISE_CACHE or ~/.cache/shellnoise/references)")
+    p.add_argument("--only", nargs="*", default=None, help="scene names to run (default: all)")
+    p.add_argument("--methods", nargs="*", default=None, help="method names to run (default: "
+                   "the suite's)")
+    p.add_argument("--no-hardcases", action="store_true", help="skip the hard-case suite")
+    p.add_argument("--quiet", action="store_true")
+
+
+def _load_results(path) -> dict:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.json"
+    return json.loads(p.read_text())
+
+
+def device_info() -> dict:
+    cpu = platform.processor() or "?"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version()}
+    try:
+        from realtime import context
+        info["gl_renderer"] = context.device_name(context.create())
+    except Exception as e:
+        info["gl_renderer"] = f"unavailable ({type(e).__name__}: {e})"
+    try:
+        import mitsuba as mi
+        info["mitsuba_variant"] = mi.variant() or "not set"
+    except Exception as e:
+        info["mitsuba_variant"] = f"unavailable ({type(e).__name__})"
+    return info
+
+
+def versions() -> dict:
+    from importlib import metadata
+    out = {}
+    for pkg in ("shellnoise", "numpy", "scipy", "mitsuba", "drjit", "moderngl", "flip-evaluator",
+                "scikit-image", "colour-science", "matplotlib", "OpenEXR"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "missing"
+    return out
+
+
+def default_cache() -> str:
+    return os.environ.get("SHELLNOISE_CACHE") or str(Path.home() / ".cache" / "shellnoise" /
+                                                     "references")
+
+
+def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
+              hard: bool | None = None, log=print, registry=None) -> dict:
+    """Run a loaded suite; write the report into ``out``; returns the results dict."""
+    import mi_shellnoise  # noqa: F401  (points Dr.Jit at a working libLLVM before first use)
+    t0 = time.perf_counter()
+    cfg = dict(suite.get("suite", {}))
+    reg = registry or methods_mod.registry()
+    wanted = dict(suite.get("methods", {}))
+    if method_names:
+        wanted = {m: wanted.get(m, {}) for m in method_names}
+    status = {}
+    for name in wanted:
+        m = reg.get(name)
+        status[name] = {"family": m.family if m else "?",
+                        "missing": (m.missing() if m else f"no adapter named {name!r}")}
+    avail = {n: g for n, g in wanted.items() if not status[n]["missing"]}
+    # the reference: the suite's, or its fallback
+    ref = None
+    for rname in (cfg.get("reference", "mitsuba_ea"), cfg.get("fallback_reference")):
+        if rname and rname in reg and not reg[rname].missing():
+            ref = reg[rname]
+            break
+    problems = []
+    if ref is None:
+        problems.append({"method": "reference", "error": "no reference renderer available "
+                         f"({cfg.get('reference')}, {cfg.get('fallback_reference')})"})
+    all_cases, scene_problems = cases_mod.suite_cases(suite)
+    problems += scene_problems
+    if only:
+        all_cases = [c for c in all_cases if c.scene in only]
+    settings = dict(cfg, _registry=reg)
+    cache = RefCache(cache_dir or default_cache())
+    results = {"suite": {k: v for k, v in cfg.items()}, "suite_file": suite["_path"],
+               "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+               "device": device_info(), "versions": versions(), "methods": status,
+               "reference_renderer": ref.name if ref else None, "cases": [],
+               "problems": problems}
+    results["suite"].setdefault("name", Path(suite["_path"]).stem)
+    for case in all_cases if ref is not None else []:
+        grid = avail if case.methods is None else {
+            n: g for n, g in case.methods.items() if n in avail}
+        try:
+            res = sweep.run_case(case, grid, settings, cache, ref, log)
+        except Exception as e:
+            problems.append({"scene": case.name, "error": f"{type(e).__name__}: {e}"})
+            log(f"[{case.name}] FAILED: {type(e).__name__}: {e}")
+            continue
+        for p in res["problems"]:
+            problems.append({"scene": case.name, **p})
+        results["cases"].append(res)
+        case._gs = None                                   # free the Gaussians of done cases
+    if hard if hard is not None else cfg.get("hardcases", True):
+        hm = {n: reg[n] for n in avail if reg[n].family in ("realtime", "reference")}
+        results["hardcases"] = hardcases.run(hm, log=log)
+    results["seconds"] = time.perf_counter() - t0
+    results["device"] = device_info()                     # after Mitsuba chose its variant
+    paths = report.write(results, out)
+    log(f"wrote {', '.join(paths.values())} ({results['seconds']:.0f} s)")
+    return results
+
+
+def run(args) -> int:
+    if args.compare:
+        a, b = (_load_results(p) for p in args.compare)
+        for line in report.compare(a, b):
+            print(line)
+        return 0
+    if not args.output:
+        print("shellnoise validate: -o DIR is required (or --compare A B)", file=sys.stderr)
+        return 2
+    name = args.suite or ("full" if args.full else "default")
+    try:
+        suite = cases_mod.load_suite(name)
+    except FileNotFoundError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
+    res = run_suite(suite, args.output, args.cache, args.only, args.methods,
+                    False if args.no_hardcases else None, log)
+    missing = [m for m, v in res["methods"].items() if v["missing"]]
+    if missing:
+        print(f"note: methods missing here: {', '.join(missing)} (see the report)")
+    bad = [h for h in res.get("hardcases", []) if not h["pass"]]
+    if bad:
+        print(f"note: {len(bad)} hard-case verdicts failed (see the report)")
+    return 0
