@@ -69,6 +69,20 @@ SCRIPT = textwrap.dedent('''
         out["method"], out["knobs"] = viewer.method, viewer.knobs_for()
         out["stats"] = viewer.frame_stats()
         out["dirty"] = viewer.doc.dirty
+        # the reference of this view in the background: frames go on while it renders
+        viewer.expand_all = True
+        viewer.start_reference(spp=4)
+        n = 0
+        while viewer.ref.running:
+            n += 1
+            yield
+        out["frames_during_reference"] = n
+        out["reference_state"] = viewer.ref.state
+        yield
+        yield
+        out["final_layout"] = [p[0] for p in viewer.layout()]
+        out["flip"] = None if viewer.ref_cmp is None else viewer.ref_cmp["flip"]
+        out["final"] = viewer.screenshot("final")
         json.dump(out, open(OUT, "w"), default=str)
         viewer.request_quit()
         yield
@@ -93,13 +107,18 @@ def test_scripted_window_run(tmp_path):
     cmd = ["xvfb-run", "-a", "-s", "-screen 0 1280x800x24", sys.executable, "-m",
            "mi_shellnoise.cli", "view", str(scene), "--script", str(script), "--size", "760",
            "420", "--screenshots", str(tmp_path / "shots")]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=240, cwd=tmp_path)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     res = json.loads(out.read_text())
     assert res["first_frame"] and res["refused"] and res["hit"]
     assert res["quit_dirty"] is False and res["prompt"] == "quit"
     assert res["closed_after_cancel"] is False and res["reloaded"] is True
     assert res["dirty"] is False
+    # the Mitsuba reference ran beside the window without blocking it, and is shown with
+    # its error map and FLIP
+    assert res["reference_state"] == "done" and res["frames_during_reference"] >= 3
+    assert res["final_layout"] == ["frame", "reference", "error"]
+    assert 0 < res["flip"] < 1
     # the saved file: comments kept, every edit there, painted fields beside it
     saved = scene.read_text()
     assert "# the blade reaches 0.1 from its root" in saved

@@ -94,6 +94,7 @@ class Viewer:
         self.preview = None
         self._preview_version = -1
         self.timing = {}
+        self.expand_all = False               # scripts: open every panel section
 
     # ------------------------------------------------------------------ view
     def camera(self) -> Camera:
@@ -249,6 +250,7 @@ class Viewer:
         self.status = "reference started"
 
     def _update_reference(self):
+        was = self.ref.state
         if self.ref.poll() and self.ref.image is not None:
             # compare with the realtime frame of the same view, rendered now
             cam = self.ref.camera
@@ -257,6 +259,10 @@ class Viewer:
                 self.ref_cmp = compare(self.ref.image, frame)
                 self.ref_cmp["frame"] = frame
                 self.touch()
+        if was == "running" and self.ref.state != "running":
+            self.status = f"reference {self.ref.state} ({self.ref.spp_done} spp, " \
+                          f"{self.ref.seconds:.1f} s)" + (f", mean FLIP {self.ref_cmp['flip']:.4f}"
+                                                          if self.ref_cmp else "")
 
     # ------------------------------------------------------------------ screenshots
     def screenshot(self, stem: str | None = None) -> dict:
@@ -356,6 +362,15 @@ class Viewer:
             self.prog["rect"].value = (2 * x / W - 1, 1 - 2 * (y + h) / H,
                                        2 * (x + w) / W - 1, 1 - 2 * y / H)
             self.vao.render(self._moderngl.TRIANGLE_STRIP, vertices=4)
+
+    def labels(self) -> dict:
+        out = {"frame": f"realtime {self.method}"}
+        if self.ref.image is not None:
+            out["reference"] = f"reference {self.ref.spp_done}/{self.ref.spp} spp"
+        if self.ref_cmp is not None:
+            out["error"] = (f"FLIP {self.ref_cmp['flip']:.4f}" if self.show_flip else
+                            f"|difference| (mean {self.ref_cmp['mean_abs']:.4f})")
+        return out
 
     def frame_pixel(self, x, y):
         """Window point -> continuous frame pixel (or None outside the frame panel)."""
@@ -575,6 +590,13 @@ class App:
         im.end()
         self.prompt()
 
+    def header(self, label, default_open=False):
+        im = self.imgui
+        if self.v.expand_all:
+            im.set_next_item_open(True)
+        return im.collapsing_header(label, flags=im.TreeNodeFlags_.default_open if default_open
+                                    else 0)
+
     def _try(self, fn, *a):
         try:
             fn(*a)
@@ -592,7 +614,7 @@ class App:
 
     def view_section(self):
         im, v = self.imgui, self.v
-        if not im.collapsing_header("View and method", flags=im.TreeNodeFlags_.default_open):
+        if not self.header("View and method", True):
             return
         from realtime import METHODS
         st = v.frame_stats()
@@ -631,7 +653,7 @@ class App:
 
     def kernel_section(self):
         im, v, doc = self.imgui, self.v, self.v.doc
-        if doc.scene.mesh is None or not im.collapsing_header("Kernel"):
+        if doc.scene.mesh is None or not self.header("Kernel"):
             return
         v.kernel_preview()
         if "kernel" in v.tex:
@@ -640,6 +662,8 @@ class App:
         gs = doc.gaussians
         for i, g in enumerate(gs):
             im.push_id(i)
+            if v.expand_all:
+                im.set_next_item_open(True)
             if im.tree_node(f"Gaussian {i}"):
                 for key, lo, hi, spd in (("offset", -1.0, 1.0, 1e-4), ("rotation", -180, 180, 0.5),
                                          ("scales", 0.0, 1.0, 1e-4)):
@@ -660,7 +684,7 @@ class App:
 
     def shell_section(self):
         im, v, doc = self.imgui, self.v, self.v.doc
-        if doc.scene.mesh is None or not im.collapsing_header("Shell"):
+        if doc.scene.mesh is None or not self.header("Shell"):
             return
         sh = doc.scene.shell
         ch, x = im.drag_float("cell size", float(sh.get("cell_size", 0.05)), 1e-4, 1e-4, 10.0,
@@ -724,7 +748,7 @@ class App:
 
     def paint_section(self):
         im, v = self.imgui, self.v
-        if v.doc.scene.mesh is None or not im.collapsing_header("Paint"):
+        if v.doc.scene.mesh is None or not self.header("Paint"):
             return
         _, v.paint_mode = im.checkbox("paint with the left button (alt: orbit)", v.paint_mode)
         b = v.brush
@@ -749,7 +773,7 @@ class App:
 
     def reference_section(self):
         im, v = self.imgui, self.v
-        if not im.collapsing_header("Reference (Mitsuba)", flags=im.TreeNodeFlags_.default_open):
+        if not self.header("Reference (Mitsuba)", True):
             return
         ch, x = im.input_int("spp", v.ref_spp)
         if ch:
@@ -800,6 +824,9 @@ class App:
         self.imgui.get_io().delta_time = max(dt, 1e-4)
         self.imgui.new_frame()
         self.panel()
+        dl, labels = self.imgui.get_background_draw_list(), v.labels()
+        for name, x, y, w, h in v.layout():
+            dl.add_text((x, y + h + 2), 0xFFDDDDDD, labels.get(name, name))
         self.imgui.render()
         self.ui.render(self.imgui.get_draw_data())
         t.append(time.perf_counter())
