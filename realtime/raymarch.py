@@ -2,10 +2,9 @@
 
 The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
 median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS``) with, per cell,
-the list of Gaussians whose support (dilated by the low-pass sigma at the farthest content)
-reaches it: CSR lists built with numpy from the Gaussian records (read back once when the GPU
-generated them; rebuilt when the content changes or the camera moves so far that the filter
-outgrows the padding). shaders/raymarch.frag marches a global lattice of samples ``step`` apart
+the list of Gaussians whose support, dilated by the low-pass sigma at that Gaussian's depth,
+reaches it: CSR lists built with numpy from the Gaussian records (read back from the GPU when
+it generated them), rebuilt when the content, the camera or the filter changes. shaders/raymarch.frag marches a global lattice of samples ``step`` apart
 and stops where the transmittance is below ``t_stop`` (bias at most t_stop x the radiance
 behind). Exact in the limit step -> 0 up to the low-pass filter; sheets need step < the
 filter's thickness, i.e. a fraction of a pixel's footprint.
@@ -21,12 +20,13 @@ MAX_CELLS = 1 << 22
 
 
 class CellGrid:
-    def __init__(self, ctx, records: np.ndarray, truncation: float, pad: float, cell=None):
+    def __init__(self, ctx, records: np.ndarray, truncation: float, pad: np.ndarray, cell=None):
         r = records.reshape(-1, 5, 4).astype(np.float64)
         mean = r[:, 0, :3]
         R = np.stack([r[:, i, :3] for i in (1, 2, 3)], -1)            # columns
-        s = np.sqrt(r[:, 1:4, 3] ** 2 + pad ** 2)
+        s = np.sqrt(r[:, 1:4, 3] ** 2 + pad[:, None] ** 2)
         ext = truncation * np.sqrt(np.einsum("nij,nj->ni", R ** 2, s ** 2))   # AABB half sides
+        self.pad = ctx.buffer(pad.astype(np.float32).tobytes() or b"\0" * 4)
         if len(mean) == 0:
             mean, ext = np.zeros((1, 3)), np.zeros((1, 3))
         lo, hi = (mean - ext).min(0), (mean + ext).max(0)
@@ -49,38 +49,44 @@ class CellGrid:
         np.cumsum(np.bincount(cid, minlength=int(np.prod(dims))), out=start[1:])
         self.entries = ctx.buffer(gid[order].astype(np.uint32).tobytes() or b"\0" * 4)
         self.start = ctx.buffer(start.tobytes())
-        self.lo, self.c, self.dims, self.pad = lo, c, dims, pad
+        self.lo, self.c, self.dims = lo, c, dims
         self.n_entries = int(n.sum())
+        self.key = None
 
     def memory(self) -> dict:
-        return {"grid:cell_start": self.start.size, "grid:entries": self.entries.size}
+        return {"grid:cell_start": self.start.size, "grid:entries": self.entries.size,
+                "grid:pad": self.pad.size}
 
     def release(self):
-        self.start.release()
-        self.entries.release()
+        for b in (self.start, self.entries, self.pad):
+            b.release()
 
 
-def far_pad(r, lowpass) -> float:
-    """The filter sigma at the farthest content point (what the lists must hold)."""
-    _, far = r.depth_range()
+def filter_sigma(r, lowpass, means) -> np.ndarray:
+    """The low-pass sigma at each Gaussian's depth (shaders/common.glsl filter_sigma)."""
     cam = r.camera
-    return float(np.sqrt(lowpass) * 2 * far * np.tan(np.radians(cam.fov_y_deg) / 2) / cam.height)
+    z = np.maximum((means - np.asarray(cam.origin, np.float64)) @ cam.basis()[2], 0.0)
+    return np.sqrt(lowpass) * 2 * z * np.tan(np.radians(cam.fov_y_deg) / 2) / cam.height
 
 
 def grid(r, timer, lowpass):
-    need = far_pad(r, lowpass)
-    g = r.grid
-    if g is None or need > g.pad * (1 + 1e-6):
-        if g is not None:
-            g.release()
+    cam = r.camera
+    key = (id(r.gauss_buffer), r.n_gaussians, tuple(map(float, cam.origin)),
+           tuple(map(float, cam.target)), tuple(map(float, cam.up)), float(cam.fov_y_deg),
+           tuple(cam.resolution), float(lowpass))
+    if r.grid is None or r.grid.key != key:
+        if r.grid is not None:
+            r.grid.release()
 
         def build():
             rec = (r.generator.read_gaussians() if r.generator is not None
                    else np.frombuffer(r.gauss_buffer.read(), np.float32)[:r.n_gaussians * 20])
+            pad = filter_sigma(r, lowpass, rec.reshape(-1, 5, 4)[:, 0, :3].astype(np.float64))
             cell = r.generator.h if r.generator is not None else None
-            return CellGrid(r.ctx, rec, r.truncation, 1.5 * need, cell)
+            return CellGrid(r.ctx, rec, r.truncation, pad, cell)
 
         r.grid = timer.cpu("grid_build", build)
+        r.grid.key = key
     return r.grid
 
 
@@ -96,13 +102,14 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4, max_samples=1 << 14):
     prog = r.program("fullscreen.vert", "raymarch.frag")
     u = r.uniforms(0, lp)
     u.update(grid_lo=tuple(g.lo), grid_c=g.c, grid_dims=tuple(int(x) for x in g.dims),
-             pad=g.pad, step_len=step, t_stop=float(t_stop), max_samples=int(max_samples))
+             step_len=step, t_stop=float(t_stop), max_samples=int(max_samples))
     context.set_uniforms(prog, u)
 
     def draw():
         fbo.use()
         g.start.bind_to_storage_buffer(8)
         g.entries.bind_to_storage_buffer(9)
+        g.pad.bind_to_storage_buffer(10)
         r.draw_fullscreen(prog)
 
     timer.run("raymarch", draw, samples=True)

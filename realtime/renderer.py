@@ -25,6 +25,7 @@ import numpy as np
 from . import context, gaussians
 
 METHODS = ("instancing", "oit", "hybrid", "sorted", "raymarch")
+_PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
 LOWPASS = 0.3           # px^2, as 3D Gaussian Splatting's screen-space dilation
 
 
@@ -33,7 +34,6 @@ class Renderer:
         self.ctx = ctx or context.create()
         self.camera = camera
         self.background = tuple(float(x) for x in background)
-        self._programs: dict = {}
         self._targets: dict = {}
         self.buffers: dict = {}         # name -> moderngl.Buffer (memory report)
         self.noise = None
@@ -116,11 +116,11 @@ class Renderer:
 
     # ------------------------------------------------------------------ GPU plumbing
     def program(self, vert, frag=None, defines=None):
-        key = (vert, frag, tuple(sorted((defines or {}).items())))
-        if key not in self._programs:
-            self._programs[key] = (context.compute(self.ctx, vert, defines) if frag is None
-                                   else context.program(self.ctx, vert, frag, defines))
-        return self._programs[key]
+        key = (id(self.ctx), vert, frag, tuple(sorted((defines or {}).items())))
+        if key not in _PROGRAMS:
+            _PROGRAMS[key] = (context.compute(self.ctx, vert, defines) if frag is None
+                              else context.program(self.ctx, vert, frag, defines))
+        return _PROGRAMS[key]
 
     def target(self, name, components=4, dtype="f4"):
         """A render target of the camera's resolution (cached, nearest filtering)."""
@@ -205,6 +205,6 @@ class Renderer:
             b.release()
         for t in self._targets.values():
             t.release()
-        for p in self._programs.values():
-            p.release()
-        self.buffers, self._targets, self._programs = {}, {}, {}
+        if self.grid is not None:
+            self.grid.release()
+        self.buffers, self._targets, self.grid = {}, {}, None

@@ -10,10 +10,10 @@
 
 layout(std430, binding = 8) readonly buffer StartBuf { uint cell_start[]; };
 layout(std430, binding = 9) readonly buffer ListBuf { uint entries[]; };
+layout(std430, binding = 10) readonly buffer PadBuf { float pad[]; };  // filter sigma of the lists
 uniform vec3 grid_lo;
 uniform float grid_c;            // cell side
 uniform ivec3 grid_dims;
-uniform float pad;               // the grid's lists hold supports dilated by this sigma
 uniform float step_len;          // march step (world length)
 uniform float t_stop;            // stop when the transmittance falls below this
 uniform int max_samples;
@@ -50,9 +50,10 @@ void main() {
                     float ext = 0.0;
                     vec3 cext = vec3(0.0);
                     for (uint e = a; e < b; ++e) {
-                        Gauss g = gs[entries[e]];
+                        uint gi = entries[e];
+                        Gauss g = gs[gi];
                         vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w);
-                        float sg = min(filter_sigma(g.mean_mass.xyz), pad);
+                        float sg = min(filter_sigma(g.mean_mass.xyz), pad[gi]);
                         s = sqrt(s * s + sg * sg);
                         s = max(s, vec3(1e-7 * max(s.x, max(s.y, s.z))));
                         vec3 q = ((x - g.mean_mass.xyz) * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz)) / s;
