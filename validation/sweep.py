@@ -52,10 +52,12 @@ def time_point(session, knobs, warmup: int, repeats: int):
     return img, float(np.median(ms)), ms
 
 
-def score(points, ref_img):
+def score(points, ref_img, full=True):
+    """Metrics of every finite point (``full=False``: RMSE only, for the convergence rule)."""
     for p in points:
         if p.get("image") is not None and p["finite"]:
-            p["metrics"] = metrics.compare(ref_img, p["image"])
+            p["metrics"] = (metrics.compare(ref_img, p["image"]) if full else
+                            {"rmse": metrics.rmse(ref_img, p["image"])})
 
 
 def fronts(points, families) -> dict:
@@ -124,7 +126,7 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
                 rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
             points.append(rec)
         sess.close()
-    score(points, ref.image)
+    score(points, ref.image, full=False)
     # 3. refine the reference to a tenth of the smallest error of a non-reference method
     ratio = float(s.get("noise_ratio", 0.1))
     errs = [p["metrics"]["rmse"] for p in points if p.get("metrics") and p["family"] == "realtime"]
@@ -138,9 +140,9 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
                 f"{target:.2e}")
             ref = cache.refine(case, reference, ref, target, int(s.get("reference_max_spp", 4096)),
                                float(s.get("reference_budget_s", 60)))
-            score(points, ref.image)
         else:
             ref.meta.update(target_noise=target, converged=True)
+    score(points, ref.image)
     f = fronts(points, None)
     for i, p in enumerate(points):
         p["pareto"] = [m for m, idx in f.items() if i in idx]
