@@ -1,9 +1,9 @@
 """``instancing``: opaque kernels with a depth test (paper Fig. 4 left).
 
 Every kernel is drawn as an opaque shape: the union of its Gaussians' ellipsoids of
-Mahalanobis radius ``radius`` (default 1: the 1-sigma ellipsoids, whatever the mass), with its
-extinction-weighted colour along the ray, depth-tested at the closest Gaussian's depth (log
-depth, relative resolution 1.6e-6). No transparency, aliases by design: the speed baseline.
+Mahalanobis radius ``radius`` (default 1: the 1-sigma ellipsoids, whatever the mass), each
+pixel showing the colour of the Gaussian the ray passes closest to (in sigmas), depth-tested at
+that Gaussian's depth along the ray (log depth, relative resolution 1.6e-6). No transparency, aliases by design: the speed baseline.
 """
 from __future__ import annotations
 

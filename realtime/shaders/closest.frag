@@ -15,10 +15,16 @@ uniform float shape_r;
 
 void main() {
     vec3 d = frag_ray();
-    KEval e = kernel_eval(v_kernel, cam_o, d);
-    bool opaque = shape_r > 0.0 ? e.e2 < shape_r * shape_r : e.alpha > alpha_cut;
-    if (!opaque || !(e.tau > 0.0)) discard;
-    colour = vec4(e.C / e.alpha, 1.0);
-    kernel_id = v_kernel + 1;           // 0: no kernel (the cleared value)
-    gl_FragDepth = log_depth(shape_r > 0.0 ? e.te : e.t);
+    if (shape_r > 0.0) {                  // instancing
+        KEval e = kernel_shape(v_kernel, cam_o, d);
+        if (!(e.e2 < shape_r * shape_r)) discard;
+        colour = vec4(e.C, 1.0);
+        gl_FragDepth = log_depth(e.te);
+    } else {                              // hybrid's closest kernel
+        KEval e = kernel_eval(v_kernel, cam_o, d);
+        if (!(e.alpha > alpha_cut) || !(e.tau > 0.0)) discard;
+        colour = vec4(e.C / e.alpha, 1.0);
+        gl_FragDepth = log_depth(e.t);
+    }
+    kernel_id = v_kernel + 1;             // 0: no kernel (the cleared value)
 }

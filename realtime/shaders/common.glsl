@@ -86,6 +86,8 @@ float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (cl
     float a = max(t0 - r.tc, -r.half_len), b = min(t1 - r.tc, r.half_len);
     if (b <= a || r.half_len < 0.0) return 0.0;
     float k = 1.0 / (r.sig * sqrt(2.0));
+    if (a == -r.half_len && b == r.half_len)      // the whole support: one erf
+        return min(r.line * (1.0 - erfc_pos(b * k)), TAU_CAP);
     return min(0.5 * r.line * erf_diff(a * k, b * k), TAU_CAP);
 }
 
@@ -166,6 +168,24 @@ KEval kernel_sampled(int k, vec3 o, vec3 d) {
     }
     e.tau = min(tau_sum, TAU_CAP);
     e.alpha = opacity(e.tau);          // = 1 - prod(1 - alpha_u), without 1 - T cancellation
+    return e;
+}
+
+// Instancing's opaque shape (no optical depth): the ray's smallest squared Mahalanobis
+// distance to a Gaussian centre in front of the camera (e2), that Gaussian's depth (te) and
+// colour (C).
+KEval kernel_shape(int k, vec3 o, vec3 d) {
+    KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0);
+    for (int i = 0; i < group; ++i) {
+        Gauss g = gs[k * group + i];
+        vec3 s = dilated_scale(g);
+        mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+        vec3 qo = ((o - g.mean_mass.xyz) * R) / s, qd = (d * R) / s;
+        float qd2 = dot(qd, qd);
+        vec3 cr = cross(qo, qd);
+        float e2 = dot(cr, cr) / qd2, tc = -dot(qo, qd) / qd2;
+        if (e2 < e.e2 && tc > 0.0 && g.mean_mass.w > 0.0) { e.e2 = e2; e.te = tc; e.C = g.colour.rgb; }
+    }
     return e;
 }
 

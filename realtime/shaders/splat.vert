@@ -1,55 +1,81 @@
 #version 430
-// One screen-aligned quad per kernel (instance): the exact screen bounding box of its
-// Gaussians' truncated, dilated ellipsoids; kernels crossing the camera plane get the whole
-// viewport (the fragment's ray integral starts at t = 0, so nothing is lost at a near plane).
+// One quad per kernel (instance), oriented: the exact silhouettes of the kernel's truncated,
+// dilated Gaussians are ellipses on screen (centre c_i, shape E_i, below); the quad is their
+// tight bounding box in the frame of the union's principal axes (exactly the ellipse's box for
+// one Gaussian, so a thin diagonal blade costs no more fragments than its area needs).
+// Kernels crossing the camera plane get the whole viewport (the fragment's ray integral starts
+// at t = 0, so nothing is lost at a near plane).
 #include "common.glsl"
 
 layout(std430, binding = 1) readonly buffer OrderBuf { uint order[]; };
 uniform bool use_order;    // sorted: draw kernels in order[]
 flat out int v_kernel;
 
-
+// Silhouette of the ellipsoid {m + A y, |y| <= 1} seen from the camera, in coordinates
+// (x/z, y/z): planes through the camera with normal n are tangent iff n^T (S - m m^T) n = 0,
+// S = A A^T (a dual conic). With a = mf^2 - Sff > 0 (wholly in front of the camera plane),
+// s = (Srf, Suf), q = (mr, mu):  c = (q mf - s) / a,
+//   E = [S2 a + Sff q q^T - mf (q s^T + s q^T) + s s^T] / a^2   (expanded: no cancellation
+// of the large terms q q^T of a far kernel).
 void main() {
     int k = use_order ? int(order[gl_InstanceID]) : gl_InstanceID;
     v_kernel = k;
-    float aspect = viewport.x / viewport.y;
-    vec2 lo = vec2(1e30), hi = vec2(-1e30);
-    bool full = false, any = false;
+    vec2 sc = vec2(cam_tan * viewport.x / viewport.y, cam_tan);      // (x/z, y/z) -> NDC
+    vec2 cs[MAXG];
+    mat2 Es[MAXG];
+    int n = 0;
+    bool full = false;
     for (int i = 0; i < group; ++i) {
         Gauss g = gs[k * group + i];
-        vec3 s = rc * dilated_scale(g);
+        vec3 s3 = rc * dilated_scale(g);
         vec3 m = g.mean_mass.xyz - cam_o;
-        // camera-space components of the ellipsoid's axes A = R diag(rc s)
-        vec3 ar = vec3(dot(g.c0.xyz, cam_r), dot(g.c1.xyz, cam_r), dot(g.c2.xyz, cam_r)) * s;
-        vec3 au = vec3(dot(g.c0.xyz, cam_u), dot(g.c1.xyz, cam_u), dot(g.c2.xyz, cam_u)) * s;
-        vec3 af = vec3(dot(g.c0.xyz, cam_f), dot(g.c1.xyz, cam_f), dot(g.c2.xyz, cam_f)) * s;
-        float mr = dot(m, cam_r), mu = dot(m, cam_u), mf = dot(m, cam_f);
-        float Sff = dot(af, af);
-        float ext_f = sqrt(Sff);
-        if (mf + ext_f <= 0.0) continue;                       // wholly behind the camera
-        any = true;
+        vec3 ar = vec3(dot(g.c0.xyz, cam_r), dot(g.c1.xyz, cam_r), dot(g.c2.xyz, cam_r)) * s3;
+        vec3 au = vec3(dot(g.c0.xyz, cam_u), dot(g.c1.xyz, cam_u), dot(g.c2.xyz, cam_u)) * s3;
+        vec3 af = vec3(dot(g.c0.xyz, cam_f), dot(g.c1.xyz, cam_f), dot(g.c2.xyz, cam_f)) * s3;
+        float mf = dot(m, cam_f);
+        float Sff = dot(af, af), ext_f = sqrt(Sff);
+        if (mf + ext_f <= 0.0) continue;                              // wholly behind the camera
         if (mf - ext_f <= 1e-5 * length(m)) { full = true; break; }   // crosses the camera plane
         float a = (mf - ext_f) * (mf + ext_f);
-        // x: l^2 a - 2 l b + c = 0, b = mr mf - Srf, c = mr^2 - Srr; disc = b^2 - a c expanded
-        float Srr = dot(ar, ar), Srf = dot(ar, af), Suu = dot(au, au), Suf = dot(au, af);
-        float bx = mr * mf - Srf, by = mu * mf - Suf;
-        float dx = mf * mf * Srr - 2.0 * mr * mf * Srf + mr * mr * Sff + Srf * Srf - Sff * Srr;
-        float dy = mf * mf * Suu - 2.0 * mu * mf * Suf + mu * mu * Sff + Suf * Suf - Sff * Suu;
-        vec2 sq = sqrt(max(vec2(dx, dy), 0.0));
-        vec2 b = vec2(bx, by);
-        vec2 l0 = (b - sq) / a, l1 = (b + sq) / a;              // ranges of x/z and y/z
-        vec2 sc = vec2(cam_tan * aspect, cam_tan);
-        lo = min(lo, l0 / sc);
-        hi = max(hi, l1 / sc);
+        vec2 q = vec2(dot(m, cam_r), dot(m, cam_u));
+        vec2 s = vec2(dot(ar, af), dot(au, af));
+        mat2 S2 = mat2(dot(ar, ar), dot(ar, au), dot(ar, au), dot(au, au));
+        mat2 E = (S2 * a + Sff * outerProduct(q, q) - mf * (outerProduct(q, s) + outerProduct(s, q))
+                  + outerProduct(s, s)) / (a * a);
+        vec2 c = (q * mf - s) / a;
+        cs[n] = c / sc;
+        Es[n] = mat2(E[0][0] / (sc.x * sc.x), E[0][1] / (sc.x * sc.y),
+                     E[1][0] / (sc.x * sc.y), E[1][1] / (sc.y * sc.y));
+        ++n;
     }
-    if (full) { lo = vec2(-1.0); hi = vec2(1.0); }
-    vec2 px = 2.0 / viewport;                                  // one pixel of margin
-    lo = max(lo - px, vec2(-1.0));
-    hi = min(hi + px, vec2(1.0));
-    if (!any || lo.x >= hi.x || lo.y >= hi.y) {                // nothing on screen: no area
-        gl_Position = vec4(-2.0, -2.0, 0.0, 1.0);
+    vec2 corner;
+    if (full) {
+        corner = vec2((gl_VertexID & 1) == 0 ? -1.0 : 1.0, (gl_VertexID & 2) == 0 ? -1.0 : 1.0);
+    } else if (n == 0) {
+        gl_Position = vec4(-2.0, -2.0, 0.0, 1.0);                      // nothing: no area
         return;
+    } else {
+        // principal axes of the union: sum of shapes + spread of the centres
+        vec2 cm = vec2(0.0);
+        for (int i = 0; i < n; ++i) cm += cs[i];
+        cm /= float(n);
+        mat2 M = mat2(0.0);
+        for (int i = 0; i < n; ++i) M += Es[i] + outerProduct(cs[i] - cm, cs[i] - cm);
+        float th = 0.5 * atan(2.0 * M[0][1], M[0][0] - M[1][1]);      // atan2: safe at M01 = 0
+        vec2 e1 = vec2(cos(th), sin(th)), e2 = vec2(-e1.y, e1.x);
+        vec2 lo = vec2(3.4e38), hi = vec2(-3.4e38);
+        for (int i = 0; i < n; ++i) {
+            vec2 p = vec2(dot(cs[i], e1), dot(cs[i], e2));
+            vec2 h = sqrt(max(vec2(dot(e1, Es[i] * e1), dot(e2, Es[i] * e2)), 0.0));
+            lo = min(lo, p - h);
+            hi = max(hi, p + h);
+        }
+        float margin = 1.0 * max(2.0 / viewport.x, 2.0 / viewport.y);  // float32 slack
+        lo -= margin;
+        hi += margin;
+        vec2 b = vec2((gl_VertexID & 1) == 0 ? lo.x : hi.x, (gl_VertexID & 2) == 0 ? lo.y : hi.y);
+        corner = b.x * e1 + b.y * e2;
+        if (any(isnan(corner)) || any(isinf(corner))) corner = vec2(-2.0);
     }
-    vec2 c = vec2((gl_VertexID & 1) == 0 ? lo.x : hi.x, (gl_VertexID & 2) == 0 ? lo.y : hi.y);
-    gl_Position = vec4(c, 0.0, 1.0);
+    gl_Position = vec4(corner, 0.0, 1.0);
 }
