@@ -28,6 +28,26 @@ SCRIPT = textwrap.dedent('''
         yield
         doc = viewer.doc
         out["first_frame"] = viewer.frame is not None
+        # mouse events through the window's handlers: orbit, then a colour stroke
+        app, left = viewer.app, viewer.wnd.mouse.left
+        name, x0, y0, w, h = viewer.layout()[0]
+        cx, cy = x0 + w // 2, y0 + (3 * h) // 4
+        app.ui.mouse_position_event(cx, cy, 0, 0)
+        yield
+        yaw = viewer.view.yaw
+        app.on_press(cx, cy, left)
+        app.on_drag(cx + 10, cy, 10, 0)
+        app.on_release(cx + 10, cy, left)
+        out["orbited"] = viewer.view.yaw != yaw
+        viewer.paint_mode = True
+        viewer.brush.field, viewer.brush.value, viewer.brush.radius = "colour", (1.0, 0.2, 0.1), 0.6
+        app.on_press(cx, cy, left)
+        for k in range(1, 4):
+            app.on_drag(cx + 8 * k, cy, 8, 0)
+        app.on_release(cx + 24, cy, left)
+        viewer.paint_mode = False
+        out["painted_by_mouse"] = "colour" in doc.paint and doc.can_undo
+        yield
         viewer.act(doc.set_gaussian, 0, colour=[0.55, 0.45, 0.12], mass=0.005)
         viewer.act(doc.add_gaussian, 0, offset=[0.0, 0.0, 0.02], scales=[0.004, 0.015, 0.0])
         viewer.act(doc.set_shell, seed=4, impulses_per_cell=6.0)
@@ -111,6 +131,7 @@ def test_scripted_window_run(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     res = json.loads(out.read_text())
     assert res["first_frame"] and res["refused"] and res["hit"]
+    assert res["orbited"] and res["painted_by_mouse"]
     assert res["quit_dirty"] is False and res["prompt"] == "quit"
     assert res["closed_after_cancel"] is False and res["reloaded"] is True
     assert res["dirty"] is False
@@ -125,7 +146,8 @@ def test_scripted_window_run(tmp_path):
     sc = scene_mod.load(str(scene))
     assert len(sc.kernel()) == 2 and sc.shell["seed"] == 4 and sc.fields["bend"] == 15.0
     assert sc.fields["density"]["type"] == "vertex" and sc.fields["orientation"]["type"] == "vertex"
-    for f in ("density", "orientation"):
+    assert sc.fields["colour"]["type"] == "vertex"
+    for f in ("density", "orientation", "colour"):
         assert os.path.exists(os.path.join(sc.base_dir, sc.fields[f]["file"]))
     assert sc.camera.origin != scene_mod.loads(text).camera.origin      # the view was saved
     # the screenshot against a headless (EGL) render of the saved scene

@@ -48,9 +48,18 @@ void main() {
 QUAD_FS = """
 #version 330
 uniform sampler2D img;
+uniform bool srgb;           // the texture is linear float: encode (IEC 61966-2-1) here
 in vec2 uv;
 out vec4 colour;
-void main() { colour = vec4(texture(img, uv).rgb, 1.0); }
+void main() {
+    vec3 c = texture(img, uv).rgb;
+    if (srgb) {
+        if (any(isnan(c)) || any(isinf(c))) { colour = vec4(1.0, 0.0, 1.0, 1.0); return; }
+        c = clamp(c, 0.0, 1.0);
+        c = mix(1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, 12.92 * c, lessThanEqual(c, vec3(0.0031308)));
+    }
+    colour = vec4(c, 1.0);
+}
 """
 
 
@@ -95,6 +104,9 @@ class Viewer:
         self._preview_version = -1
         self.timing = {}
         self.expand_all = False               # scripts: open every panel section
+        self.preview_gain = 1.0
+        self._images_changed = False          # reference / error map to upload
+        self.app = None                       # the App (events), when there is a window
 
     # ------------------------------------------------------------------ view
     def camera(self) -> Camera:
@@ -246,12 +258,12 @@ class Viewer:
     def start_reference(self, spp: int | None = None):
         self.ref_cmp = None
         self.ref.start(self.doc, self.camera(), spp or self.ref_spp)
-        self._ref_frame = None
         self.status = "reference started"
 
     def _update_reference(self):
         was = self.ref.state
         if self.ref.poll() and self.ref.image is not None:
+            self._images_changed = True
             # compare with the realtime frame of the same view, rendered now
             cam = self.ref.camera
             if self.ref.image.shape[:2] == (cam.height, cam.width):
@@ -308,20 +320,23 @@ class Viewer:
         t0 = time.perf_counter()
         self.frame = self.live.render(self.method, self.camera(), **self.knobs_for())
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
-        self._upload("frame", imageio.to_srgb8(self.frame[..., :3]))
+        self._upload("frame", self.frame[..., :3])        # linear: encoded by the shader
         self.need_render = False
         return True
 
-    def _upload(self, name, rgb8):
-        h, w = rgb8.shape[:2]
+    def _upload(self, name, img):
+        """An image as a texture: uint8 sRGB as is, float linear (sRGB-encoded when drawn)."""
+        h, w = img.shape[:2]
+        dtype = "f4" if img.dtype.kind == "f" else "f1"
+        img = np.ascontiguousarray(img[::-1], np.float32 if dtype == "f4" else np.uint8)
         t = self.tex.get(name)
-        if t is None or t.size != (w, h):
+        if t is None or t.size != (w, h) or t.dtype != dtype:
             if t is not None:
                 t.release()
-            t = self.ctx.texture((w, h), 3, alignment=1)
+            t = self.ctx.texture((w, h), 3, dtype=dtype, alignment=1)
             t.filter = (self._moderngl.NEAREST, self._moderngl.NEAREST)
             self.tex[name] = t
-        t.write(np.ascontiguousarray(rgb8[::-1]).tobytes(), alignment=1)   # GL: bottom row first
+        t.write(img.tobytes(), alignment=1)            # GL: bottom row first
 
     def layout(self):
         """Where each image panel goes: [(name, x, y, w, h)] in window pixels (top-left)."""
@@ -345,13 +360,15 @@ class Viewer:
     def draw_images(self):
         ctx = self.ctx
         W, H = self.wnd.buffer_size
-        if self.ref.image is not None:
-            self._upload("reference", imageio.to_srgb8(self.ref.image))
-        if self.ref_cmp is not None:
-            from validation.images import heat
-            m = self.ref_cmp["flip_map"] if self.show_flip else self.ref_cmp["abs"]
-            vmax = 1.0 if self.show_flip else max(float(np.percentile(m, 99)), 1e-6)
-            self._upload("error", heat(m, vmax))
+        if self._images_changed:
+            self._images_changed = False
+            if self.ref.image is not None:
+                self._upload("reference", self.ref.image)
+            if self.ref_cmp is not None:
+                from validation.images import heat
+                m = self.ref_cmp["flip_map"] if self.show_flip else self.ref_cmp["abs"]
+                vmax = 1.0 if self.show_flip else max(float(np.percentile(m, 99)), 1e-6)
+                self._upload("error", heat(m, vmax))
         ctx.disable(self._moderngl.BLEND)
         ctx.viewport = (0, 0, W, H)
         for name, x, y, w, h in self.layout():
@@ -359,6 +376,7 @@ class Viewer:
             if t is None:
                 continue
             t.use(0)
+            self.prog["srgb"].value = t.dtype == "f4"
             self.prog["rect"].value = (2 * x / W - 1, 1 - 2 * (y + h) / H,
                                        2 * (x + w) / W - 1, 1 - 2 * y / H)
             self.vao.render(self._moderngl.TRIANGLE_STRIP, vertices=4)
@@ -394,6 +412,12 @@ class Viewer:
             gs = imp.to_gaussians(imp.Impulses(np.array([-1]), np.array([0]), np.zeros((1, 3)),
                                                np.eye(3)[None], np.ones((1, 3)), np.ones(1),
                                                np.ones((1, 3))), k, trunc)
+            # masses scaled so the strongest Gaussian's peak optical depth (face on) is 3:
+            # the kernel's shape is visible even where one kernel alone is nearly clear
+            sc2 = np.sort(k.scale, axis=1)[:, 1:]
+            tau = k.mass / (2 * np.pi * np.maximum(sc2[:, 0] * sc2[:, 1], 1e-300))
+            self.preview_gain = 3.0 / max(float(tau.max()), 1e-300)
+            gs.mass = gs.mass * self.preview_gain
             e = k.extent(trunc)
             zc = float(np.mean(k.offset[:, 2]))
             cam = Camera((0.0, -3.2 * e, zc + 0.6 * e), (0.0, 0.0, zc), (0.0, 0.0, 1.0), 40.0,
@@ -404,7 +428,7 @@ class Viewer:
                 self.preview.set_gaussians(gs)
                 self.preview.set_camera(cam)
             img = self.preview.render("sorted", lowpass=0.3)
-            self._upload("kernel", imageio.to_srgb8(img[..., :3]))
+            self._upload("kernel", imageio.to_srgb8(img[..., :3]))    # drawn by ImGui: sRGB8
         except Exception as ex:  # noqa: BLE001 - the preview must never stop the viewer
             self.status = f"kernel preview: {ex}"
         return self.preview
@@ -437,6 +461,7 @@ class App:
         from imgui_bundle import imgui
         from .imgui_gl import ImguiRenderer
         self.v, self.wnd = viewer, viewer.wnd
+        viewer.app = self
         self.imgui = imgui
         imgui.create_context()
         imgui.get_io().set_ini_filename("")           # no imgui.ini beside the user's files
@@ -659,6 +684,9 @@ class App:
         if "kernel" in v.tex:
             ref = self.ui.register(v.tex["kernel"])
             im.image(ref, (128, 128))
+            im.same_line()
+            im.text_wrapped(f"the kernel alone, side view\n(masses x {v.preview_gain:.3g} "
+                            "for visibility)")
         gs = doc.gaussians
         for i, g in enumerate(gs):
             im.push_id(i)
@@ -790,7 +818,9 @@ class App:
                             f"{r.seconds:.1f} s")
         if v.ref_cmp is not None:
             im.text(f"mean FLIP {v.ref_cmp['flip']:.4f}   RMSE {v.ref_cmp['rmse']:.4f}")
-            _, v.show_flip = im.checkbox("error map: FLIP (else |difference|)", v.show_flip)
+            ch, v.show_flip = im.checkbox("error map: FLIP (else |difference|)", v.show_flip)
+            if ch:
+                v._images_changed = True
         if r.state == "failed":
             im.text_wrapped(r.log[-400:])
 
@@ -825,8 +855,8 @@ class App:
         self.imgui.new_frame()
         self.panel()
         dl, labels = self.imgui.get_background_draw_list(), v.labels()
-        for name, x, y, w, h in v.layout():
-            dl.add_text((x, y + h + 2), 0xFFDDDDDD, labels.get(name, name))
+        for k, (name, x, y, w, h) in enumerate(v.layout()):
+            dl.add_text((x, y + h + 2 + 16 * (k % 2)), 0xFFDDDDDD, labels.get(name, name))
         self.imgui.render()
         self.ui.render(self.imgui.get_draw_data())
         t.append(time.perf_counter())

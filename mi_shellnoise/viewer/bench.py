@@ -44,7 +44,7 @@ def window(scene: str, method: str, frames: int, size=(1100, 700)) -> dict:
     app = App(v)
     v.continuous = True
     t = time.perf_counter()
-    bare = []
+    bare, parts = [], []
     try:
         for i in range(frames + 2):              # 2 warm-up frames (compilation, atlas)
             # interleaved: the bare renderer call on the same context, then a viewer frame
@@ -53,14 +53,17 @@ def window(scene: str, method: str, frames: int, size=(1100, 700)) -> dict:
             bare.append((time.perf_counter() - t0) * 1e3)
             now = time.perf_counter()
             app.frame(now - t)
+            parts.append(dict(v.timing))
             t = now
             if i == 1:
+                parts.clear()
                 v.frame_ms.clear()
                 v.render_ms.clear()
                 bare.clear()
         v.frame_ms = list(v.frame_ms)[-frames:]
         st = v.frame_stats()
         st["bare_ms"] = float(np.median(bare))
+        st["parts"] = {k: float(np.median([p[k] for p in parts])) for k in parts[0]}
         st["device"] = wnd.ctx.info["GL_RENDERER"]
         st["knobs"] = v.knobs_for()
     finally:
@@ -103,6 +106,8 @@ def main(argv=None) -> int:
           f"{h2['median_ms']:.1f} ms")
     print(f"viewer frame (GLX under the window, {w['device']}): {w['frame_ms']:.1f} ms "
           f"(its render {w['render_ms']:.1f} ms)")
+    print("viewer frame parts (median ms): " + ", ".join(f"{k} {x:.1f}" for k, x in
+                                                          w["parts"].items()))
     print(f"same process and context, interleaved: Renderer.render {w['bare_ms']:.1f} ms")
     print(f"ratio viewer frame / Renderer.render (interleaved): {w['frame_ms'] / w['bare_ms']:.3f}")
     print(f"ratio viewer frame / headless process: {w['frame_ms'] / base:.3f}")
