@@ -8,6 +8,7 @@ def register():
     import mitsuba as mi
     if mi.variant() is None:
         raise RuntimeError("call mi.set_variant(...) before registering the shellnoise plugins")
-    from . import ea_integrator, lit_integrator
+    from . import ea_integrator, lit_integrator, medium
     ea_integrator.register()
     lit_integrator.register()
+    medium.register()

@@ -23,8 +23,14 @@ def sensor_dict(camera: Camera, spp: int = 1, shift=(0.0, 0.0, 0.0)) -> dict:
 
 
 def scene_dict(camera: Camera, spp: int = 1, shift=(0.0, 0.0, 0.0), extra=None) -> dict:
-    d = {"type": "scene", "sensor": sensor_dict(camera, spp, shift)}
-    d.update(extra or {})
+    """Scene with the camera's sensor; ``extra`` entries are added (``_medium``: a medium
+    object the sensor sits in)."""
+    extra = dict(extra or {})
+    sensor = sensor_dict(camera, spp, shift)
+    if "_medium" in extra:
+        sensor["medium"] = extra.pop("_medium")
+    d = {"type": "scene", "sensor": sensor}
+    d.update(extra)
     return d
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .gaussian import SQRT2, TAU_MAX, GaussianRecords, along_ray, neg_log_one_minus, one_minus_exp
+from .gaussian import INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, along_ray, neg_log_one_minus, one_minus_exp
 from . import hashing
 from .grid import CandidateGrid
 
@@ -111,6 +111,29 @@ class Tracer:
                               lambda i, *_: i < end, body, label="sample_in_cell")
         _, _, _, t_min, col, gid = state
         return t_min, col, gid
+
+    def noise_at(self, x, active=True):
+        """(n_a(x), n_rgb(x)) at points: the candidates of x's cell (Eq. 2; sheets: 0)."""
+        g = self.grid
+        cell = mi.Vector3i(dr.floor((x - g.d_lo) * g.d_inv_cell))
+        inside = mi.Bool(active) & g.in_grid(cell)
+        start, end = g.cell_range(dr.clip(cell, 0, g.d_res - 1), inside)
+        end = dr.select(inside, end, start)
+        rc2 = self.rc * self.rc
+
+        def body(i, na, col):
+            act = i < end
+            gid = dr.gather(mi.UInt32, g.items, i, act)
+            W, mean, sz, pref, c = self.rec.gather(gid, act)
+            q = W @ (x - mean)
+            vol = sz > 0
+            szs = dr.select(vol, sz, 1.0)
+            r2 = dr.square(q.x) + dr.square(q.y) + dr.square(q.z / szs)
+            val = dr.select(vol & (r2 < rc2), pref * INV_SQRT_2PI / szs * dr.exp(-0.5 * r2), 0.0)
+            return i + 1, na + val, col + val * c
+        _, na, col = dr.while_loop((mi.UInt32(start), mi.Float(0.0), mi.Color3f(0.0)),
+                                   lambda i, *_: i < end, body, label="noise_at")
+        return na, dr.select(na > 0, col / dr.select(na > 0, na, 1.0), 0.0)
 
     # ---------------------------------------------------------------- along a ray
     def depth(self, o, d, tmax, active=True, skip=None):

@@ -1,0 +1,124 @@
+"""The ``shellnoise`` medium: the noise as a participating medium for Mitsuba's own
+``volpath`` / ``prbvolpath`` (volumetric kernels only).
+
+.. pluginparameters::
+
+ * - filename
+   - |string|
+   - Scene TOML or .npz of world Gaussians (as ``shellnoise_ea``). Or ``set_gaussians``.
+ * - albedo
+   - |rgb|
+   - Scattering albedo; sigma_s = albedo * n_rgb(x) * n_a(x). (Default: 0.8)
+ * - (Nested plugin)
+   - |phase|
+   - Mitsuba phase function. (Default: isotropic)
+
+sigma_t(x) = n_a(x) (paper Eq. 2) evaluated from the candidate grid of ``Tracer.noise_at``;
+the majorant is one global constant (a Mitsuba 3.9 Python medium cannot supply more: its
+``sample_interaction`` and ``transmittance_eval_pdf`` are fixed C++ code), the exact bound
+max over cells of the sum of the candidates' peak densities, so delta tracking stays
+unbiased but pays null collisions where the shell is empty. Media have no emission in
+Mitsuba: this renders the scattering model of ``shellnoise_lit``, not Eq. 5's emission.
+
+A sheet (sz = 0) is a distribution, not a density: a medium cannot hold it, and giving one
+raises ``ValueError`` naming the count (render sheets with ``shellnoise_ea`` /
+``shellnoise_lit``, which treat them exactly).
+
+.. code-block:: python
+
+    'noise': {'type': 'shellnoise', 'filename': 'fur_bunny.toml',
+              'albedo': mi.ScalarColor3f(0.8, 0.7, 0.6), 'phase': {'type': 'hg', 'g': 0.3}}
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .data import build_tracer, load_gaussians
+from .ea_integrator import _rgb
+
+
+class FlatKernelError(ValueError):
+    pass
+
+
+def check_volumetric(gs):
+    n = int(np.count_nonzero(gs.flat))
+    if n:
+        raise FlatKernelError(
+            f"the shellnoise medium cannot hold flat kernels: {n} of {len(gs)} Gaussians are "
+            "sheets (a scale of 0), whose extinction is a distribution with no point value; "
+            "render this scene with the shellnoise_ea or shellnoise_lit integrator, or give "
+            "the kernel a non-zero thickness")
+
+
+def majorant_bound(tracer) -> float:
+    """max over grid cells of the sum of the listed Gaussians' peak densities (exact bound)."""
+    g = tracer.grid
+    sz = np.array(tracer.rec.sz)
+    peak = np.array(tracer.rec.pref) / (np.sqrt(2 * np.pi) * np.where(sz > 0, sz, np.inf))
+    items, off = np.array(g.items), np.array(g.offsets).astype(np.int64)
+    if len(items) == 0:
+        return 0.0
+    cs = np.concatenate([[0.0], np.cumsum(peak[items], dtype=np.float64)])
+    return float(np.max(cs[off[1:]] - cs[off[:-1]])) * (1 + 1e-5)
+
+
+class ShellNoiseMedium(mi.Medium):
+    def __init__(self, props=mi.Properties()):
+        super().__init__(props)
+        self.m_is_homogeneous = False
+        self.m_has_spectral_extinction = False
+        self.albedo = _rgb(props, "albedo", 0.8)
+        self.tracer = None
+        path = props.get("filename", "")
+        if path:
+            self.set_gaussians(load_gaussians(str(path)))
+
+    def set_gaussians(self, gs, cell_factor: float = 1.0):
+        check_volumetric(gs)
+        self.tracer = build_tracer(gs, cell_factor)
+        self.majorant = majorant_bound(self.tracer)
+        g = self.tracer.grid
+        lo = np.asarray(g.lo, float)
+        self.bbox_lo, self.bbox_hi = lo.tolist(), (lo + g.res * g.cell).tolist()
+        return self
+
+    def get_majorant(self, mei, active=True):
+        return mi.UnpolarizedSpectrum(self.majorant)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        na, rgb = self.tracer.noise_at(mei.p, active)
+        sigma_t = mi.UnpolarizedSpectrum(na)
+        sigma_s = mi.UnpolarizedSpectrum(mi.Color3f(self.albedo) * rgb * na)
+        sigma_n = mi.UnpolarizedSpectrum(dr.maximum(self.majorant - na, 0.0))
+        return sigma_s, sigma_n, sigma_t
+
+    def intersect_aabb(self, ray):
+        box = mi.BoundingBox3f(mi.Point3f(self.bbox_lo), mi.Point3f(self.bbox_hi))
+        hit, mint, maxt = box.ray_intersect(ray)
+        return hit, mint, maxt
+
+    def to_string(self):
+        n = self.tracer.rec.count if self.tracer else 0
+        return f"ShellNoiseMedium[gaussians={n}, majorant={getattr(self, 'majorant', 0):.4g}]"
+
+
+def medium_scene(gs, background, scene):
+    """(scene-dict entries, integrator dict) of a volpath render with the medium at the
+    camera (the whole scene is the medium's inside) and the scene's lights."""
+    from .lit_integrator import scene_lights
+    raise_if = check_volumetric
+    raise_if(gs)
+    med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(
+        [float(v) for v in scene.material.albedo]) if max(scene.material.albedo) > 0
+        else mi.ScalarColor3f(0.8, 0.8, 0.8)})
+    med.set_gaussians(gs)
+    extra = dict(scene_lights(scene))
+    extra["_medium"] = med
+    return extra, {"type": "volpath", "max_depth": int(scene.render.get("max_depth", 2))}
+
+
+def register():
+    mi.register_medium("shellnoise", lambda props: ShellNoiseMedium(props))

@@ -1,0 +1,73 @@
+"""The ``shellnoise`` medium in Mitsuba's ``volpath`` against ``shellnoise_lit``, and its clear
+refusal of flat kernels."""
+import numpy as np
+import pytest
+
+import mi_shellnoise
+import drjit as dr
+import mitsuba as mi
+
+mi.set_variant("llvm_ad_rgb")
+mi_shellnoise.register()
+
+from mi_shellnoise.camera import Camera  # noqa: E402
+from mi_shellnoise.model import gaussian  # noqa: E402
+from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
+from mi_shellnoise.mitsuba.medium import FlatKernelError  # noqa: E402
+from mi_shellnoise.mitsuba.render import render  # noqa: E402
+
+
+def blobs(n=25, seed=3):
+    rng = np.random.default_rng(seed)
+    return GaussianSet(rng.uniform(-0.35, 0.35, (n, 3)),
+                       np.linalg.qr(rng.normal(size=(n, 3, 3)))[0],
+                       rng.uniform(0.06, 0.15, (n, 3)), rng.uniform(0.02, 0.06, n),
+                       rng.uniform(0.4, 1.0, (n, 3)))
+
+
+SUN = {"sun": {"type": "directional", "direction": [-0.4, -1.0, -0.3],
+               "irradiance": {"type": "rgb", "value": [2.0, 2.0, 2.0]}}}
+
+
+def test_noise_at_matches_numpy():
+    gs = blobs()
+    med = mi.load_dict({"type": "shellnoise"})
+    med.set_gaussians(gs)
+    rng = np.random.default_rng(0)
+    x = gs.mean[rng.integers(0, len(gs), 400)] + rng.normal(0, 0.08, (400, 3))
+    na, rgb = med.tracer.noise_at(mi.Point3f(*x.T.astype(np.float32)))
+    ref = gaussian.n_a(gs, x)
+    assert np.abs(np.array(na) - ref).max() < 1e-4 * ref.max()
+    ok = ref > 1e-3 * ref.max()
+    assert np.abs(np.array(rgb).T[ok] - gaussian.n_rgb(gs, x)[ok]).max() < 1e-3
+    assert med.majorant >= ref.max()
+
+
+def test_volpath_medium_matches_lit_integrator():
+    """Single scattering (max_depth 2, isotropic): volpath + shellnoise medium (delta tracking,
+    Monte Carlo transmittance) against shellnoise_lit (exact transmittance); relative RMSE of
+    the image means over 6x6 pixel blocks within 5%. Measured Monte Carlo error of one image
+    (3x3 blocks, 256 spp): volpath 2.7% in 8.9 s, shellnoise_lit 1.1% in 0.37 s; expected
+    here about 2% in all."""
+    gs = blobs()
+    cam = Camera(origin=(0, 0, 2.5), resolution=(24, 24), fov_y_deg=30)
+    med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9)})
+    med.set_gaussians(gs)
+    vp = mi.load_dict({"type": "volpath", "max_depth": 2})
+    a = render(vp, cam, spp=192, extra=dict(SUN, _medium=med))
+    lit = mi.load_dict({"type": "shellnoise_lit", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9),
+                        "max_depth": 2})
+    lit.set_gaussians(gs)
+    b = render(lit, cam, spp=128, extra=SUN)
+    assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and b.mean() > 1e-3
+    blk = lambda im: im.reshape(4, 6, 4, 6, 3).mean((1, 3))  # noqa: E731
+    rel = np.sqrt(np.mean((blk(a) - blk(b)) ** 2)) / blk(b).mean()
+    assert rel < 0.05, rel
+
+
+def test_flat_kernels_refused():
+    gs = blobs()
+    gs.scale[3, 2] = 0.0
+    med = mi.load_dict({"type": "shellnoise"})
+    with pytest.raises(FlatKernelError, match="flat kernels: 1 of 25"):
+        med.set_gaussians(gs)
