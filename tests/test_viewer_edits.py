@@ -87,6 +87,10 @@ def test_invalid_edits_are_rolled_back(grass):
         doc.remove_gaussian(0)                                # a mesh scene needs a kernel
     with pytest.raises(SceneError, match="finite"):
         doc.set_gaussian(0, mass=float("nan"))
+    with pytest.raises(SceneError, match="fields.bend"):
+        doc.set_field("bend", "2 * (x")                        # not an expression
+    with pytest.raises(SceneError, match="profile"):
+        doc.set_profile({"type": "image", "file": "missing.png"})
     assert doc.text() == t0 and not doc.can_undo and not doc.dirty
 
 

@@ -34,7 +34,7 @@ from .paint import BRUSHES, Brush, Surface, dab
 
 PANEL_W = 400
 WEIGHTS = (0, 7, 8, 9, 10)
-PROFILES = ("uniform", "spot", "stripes", "checker")
+PROFILES = ("uniform", "spot", "stripes", "checker", "image")
 QUAD_VS = """
 #version 330
 uniform vec4 rect;           // x0, y0, x1, y1 in NDC
@@ -105,6 +105,8 @@ class Viewer:
         self.timing = {}
         self.expand_all = False               # scripts: open every panel section
         self.preview_gain = 1.0
+        prof = self.doc.scene.shell.get("profile")
+        self.profile_file = prof.get("file", "") if isinstance(prof, dict) else ""
         self._images_changed = False          # reference / error map to upload
         self.app = None                       # the App (events), when there is a window
 
@@ -751,7 +753,13 @@ class App:
             v.act(doc.set_profile, {"uniform": "uniform",
                                     "spot": {"type": "spot", "radius": 0.15, "softness": 0.05},
                                     "stripes": {"type": "stripes", "width": 0.3, "angle": 0.0},
-                                    "checker": {"type": "checker", "cells": 2}}[PROFILES[i]])
+                                    "checker": {"type": "checker", "cells": 2},
+                                    "image": {"type": "image", "file": v.profile_file}}[PROFILES[i]])
+        if kind == "image" or PROFILES[i] == "image":
+            _, v.profile_file = im.input_text("image (.png/.npy)", v.profile_file)
+            im.same_line()
+            if im.small_button("load"):
+                v.act(doc.set_profile, {"type": "image", "file": v.profile_file})
         if isinstance(prof, dict):
             for key in [k for k in prof if k not in ("type", "file")]:
                 if isinstance(prof[key], (int, float)):
