@@ -19,13 +19,17 @@ from . import context
 
 IMP_RECORD = 24          # 6 vec4: pos+w, 3 frame columns + scale, tint, (cell, candidate)
 CELL_RECORD = 28         # 7 vec4
+_SHADERS: dict = {}      # context -> (impulses, expand) compute shaders
 
 
 class Generator:
     def __init__(self, ctx, noise):
         self.ctx = ctx
-        self.cs_imp = context.compute(ctx, "impulses.comp")
-        self.cs_exp = context.compute(ctx, "expand.comp")
+        key = id(ctx)
+        if key not in _SHADERS:
+            _SHADERS[key] = (context.compute(ctx, "impulses.comp"),
+                             context.compute(ctx, "expand.comp", {"KG": 8}))
+        self.cs_imp, self.cs_exp = _SHADERS[key]
         self.bufs: dict = {}
         self.truncation = float(noise.params.truncation)
         self.n_impulses = 0

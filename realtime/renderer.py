@@ -116,7 +116,9 @@ class Renderer:
 
     # ------------------------------------------------------------------ GPU plumbing
     def program(self, vert, frag=None, defines=None):
-        key = (id(self.ctx), vert, frag, tuple(sorted((defines or {}).items())))
+        """A compiled program (cached per context), specialised to this kernel size (KG)."""
+        defines = {"KG": int(self.group), **(defines or {})}
+        key = (id(self.ctx), vert, frag, tuple(sorted(defines.items())))
         if key not in _PROGRAMS:
             _PROGRAMS[key] = (context.compute(self.ctx, vert, defines) if frag is None
                               else context.program(self.ctx, vert, frag, defines))

@@ -6,22 +6,22 @@
 // depth-tested at the closest Gaussian's depth (paper Fig. 4 left). hybrid (shape_r = 0):
 // every fragment whose opacity exceeds alpha_cut competes; the closest kernel's index is kept.
 #include "common.glsl"
+#include "splat_in.glsl"
 
-flat in int v_kernel;
 layout(location = 0) out vec4 colour;
 layout(location = 1) out int kernel_id;
 uniform float alpha_cut;
 uniform float shape_r;
 
 void main() {
-    vec3 d = frag_ray();
+    vec3 d = here_dir();
     if (shape_r > 0.0) {                  // instancing
-        KEval e = kernel_shape(v_kernel, cam_o, d);
+        KEval e = kernel_here();
         if (!(e.e2 < shape_r * shape_r)) discard;
-        colour = vec4(e.C, 1.0);
+        colour = vec4(e.ce, 1.0);
         gl_FragDepth = log_depth(e.te);
     } else {                              // hybrid's closest kernel
-        KEval e = kernel_eval(v_kernel, cam_o, d);
+        KEval e = kernel_here();
         if (!(e.alpha > alpha_cut) || !(e.tau > 0.0)) discard;
         colour = vec4(e.C / e.alpha, 1.0);
         gl_FragDepth = log_depth(e.t);

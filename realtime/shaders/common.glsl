@@ -64,11 +64,9 @@ float opacity(float tau) { return tau < 1e-4 ? tau * (1.0 - 0.5 * tau) : 1.0 - e
 // One truncated Gaussian along o + t d (|d| = 1), t >= 0: the closed form of MODEL.md s5 in
 // the Gaussian's whitened frame, exponent by Lagrange's identity |o' x d'|^2 / |d'|^2.
 struct Seg { float tc; float sig; float half_len; float line; };  // centre, width, support, mass
-Seg gauss_seg(Gauss g, vec3 o, vec3 d) {
-    vec3 s = dilated_scale(g);
-    mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
-    vec3 rd = d * R;                                   // R^T d
-    vec3 qo = ((o - g.mean_mass.xyz) * R) / s, qd = rd / s;
+// From the whitened ray: qo = S'^-1 R^T (o - mean), qd = S'^-1 R^T d (|d| = 1), the mass a and
+// the product sprod = sx sy sz of the (dilated) scales.
+Seg seg_whitened(vec3 qo, vec3 qd, float a, float sprod) {
     float qd2 = dot(qd, qd);
     vec3 cr = cross(qo, qd);
     float e2 = dot(cr, cr) / qd2;
@@ -76,10 +74,14 @@ Seg gauss_seg(Gauss g, vec3 o, vec3 d) {
     r.tc = -dot(qo, qd) / qd2;
     r.sig = inversesqrt(qd2);
     r.half_len = e2 < rc * rc ? r.sig * sqrt(rc * rc - e2) : -1.0;
-    // |d'| sx sy sz written without 1/s: never overflows for a thin sheet
-    float sd = length(vec3(rd.x * s.y * s.z, rd.y * s.x * s.z, rd.z * s.x * s.y));
-    r.line = g.mean_mass.w * exp(-0.5 * e2) / (2.0 * PI * sd);
+    // |d'| sx sy sz: for a thin sheet |qd| ~ 1/sz and sprod ~ sz, a product of moderate floats
+    r.line = a * exp(-0.5 * e2) / (2.0 * PI * sqrt(qd2) * sprod);
     return r;
+}
+Seg gauss_seg(Gauss g, vec3 o, vec3 d) {
+    vec3 s = dilated_scale(g);
+    mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+    return seg_whitened(((o - g.mean_mass.xyz) * R) / s, (d * R) / s, g.mean_mass.w, s.x * s.y * s.z);
 }
 float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (clamped to support)
     // relative to the centre: a thin sheet's support (~1e-7 t_c) survives float32 rounding
@@ -94,59 +96,48 @@ float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (cl
 // A kernel (group consecutive Gaussians) seen along one ray: premultiplied colour C, opacity
 // alpha, optical depth tau and its tau-weighted depth t (Eq. 10's K~(d, p_j)); e2 / te: the
 // smallest squared Mahalanobis distance of the ray to a Gaussian centre, and that Gaussian's
-// depth (instancing's opaque shape).
-struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; };
-const int MAXG = 8;
+// depth (instancing's opaque shape). Programs are compiled per kernel size: KG = group.
+#ifndef KG
+#define KG 8
+#endif
+struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; vec3 ce; };  // ce: colour at e2
 
-// Analytic (ns = 0): exact opacity 1 - exp(-sum tau_g); colour = extinction-weighted mean.
-KEval kernel_analytic(int k, vec3 o, vec3 d) {
-    KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0);
-    float ttau = 0.0;
+// From the kernel's Gaussians along the ray (sg) and their colours. ns = 0: analytic, exact
+// opacity 1 - exp(-sum tau_g), colour the extinction-weighted mean. ns > 0: Eq. 10, ns
+// midpoint slices of the kernel's ray segment composited front to back; a Gaussian thinner
+// than a slice (a sheet) is one sample at the ray-sheet crossing.
+KEval kernel_from_segs(Seg sg[KG], vec3 col[KG]) {
+    KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0, vec3(0.0));
+    float ttau = 0.0, lo = 3.4e38, hi = -3.4e38;
     vec3 ctau = vec3(0.0);
-    for (int i = 0; i < group; ++i) {
-        Gauss g = gs[k * group + i];
-        Seg r = gauss_seg(g, o, d);
-        if (r.half_len < 0.0) continue;
+    for (int i = 0; i < KG; ++i) {
+        Seg r = sg[i];
+        if (r.half_len < 0.0 || !(r.line > 0.0)) continue;
         float e2 = rc * rc - (r.half_len / r.sig) * (r.half_len / r.sig);
-        if (e2 < e.e2) { e.e2 = e2; e.te = r.tc; }
+        if (e2 < e.e2 && r.tc > 0.0) { e.e2 = e2; e.te = r.tc; e.ce = col[i]; }
         float tau = seg_tau(r, 0.0, 3.4e38);
         e.tau += tau;
         ttau += tau * r.tc;
-        ctau += tau * g.colour.rgb;
+        ctau += tau * col[i];
+        if (tau > 0.0) {
+            lo = min(lo, max(r.tc - r.half_len, 0.0));
+            hi = max(hi, r.tc + r.half_len);
+        }
     }
     if (!(e.tau > 0.0)) return e;
     e.t = ttau / e.tau;
-    e.alpha = opacity(e.tau);
-    e.C = e.alpha * ctau / e.tau;
-    return e;
-}
-
-// Eq. 10: ns midpoint slices of the kernel's ray segment, composited front to back; a
-// Gaussian thinner than a slice (a sheet) is one sample at the ray-sheet crossing.
-KEval kernel_sampled(int k, vec3 o, vec3 d) {
-    KEval e = kernel_analytic(k, o, d);       // depth, e2 and the support come from it
-    if (!(e.tau > 0.0)) return e;
-    Seg sg[MAXG];
-    vec3 col[MAXG];
-    float lo = 3.4e38, hi = -3.4e38;
-    for (int i = 0; i < group; ++i) {
-        Gauss g = gs[k * group + i];
-        sg[i] = gauss_seg(g, o, d);
-        col[i] = g.colour.rgb;
-        if (sg[i].half_len >= 0.0 && sg[i].tc + sg[i].half_len > 0.0) {
-            lo = min(lo, max(sg[i].tc - sg[i].half_len, 0.0));
-            hi = max(hi, sg[i].tc + sg[i].half_len);
-        }
+    float dt = (hi - lo) / float(max(ns, 1));
+    if (ns <= 0 || !(dt > 0.0)) {               // analytic (or thinner than float32 resolves)
+        e.alpha = opacity(e.tau);
+        e.C = e.alpha * ctau / e.tau;
+        return e;
     }
-    float dt = (hi - lo) / float(ns);
-    if (!(dt > 0.0)) return e;                  // all thinner than float32 resolves: analytic
     float T = 1.0, tau_sum = 0.0;
-    e.C = vec3(0.0);
     for (int u = 0; u < ns; ++u) {
         float a = lo + dt * float(u), b = a + dt, tm = a + 0.5 * dt;
         float tau_u = 0.0;
         vec3 c_u = vec3(0.0);
-        for (int i = 0; i < group; ++i) {
+        for (int i = 0; i < KG; ++i) {
             if (sg[i].half_len < 0.0) continue;
             float ti;
             if (2.0 * sg[i].half_len < dt) {           // thin: its whole depth at its crossing
@@ -171,26 +162,16 @@ KEval kernel_sampled(int k, vec3 o, vec3 d) {
     return e;
 }
 
-// Instancing's opaque shape (no optical depth): the ray's smallest squared Mahalanobis
-// distance to a Gaussian centre in front of the camera (e2), that Gaussian's depth (te) and
-// colour (C).
-KEval kernel_shape(int k, vec3 o, vec3 d) {
-    KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0);
-    for (int i = 0; i < group; ++i) {
-        Gauss g = gs[k * group + i];
-        vec3 s = dilated_scale(g);
-        mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
-        vec3 qo = ((o - g.mean_mass.xyz) * R) / s, qd = (d * R) / s;
-        float qd2 = dot(qd, qd);
-        vec3 cr = cross(qo, qd);
-        float e2 = dot(cr, cr) / qd2, tc = -dot(qo, qd) / qd2;
-        if (e2 < e.e2 && tc > 0.0 && g.mean_mass.w > 0.0) { e.e2 = e2; e.te = tc; e.C = g.colour.rgb; }
-    }
-    return e;
-}
-
+// The same from the Gaussian buffer (full-screen passes: hybrid's resolve).
 KEval kernel_eval(int k, vec3 o, vec3 d) {
-    return ns > 0 ? kernel_sampled(k, o, d) : kernel_analytic(k, o, d);
+    Seg sg[KG];
+    vec3 col[KG];
+    for (int i = 0; i < KG; ++i) {
+        Gauss g = gs[k * KG + i];
+        sg[i] = gauss_seg(g, o, d);
+        col[i] = g.mean_mass.w > 0.0 ? g.colour.rgb : vec3(0.0);
+    }
+    return kernel_from_segs(sg, col);
 }
 
 // Depth mapped to [0, 1] for depth tests: log scale over [1e-6, 1e6] (24-bit buffer:

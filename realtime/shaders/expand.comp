@@ -13,10 +13,10 @@ layout(std430, binding = 7) writeonly buffer OutBuf { Gauss outg[]; };
 
 uniform int n_items;                 // impulses x group
 uniform int groups_x;
-uniform vec3 k_offset[MAXG];
-uniform mat3 k_axes[MAXG];           // R_g diag(s_g)
-uniform float k_mass[MAXG];
-uniform vec3 k_colour[MAXG];
+uniform vec3 k_offset[KG];
+uniform mat3 k_axes[KG];           // R_g diag(s_g)
+uniform float k_mass[KG];
+uniform vec3 k_colour[KG];
 
 void main() {
     int gid = int(gl_GlobalInvocationID.x + gl_GlobalInvocationID.y * uint(groups_x) * 64u);

@@ -7,8 +7,8 @@
 // sum of optical depths (no product of a million factors near 1; sums stay below 1e4 N).
 // No fragment is discarded: the samples query counts exactly the fragments shaded.
 #include "common.glsl"
+#include "splat_in.glsl"
 
-flat in int v_kernel;
 layout(location = 0) out vec4 accum;
 layout(location = 1) out vec4 aux;
 uniform int weight_fn;       // 0: constant (T = 1), 7/8/9/10: MB13 Eq. 7/8/9/10
@@ -33,8 +33,8 @@ void main() {
     accum = vec4(0.0);
     aux = vec4(0.0, 1.0, 0.0, 0.0);
     if (use_skip && texelFetch(closest_id, ivec2(gl_FragCoord.xy), 0).r == v_kernel + 1) return;
-    vec3 d = frag_ray();
-    KEval e = kernel_eval(v_kernel, cam_o, d);
+    vec3 d = here_dir();
+    KEval e = kernel_here();
     if (!(e.tau > 0.0)) return;
     float w = mb_weight(e.t * dot(d, cam_f), e.alpha);
     accum = vec4(e.C * w, e.alpha * w);

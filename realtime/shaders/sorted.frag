@@ -5,11 +5,11 @@
 // Exact for kernels that do not overlap along a ray. No discard: the samples query counts
 // exactly the fragments shaded (a miss blends (0, 0), which changes nothing).
 #include "common.glsl"
+#include "splat_in.glsl"
 
-flat in int v_kernel;
 out vec4 colour;
 
 void main() {
-    KEval e = kernel_eval(v_kernel, cam_o, frag_ray());
+    KEval e = kernel_here();
     colour = e.tau > 0.0 ? vec4(e.C, e.alpha) : vec4(0.0);
 }

@@ -10,6 +10,10 @@
 layout(std430, binding = 1) readonly buffer OrderBuf { uint order[]; };
 uniform bool use_order;    // sorted: draw kernels in order[]
 flat out int v_kernel;
+out vec3 v_D;                // un-normalised ray direction at this corner
+flat out vec4 v_qo[KG];      // see splat_in.glsl
+out vec3 v_qd[KG];
+flat out vec4 v_col[KG];
 
 // Silhouette of the ellipsoid {m + A y, |y| <= 1} seen from the camera, in coordinates
 // (x/z, y/z): planes through the camera with normal n are tangent iff n^T (S - m m^T) n = 0,
@@ -21,12 +25,12 @@ void main() {
     int k = use_order ? int(order[gl_InstanceID]) : gl_InstanceID;
     v_kernel = k;
     vec2 sc = vec2(cam_tan * viewport.x / viewport.y, cam_tan);      // (x/z, y/z) -> NDC
-    vec2 cs[MAXG];
-    mat2 Es[MAXG];
+    vec2 cs[KG];
+    mat2 Es[KG];
     int n = 0;
     bool full = false;
-    for (int i = 0; i < group; ++i) {
-        Gauss g = gs[k * group + i];
+    for (int i = 0; i < KG; ++i) {
+        Gauss g = gs[k * KG + i];
         vec3 s3 = rc * dilated_scale(g);
         vec3 m = g.mean_mass.xyz - cam_o;
         vec3 ar = vec3(dot(g.c0.xyz, cam_r), dot(g.c1.xyz, cam_r), dot(g.c2.xyz, cam_r)) * s3;
@@ -78,4 +82,18 @@ void main() {
         if (any(isnan(corner)) || any(isinf(corner))) corner = vec2(-2.0);
     }
     gl_Position = vec4(corner, 0.0, 1.0);
+    vec3 D = cam_f + corner.x * sc.x * cam_r + corner.y * sc.y * cam_u;
+    v_D = D;
+    for (int i = 0; i < KG; ++i) {
+        Gauss g = gs[k * KG + i];
+        vec3 s = dilated_scale(g);
+        mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+        vec3 m = g.mean_mass.xyz - cam_o;
+        float ext_f = rc * length(vec3(dot(g.c0.xyz, cam_f), dot(g.c1.xyz, cam_f),
+                                       dot(g.c2.xyz, cam_f)) * s);
+        bool behind = dot(m, cam_f) + ext_f <= 0.0;
+        v_qo[i] = vec4((-m * R) / s, behind ? 0.0 : g.mean_mass.w);
+        v_qd[i] = (D * R) / s;
+        v_col[i] = vec4(g.colour.rgb, s.x * s.y * s.z);
+    }
 }

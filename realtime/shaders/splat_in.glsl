@@ -1,0 +1,21 @@
+// Fragment side of splat.vert: the kernel's Gaussians as per-quad varyings. qd is linear in
+// the un-normalised ray direction D = f + x r + y u, itself affine on screen (w = 1 quads), so
+// interpolating it is exact; dividing by |D| gives the unit ray's whitened direction.
+flat in int v_kernel;
+in vec3 v_D;
+flat in vec4 v_qo[KG];     // (S'^-1 R^T (o - mean), mass; 0: behind the camera)
+in vec3 v_qd[KG];          // S'^-1 R^T D
+flat in vec4 v_col[KG];    // (colour, sx sy sz dilated)
+
+vec3 here_dir() { return v_D / length(v_D); }
+
+KEval kernel_here() {
+    float L = length(v_D);
+    Seg sg[KG];
+    vec3 col[KG];
+    for (int i = 0; i < KG; ++i) {
+        sg[i] = seg_whitened(v_qo[i].xyz, v_qd[i] / L, v_qo[i].w, v_col[i].w);
+        col[i] = v_col[i].rgb;
+    }
+    return kernel_from_segs(sg, col);
+}
