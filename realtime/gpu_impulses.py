@@ -76,8 +76,7 @@ class Generator:
              "spin_jitter": float(p.spin_jitter), "bend_jitter": float(p.bend_jitter),
              "scale_jitter": float(p.scale_jitter), "tiles": float(p.profile_tiles),
              "prof_size": (int(prof.shape[1]), int(prof.shape[0]))}
-        context.set_uniforms(self.cs_imp, u)
-        self.cs_imp["count_table"].write(table.tobytes())
+        self._imp_u = (u, table.tobytes())       # set before each run: shaders are shared
         mean_kept = 3.0 * p.impulses_per_cell
         self._guess = int(C * (mean_kept + 4.0 * np.sqrt(mean_kept + 1.0))) + 1024
 
@@ -86,11 +85,11 @@ class Generator:
         G = len(kernel)
         axes = kernel.rotation * kernel.scale[:, None, :]            # R_g diag(s_g)
         pad = lambda a, shape: np.concatenate([a, np.zeros((8 - G,) + shape)]).astype(np.float32)
-        self.cs_exp["k_offset"].write(pad(kernel.offset, (3,)).tobytes())
-        # mat3 uniforms are column-major: write each matrix transposed
-        self.cs_exp["k_axes"].write(pad(np.swapaxes(axes, 1, 2), (3, 3)).tobytes())
-        self.cs_exp["k_mass"].write(pad(kernel.mass, ()).tobytes())
-        self.cs_exp["k_colour"].write(pad(kernel.colour, (3,)).tobytes())
+        # mat3 uniforms are column-major: each matrix written transposed
+        self._exp_u = {"k_offset": pad(kernel.offset, (3,)).tobytes(),
+                       "k_axes": pad(np.swapaxes(axes, 1, 2), (3, 3)).tobytes(),
+                       "k_mass": pad(kernel.mass, ()).tobytes(),
+                       "k_colour": pad(kernel.colour, (3,)).tobytes()}
         self.group = G
 
     # ---------------------------------------------------------------- runs
@@ -98,6 +97,8 @@ class Generator:
         """Generate the kept impulses: the buffer grows (and the run repeats) when the count
         exceeds it, and shrinks to 1.25 x the count (a copy) when the first guess was large."""
         cap = self.capacity or self._guess
+        context.set_uniforms(self.cs_imp, self._imp_u[0])
+        self.cs_imp["count_table"].write(self._imp_u[1])
         while True:
             if cap != self.capacity or "impulses" not in self.bufs:
                 self._buf("impulses", reserve=cap * IMP_RECORD * 4)
@@ -127,6 +128,8 @@ class Generator:
         n = self.n_impulses * self.group
         if "gaussians" not in self.bufs or self.bufs["gaussians"].size < max(n, 1) * 80:
             self._buf("gaussians", reserve=max(n, 1) * 80)
+        for k, v in self._exp_u.items():
+            self.cs_exp[k].write(v)
         self.bufs["impulses"].bind_to_storage_buffer(4)
         self.bufs["gaussians"].bind_to_storage_buffer(7)
         self.cs_exp["group"].value = self.group
