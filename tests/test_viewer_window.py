@@ -73,7 +73,13 @@ SCRIPT = textwrap.dedent('''
         viewer.undo()
         viewer.redo()
         yield
-        # unsaved changes guard quitting
+        # unsaved changes guard quitting: the window's close button, then Escape's action
+        viewer.wnd._window.dispatch_event("on_close")     # pyglet may queue it: one frame
+        yield
+        out["close_button_prompt"] = viewer.prompt
+        out["closing_after_button"] = viewer.wnd.is_closing or viewer.closed
+        viewer.answer("cancel")
+        yield
         out["quit_dirty"] = viewer.request_quit()
         out["prompt"] = viewer.prompt
         yield
@@ -132,6 +138,7 @@ def test_scripted_window_run(tmp_path):
     res = json.loads(out.read_text())
     assert res["first_frame"] and res["refused"] and res["hit"]
     assert res["orbited"] and res["painted_by_mouse"]
+    assert res["close_button_prompt"] == "quit" and res["closing_after_button"] is False
     assert res["quit_dirty"] is False and res["prompt"] == "quit"
     assert res["closed_after_cancel"] is False and res["reloaded"] is True
     assert res["dirty"] is False

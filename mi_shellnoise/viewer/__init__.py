@@ -22,5 +22,20 @@ def configure(parser):
 
 
 def run(args) -> int:
-    from .app import main
-    return main(args)
+    import sys
+    try:
+        from .app import main
+        import moderngl_window  # noqa: F401
+        import imgui_bundle  # noqa: F401
+    except ImportError as e:
+        print(f"shellnoise view: needs the viewer extras ({e}): pip install "
+              "moderngl-window imgui-bundle", file=sys.stderr)
+        return 2
+    try:
+        return main(args)
+    except Exception as e:  # noqa: BLE001 - no display is a user error, not a traceback
+        if type(e).__name__ in ("NoSuchDisplayException", "NoSuchConfigException"):
+            print(f"shellnoise view: cannot open a window ({e}); without a screen run it "
+                  "under Xvfb: xvfb-run -a shellnoise view SCENE", file=sys.stderr)
+            return 2
+        raise
