@@ -41,6 +41,8 @@ SCRIPT = textwrap.dedent('''
         out["orbited"] = viewer.view.yaw != yaw
         viewer.paint_mode = True
         viewer.brush.field, viewer.brush.value, viewer.brush.radius = "colour", (1.0, 0.2, 0.1), 0.6
+        yield                                  # a frame with the brush cursor drawn
+        out["cursor_px"] = getattr(app, "_cursor", None)
         app.on_press(cx, cy, left)
         for k in range(1, 4):
             app.on_drag(cx + 8 * k, cy, 8, 0)
@@ -137,7 +139,7 @@ def test_scripted_window_run(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     res = json.loads(out.read_text())
     assert res["first_frame"] and res["refused"] and res["hit"]
-    assert res["orbited"] and res["painted_by_mouse"]
+    assert res["orbited"] and res["painted_by_mouse"] and res["cursor_px"] > 1
     assert res["close_button_prompt"] == "quit" and res["closing_after_button"] is False
     assert res["quit_dirty"] is False and res["prompt"] == "quit"
     assert res["closed_after_cancel"] is False and res["reloaded"] is True

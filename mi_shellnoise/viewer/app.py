@@ -259,7 +259,7 @@ class Viewer:
     # ------------------------------------------------------------------ reference
     def start_reference(self, spp: int | None = None):
         self.ref_cmp = None
-        self.ref.start(self.doc, self.camera(), spp or self.ref_spp)
+        self.ref.start(self.doc, self.camera(), spp or self.ref_spp, time=self.live.time)
         self.status = "reference started"
 
     def _update_reference(self):
@@ -847,6 +847,27 @@ class App:
                 im.same_line()
             im.end_popup()
 
+    def brush_cursor(self):
+        """The brush's footprint under the mouse while painting (a circle on the frame)."""
+        v, im = self.v, self.imgui
+        if not v.paint_mode or v.surface is None or im.get_io().want_capture_mouse:
+            return
+        mx, my = im.get_io().mouse_pos
+        if (mx, my) != getattr(self, "_cursor_at", None):
+            self._cursor_at, self._cursor = (mx, my), None
+            p = v.frame_pixel(mx, my)
+            if p is not None:
+                o, d = v.pixel_ray(*p)
+                hit = v.surface.pick(o, d)
+                if hit is not None:
+                    cam = v.camera()
+                    depth = float((hit - o) @ cam.basis()[2])
+                    zoom = v.layout()[0][4] / cam.height
+                    self._cursor = v.brush.radius / (depth * math.tan(math.radians(
+                        cam.fov_y_deg) / 2)) * cam.height / 2 * zoom
+        if getattr(self, "_cursor", None):
+            im.get_foreground_draw_list().add_circle((mx, my), self._cursor, 0xFF40E0FF, 48, 1.5)
+
     # frame -----------------------------------------------------------------
     def frame(self, dt: float):
         v = self.v
@@ -862,6 +883,7 @@ class App:
         self.imgui.get_io().delta_time = max(dt, 1e-4)
         self.imgui.new_frame()
         self.panel()
+        self.brush_cursor()
         dl, labels = self.imgui.get_background_draw_list(), v.labels()
         for k, (name, x, y, w, h) in enumerate(v.layout()):
             dl.add_text((x, y + h + 2 + 16 * (k % 2)), 0xFFDDDDDD, labels.get(name, name))

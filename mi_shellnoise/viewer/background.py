@@ -21,7 +21,7 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
+import time as _time
 
 import numpy as np
 
@@ -53,17 +53,18 @@ class ReferenceJob:
     def running(self) -> bool:
         return self.state == "running"
 
-    def start(self, doc, camera, spp: int = 64, pass_spp: int = 8, extra=()):
-        """Start the reference of ``doc`` seen through ``camera``; returns at once."""
-        self.cancel()
+    def start(self, doc, camera, spp: int = 64, pass_spp: int = 8, extra=(), time=None):
+        """Start the reference of ``doc`` seen through ``camera`` (fields at ``time``);
+        returns at once."""
+        self.cleanup()
         self._dir = tempfile.mkdtemp(prefix="shellnoise-ref-")
-        scene = doc.write_temporary(self._dir, camera)
+        scene = doc.write_temporary(self._dir, camera, time)
         self.out = os.path.join(self._dir, "reference.exr")
         cmd = self.command + [scene, "-o", self.out, "--spp", str(int(spp)),
                               "--pass-spp", str(int(min(pass_spp, spp)))] + list(extra)
         self.spp, self.spp_done, self.progress = int(spp), 0, 0.0
         self.image, self.camera, self._mtime, self._lines = None, camera, None, []
-        self.started = time.perf_counter()
+        self.started = _time.perf_counter()
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL)
         self.state = "running"
@@ -98,7 +99,7 @@ class ReferenceJob:
             if total > 0:
                 self.progress = max(self.progress, min(done / total, 1.0))
         if self.state == "running":
-            self.seconds = time.perf_counter() - self.started
+            self.seconds = _time.perf_counter() - self.started
             rc = self.proc.poll()
             if rc is not None:
                 new |= self._load()
@@ -131,12 +132,12 @@ class ReferenceJob:
 
     def wait(self, timeout: float | None = None) -> str:
         """Block until the job ends (scripts and tests only; the window never calls this)."""
-        t0 = time.perf_counter()
+        t0 = _time.perf_counter()
         while self.running:
             self.poll()
-            if timeout is not None and time.perf_counter() - t0 > timeout:
+            if timeout is not None and _time.perf_counter() - t0 > timeout:
                 break
-            time.sleep(0.05)
+            _time.sleep(0.05)
         self.poll()
         return self.state
 

@@ -419,10 +419,16 @@ class Document:
                 tbl[key] = os.path.join(self.base_dir, f)
         return doc
 
-    def write_temporary(self, folder: str, camera: Camera | None = None) -> str:
+    def write_temporary(self, folder: str, camera: Camera | None = None,
+                        time: float | None = None) -> str:
         """The current state (painted fields included) as a standalone scene file in
-        ``folder``, optionally with ``camera`` as its view: what ``Render reference`` runs."""
+        ``folder``, optionally with ``camera`` as its view and ``time`` as the fields' clock
+        (the wind the window shows): what ``Render reference`` runs."""
         doc = self.absolute_copy()
+        if time is not None:
+            if "render" not in doc:
+                doc["render"] = tomlkit.table()
+            doc["render"]["time"] = clean(time)
         fields = doc.get("fields")
         for name, arr in self.paint.items():
             f = os.path.join(folder, self.paint_file(name, arr))
