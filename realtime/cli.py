@@ -12,11 +12,11 @@ import os
 
 from .renderer import METHODS
 
-KNOBS = ("ns", "lowpass", "weight", "depth_unit", "alpha_cut", "radius", "step", "t_stop")
+KNOBS = ("ns", "lowpass", "weight", "depth_unit", "alpha_cut", "radius", "step", "t_stop", "sort")
 APPLIES = {"instancing": {"ns", "lowpass", "radius"},
            "oit": {"ns", "lowpass", "weight", "depth_unit"},
            "hybrid": {"ns", "lowpass", "weight", "depth_unit", "alpha_cut"},
-           "sorted": {"ns", "lowpass"},
+           "sorted": {"ns", "lowpass", "sort"},
            "raymarch": {"lowpass", "step", "t_stop"}}
 
 
@@ -37,6 +37,8 @@ def configure(p):
     p.add_argument("--step", type=float, help="raymarch: step length, world units (default h/16)")
     p.add_argument("--t-stop", type=float, dest="t_stop",
                    help="raymarch: stop below this transmittance (default 1e-4)")
+    p.add_argument("--sort", choices=("auto", "cpu", "gpu"),
+                   help="sorted: where to sort (default auto: CPU on llvmpipe, else GPU)")
     p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
     p.add_argument("--numpy-impulses", action="store_true",
                    help="generate impulses with numpy and upload them (fallback path)")

@@ -3,8 +3,11 @@
 Kernels are ordered by the distance of their centre to the camera, far first, and blended
 with premultiplied "over" (shaders/sorted.frag). Exact (to float32 and the low-pass filter)
 where kernels do not overlap along a ray; overlapping kernels are ordered by centre only.
-The keys are computed on the GPU (keys.comp); the sort itself is numpy's argsort on the CPU
-(read back 4 bytes per kernel, upload 4): timed separately as ``sort_cpu``.
+Keys (minus the squared distance) are computed on the GPU (keys.comp); ``sort="gpu"``
+sorts them there (bitonic.comp: shared-memory blocks of 1024, then global steps; 66
+dispatches for 2^20 kernels), ``sort="cpu"`` reads them back and uses numpy's argsort (4
+bytes per kernel each way). Default ``"auto"``: CPU on llvmpipe (measured faster there: the
+"GPU" is the same two cores), GPU elsewhere. Timed as ``sort_*`` passes.
 """
 from __future__ import annotations
 
@@ -14,35 +17,76 @@ from . import context
 from .oit import r_lowpass
 
 
-def sort_order(r, timer, lowpass=None):
-    """GPU keys -> CPU argsort (descending distance) -> order buffer."""
-    ctx = r.ctx
+def _pow2(n: int) -> int:
+    return max(1024, 1 << max(0, int(n - 1).bit_length()))
+
+
+def sort_order(r, timer, lowpass=None, sort="auto"):
+    """The order buffer (kernel indices, back to front)."""
+    if sort == "auto":
+        sort = "cpu" if "llvmpipe" in r.ctx.info["GL_RENDERER"] else "gpu"
+    if sort not in ("cpu", "gpu"):
+        raise ValueError(f"sort must be auto, cpu or gpu, got {sort!r}")
+    K = r.n_kernels
+    n = _pow2(K)
+    for name in ("keys", "order"):
+        if name not in r.buffers or r.buffers[name].size < 4 * n:
+            r._set_buffer(name, np.zeros(n, np.uint32).tobytes())
+    keys, order = r.buffers["keys"], r.buffers["order"]
     cs = r.program("keys.comp")
     context.set_uniforms(cs, r.uniforms(0, r_lowpass(lowpass)))
-    K = r.n_kernels
-    if "keys" not in r.buffers or r.buffers["keys"].size < 4 * max(K, 1):
-        r._set_buffer("keys", np.zeros(max(K, 1), np.float32).tobytes())
-    keys = r.buffers["keys"]
+    cs["n_kernels"].value = K
 
     def run_keys():
         r.gauss_buffer.bind_to_storage_buffer(0)
         keys.bind_to_storage_buffer(2)
-        context.dispatch(cs, K)
-        ctx.memory_barrier()
-        return np.frombuffer(keys.read(4 * K), np.float32)
+        order.bind_to_storage_buffer(1)
+        context.dispatch(cs, n)
+        r.ctx.memory_barrier()
 
-    k = timer.run("sort_keys", run_keys)
-    order = timer.cpu("sort_cpu", lambda: np.argsort(-k, kind="stable").astype(np.uint32))
-    if "order" not in r.buffers or r.buffers["order"].size < 4 * max(K, 1):
-        r._set_buffer("order", np.zeros(max(K, 1), np.uint32).tobytes())
-    timer.run("sort_upload", lambda: r.buffers["order"].write(order.tobytes()))
-    return r.buffers["order"]
+    timer.run("sort_keys", run_keys)
+    if sort == "cpu":
+        k = timer.run("sort_read", lambda: np.frombuffer(keys.read(4 * K), np.float32))
+        o = timer.cpu("sort_cpu", lambda: np.argsort(k, kind="stable").astype(np.uint32))
+        timer.run("sort_upload", lambda: order.write(o.tobytes()))
+    else:
+        timer.run("sort_gpu", lambda: bitonic(r, keys, order, n))
+    return order
 
 
-def render(r, timer, ns=0, lowpass=None):
+def bitonic(r, keys, vals, n):
+    """Sort (keys, vals) in place on the GPU, ascending; n a power of two >= 1024."""
+    bs = r.program("bitonic.comp")
+    keys.bind_to_storage_buffer(2)
+    vals.bind_to_storage_buffer(1)
+    blocks = n // 1024
+
+    def go(mode, k=0, j=0, groups=blocks):
+        bs["mode"].value = mode
+        if "k_stage" in bs:
+            bs["k_stage"].value = k
+        if "j_step" in bs:
+            bs["j_step"].value = j
+        gx = min(groups, 65535)
+        bs["groups_x"].value = gx
+        bs.run(gx, -(-groups // gx), 1)
+        r.ctx.memory_barrier()
+
+    go(2)
+    k = 2048
+    while k <= n:
+        j = k // 2
+        while j >= 1024:
+            go(0, k, j, groups=n // 1024)          # n/2 pairs, 512 per group
+            j //= 2
+        go(1, k)
+        k *= 2
+
+
+def render(r, timer, ns=0, lowpass=None, sort="auto"):
     import moderngl
     ctx = r.ctx
-    order = sort_order(r, timer, lowpass)
+    order = sort_order(r, timer, lowpass, sort)
     out = r.target("colour")
     fbo = ctx.framebuffer(color_attachments=[out])
     prog = r.program("splat.vert", "sorted.frag")

@@ -140,3 +140,20 @@ def test_camera_matches_mitsuba():
     img = Renderer(gs, cam).render("sorted")
     assert np.unravel_index(np.argmax(ref), ref.shape) == np.unravel_index(
         np.argmax(img[..., 3]), ref.shape)
+
+
+def test_gpu_bitonic_sort_orders_back_to_front():
+    """sorted's GPU sort (bitonic.comp) gives a back-to-front permutation, as the CPU sort."""
+    from realtime import context
+    from realtime import sorted as sorted_mod
+    rng = np.random.default_rng(4)
+    n = 5000                                     # pads to 8192: local and global steps
+    gs = GaussianSet(rng.uniform(-1, 1, (n, 3)), np.tile(np.eye(3), (n, 1, 1)),
+                     np.full((n, 3), 0.01), np.full(n, 1e-6), np.ones((n, 3)))
+    r = Renderer(gs, Camera(resolution=(8, 8)))
+    d = np.sum((gs.mean - np.asarray(r.camera.origin)) ** 2, 1)
+    for mode in ("cpu", "gpu"):
+        o = np.frombuffer(sorted_mod.sort_order(r, context.Timer(r.ctx), sort=mode).read(4 * n),
+                          np.uint32)
+        assert np.array_equal(np.sort(o), np.arange(n))
+        assert np.all(np.diff(d[o]) <= 1e-5 * d.max())
