@@ -1,6 +1,5 @@
 """The background reference job: a child process, progress from its EXR, never blocking."""
 import os
-import shutil
 import sys
 import textwrap
 import time

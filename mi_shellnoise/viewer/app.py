@@ -69,10 +69,9 @@ class Viewer:
         self.wnd, self.ctx = wnd, wnd.ctx
         self.doc = Document(path)
         self.view = ViewCamera.from_camera(self.doc.scene.camera)
-        self.home = ViewCamera.from_camera(self.doc.scene.camera)
         self.res_scale = 1.0
         self.method = method
-        self.knobs = {"ns": 0, "weight": 7, "lowpass": 0.3}
+        self.knobs = {"ns": 0, "weight": 7, "lowpass": 0.3, "radius": 1.0, "step": 0.0}
         self.live = Live(self.doc, self.camera(), ctx=self.ctx)
         self.frame = None
         self.frame_ms = deque(maxlen=30)      # whole window frames that rendered
@@ -123,6 +122,9 @@ class Viewer:
         from realtime import METHODS
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}")
+        if method != self.method or knobs:
+            self.frame_ms.clear()          # the figures on screen are this method's
+            self.render_ms.clear()
         self.method = method
         self.knobs.update(knobs)
         self.touch()
@@ -134,6 +136,12 @@ class Viewer:
             k["ns"], k["lowpass"] = int(self.knobs["ns"]), float(self.knobs["lowpass"])
         if m in ("oit", "hybrid"):
             k["weight"] = int(self.knobs["weight"])
+        if m == "instancing":
+            k["radius"] = float(self.knobs["radius"])
+        if m == "raymarch":
+            k["lowpass"] = float(self.knobs["lowpass"])
+            if self.knobs["step"] > 0:
+                k["step"] = float(self.knobs["step"])
         return k
 
     def reset_view(self):
@@ -320,7 +328,12 @@ class Viewer:
         if not (self.need_render or self.continuous) or self.live.renderer is None:
             return False
         t0 = time.perf_counter()
-        self.frame = self.live.render(self.method, self.camera(), **self.knobs_for())
+        try:
+            self.frame = self.live.render(self.method, self.camera(), **self.knobs_for())
+        except Exception as e:  # noqa: BLE001 - a renderer failure keeps the window alive
+            self.status = f"error: {self.method}: {type(e).__name__}: {str(e)[:300]}"
+            self.need_render = False
+            return False
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
         self._upload("frame", self.frame[..., :3])        # linear: encoded by the shader
         self.need_render = False
@@ -656,9 +669,17 @@ class App:
             ch, ns = im.slider_int("ns (0: analytic)", int(v.knobs["ns"]), 0, 32)
             if ch:
                 v.set_method(v.method, ns=ns)
-            ch, lp = im.slider_float("low-pass (px^2)", float(v.knobs["lowpass"]), 0.0, 2.0)
+        else:
+            ch, x = im.drag_float("step (0: auto)", float(v.knobs["step"]), 1e-4, 0.0, 1.0, "%.4f")
             if ch:
-                v.set_method(v.method, lowpass=lp)
+                v.set_method(v.method, step=max(0.0, x))
+        ch, lp = im.slider_float("low-pass (px^2)", float(v.knobs["lowpass"]), 0.0, 2.0)
+        if ch:
+            v.set_method(v.method, lowpass=lp)
+        if v.method == "instancing":
+            ch, x = im.slider_float("instance radius", float(v.knobs["radius"]), 0.1, 3.0)
+            if ch:
+                v.set_method(v.method, radius=x)
         if v.method in ("oit", "hybrid"):
             ch, wi = im.combo("weight T(p)", WEIGHTS.index(v.knobs["weight"]),
                               ["constant", "Eq. 7", "Eq. 8", "Eq. 9", "Eq. 10"])
