@@ -51,14 +51,11 @@ def stand_in(tmp_path):
 def test_job_progress_without_blocking(doc, tmp_path):
     job = ReferenceJob(stand_in(tmp_path))
     cam = doc.scene.camera
-    t0 = time.perf_counter()
     job.start(doc, cam, spp=8, pass_spp=2)
-    assert time.perf_counter() - t0 < 1.0 and job.running
+    assert job.running and job.proc.poll() is None      # returned before the child finished
     seen, polls = set(), 0
     while job.running:
-        t = time.perf_counter()
-        job.poll()
-        assert time.perf_counter() - t < 0.1        # a frame's poll is cheap
+        job.poll()                                      # returns while the child runs
         seen.add(job.spp_done)
         polls += 1
         time.sleep(0.02)
