@@ -35,9 +35,15 @@ SCRIPT = textwrap.dedent('''
         app.ui.mouse_position_event(cx, cy, 0, 0)
         yield
         yaw = viewer.view.yaw
+        viewer.interactive_scale = 0.5
         app.on_press(cx, cy, left)
         app.on_drag(cx + 10, cy, 10, 0)
+        yield                                  # a frame while dragging: half resolution
+        out["drag_frame"] = list(viewer.frame.shape[:2])
         app.on_release(cx + 10, cy, left)
+        yield                                  # and the full one when it ends
+        out["after_drag_frame"] = list(viewer.frame.shape[:2])
+        viewer.interactive_scale = 1.0
         out["orbited"] = viewer.view.yaw != yaw
         viewer.paint_mode = True
         viewer.brush.field, viewer.brush.value, viewer.brush.radius = "colour", (1.0, 0.2, 0.1), 0.6
@@ -140,6 +146,7 @@ def test_scripted_window_run(tmp_path):
     res = json.loads(out.read_text())
     assert res["first_frame"] and res["refused"] and res["hit"]
     assert res["orbited"] and res["painted_by_mouse"] and res["cursor_px"] > 1
+    assert res["drag_frame"] == [40, 48] and res["after_drag_frame"] == [80, 96]
     assert res["close_button_prompt"] == "quit" and res["closing_after_button"] is False
     assert res["quit_dirty"] is False and res["prompt"] == "quit"
     assert res["closed_after_cancel"] is False and res["reloaded"] is True

@@ -70,6 +70,9 @@ class Viewer:
         self.doc = Document(path)
         self.view = ViewCamera.from_camera(self.doc.scene.camera)
         self.res_scale = 1.0
+        self.interacting = False
+        self.interactive_scale = 0.5          # drags render at half resolution (1: off)
+        self.frame_camera = None              # the camera of the frame on screen
         self.method = method
         self.knobs = {"ns": 0, "weight": 7, "lowpass": 0.3, "radius": 1.0, "step": 0.0}
         self.live = Live(self.doc, self.camera(), ctx=self.ctx)
@@ -110,10 +113,19 @@ class Viewer:
         self.app = None                       # the App (events), when there is a window
 
     # ------------------------------------------------------------------ view
-    def camera(self) -> Camera:
+    def camera(self, full: bool = False) -> Camera:
+        """The view at the render resolution (scaled down while interacting, unless full)."""
         w, h = self.view.resolution
-        s = self.res_scale
+        s = self.res_scale * (self.interactive_scale if self.interacting and not full else 1.0)
         return self.view.camera((max(8, int(round(w * s))), max(8, int(round(h * s)))))
+
+    def set_interacting(self, on: bool):
+        """While the mouse drags or a widget is held, frames render at ``interactive_scale``;
+        the full resolution frame follows when it ends."""
+        if on != self.interacting:
+            self.interacting = on
+            if not on and self.interactive_scale != 1.0:
+                self.touch()
 
     def touch(self):
         self.need_render = True
@@ -225,7 +237,8 @@ class Viewer:
         return self._surface
 
     def pixel_ray(self, px, py):
-        cam = self.camera()
+        """The ray through pixel (px, py) of the frame on screen."""
+        cam = self.frame_camera or self.camera()
         return np.asarray(cam.origin, np.float64), cam.ray_directions(px, py)
 
     def paint_at(self, px: float, py: float, new_stroke: bool = False) -> bool:
@@ -267,7 +280,7 @@ class Viewer:
     # ------------------------------------------------------------------ reference
     def start_reference(self, spp: int | None = None):
         self.ref_cmp = None
-        self.ref.start(self.doc, self.camera(), spp or self.ref_spp, time=self.live.time)
+        self.ref.start(self.doc, self.camera(full=True), spp or self.ref_spp, time=self.live.time)
         self.status = "reference started"
 
     def _update_reference(self):
@@ -295,7 +308,7 @@ class Viewer:
                         f"{time.strftime('%Y%m%d-%H%M%S')}-{self.n_shots}")
         base = os.path.join(self.shots, stem)
         out = {"exr": base + ".exr", "png": base + ".png", "window": base + "-window.png"}
-        cam = self.camera()
+        cam = self.frame_camera
         imageio.write_exr(out["exr"], self.frame, {"method": self.method, "knobs":
                                                    self.knobs_for(), "origin": cam.origin,
                                                    "target": cam.target, "fov_y": cam.fov_y_deg})
@@ -328,8 +341,10 @@ class Viewer:
         if not (self.need_render or self.continuous) or self.live.renderer is None:
             return False
         t0 = time.perf_counter()
+        cam = self.camera()
         try:
-            self.frame = self.live.render(self.method, self.camera(), **self.knobs_for())
+            self.frame = self.live.render(self.method, cam, **self.knobs_for())
+            self.frame_camera = cam
         except Exception as e:  # noqa: BLE001 - a renderer failure keeps the window alive
             self.status = f"error: {self.method}: {type(e).__name__}: {str(e)[:300]}"
             self.need_render = False
@@ -453,7 +468,7 @@ class Viewer:
         med = lambda d: float(np.median(d)) if d else float("nan")   # noqa: E731
         return {"frame_ms": med(self.frame_ms), "render_ms": med(self.render_ms),
                 "kernels": self.live.kernels, "method": self.method,
-                "resolution": self.camera().resolution}
+                "resolution": (self.frame_camera or self.camera()).resolution}
 
 
 # ====================================================================== window + UI
@@ -689,6 +704,7 @@ class App:
         if ch:
             v.res_scale = s
             v.touch()
+        _, v.interactive_scale = im.slider_float("while dragging", v.interactive_scale, 0.25, 1.0)
         ch, fly = im.checkbox("fly (WASD QE, drag to look)", v.nav == "fly")
         if ch:
             v.nav = "fly" if fly else "orbit"
@@ -881,7 +897,7 @@ class App:
                 o, d = v.pixel_ray(*p)
                 hit = v.surface.pick(o, d)
                 if hit is not None:
-                    cam = v.camera()
+                    cam = v.frame_camera
                     depth = float((hit - o) @ cam.basis()[2])
                     zoom = v.layout()[0][4] / cam.height
                     self._cursor = v.brush.radius / (depth * math.tan(math.radians(
@@ -894,6 +910,8 @@ class App:
         v = self.v
         t = [time.perf_counter()]
         self.fly_keys(dt)
+        v.set_interacting(self.drag is not None or
+                          self.imgui.is_any_item_active())
         v.update(dt)
         t.append(time.perf_counter())
         rendered = v.render()
