@@ -109,3 +109,13 @@ def test_orbit_camera_round_trip():
     assert np.isclose(np.linalg.norm(v.origin - eye), 1.0)
     v.zoom(0.5)
     assert np.isclose(v.distance, d0 / 2)
+
+
+def test_cli_methods_are_the_renderers():
+    import argparse
+    from realtime import METHODS
+    from mi_shellnoise import viewer
+    p = argparse.ArgumentParser()
+    viewer.configure(p)
+    act = next(a for a in p._actions if a.dest == "method")
+    assert tuple(act.choices) == tuple(METHODS)

@@ -78,8 +78,18 @@ SCRIPT = textwrap.dedent('''
         viewer.paint_at(0.2 * w, 0.6 * h, new_stroke=True)
         viewer.paint_at(0.5 * w, 0.6 * h)
         viewer.end_paint()
-        viewer.undo()
-        viewer.redo()
+        # keys through the window's handler: Ctrl+Z, Ctrl+Y, F12
+        k = viewer.wnd.keys
+        ctrl = type("Mods", (), {"ctrl": True, "shift": False, "alt": False})()
+        plain = type("Mods", (), {"ctrl": False, "shift": False, "alt": False})()
+        before = doc.text(), dict(doc.paint)
+        app.on_key(k.Z, k.ACTION_PRESS, ctrl)
+        out["undone"] = "orientation" not in doc.paint
+        app.on_key(k.Y, k.ACTION_PRESS, ctrl)
+        out["redone"] = doc.text() == before[0] and "orientation" in doc.paint
+        n_shots = viewer.n_shots
+        app.on_key(k.F12, k.ACTION_PRESS, plain)
+        out["f12"] = viewer.n_shots == n_shots + 1
         yield
         # unsaved changes guard quitting: the window's close button, then Escape's action
         viewer.wnd._window.dispatch_event("on_close")     # pyglet may queue it: one frame
@@ -146,6 +156,7 @@ def test_scripted_window_run(tmp_path):
     res = json.loads(out.read_text())
     assert res["first_frame"] and res["refused"] and res["hit"]
     assert res["orbited"] and res["painted_by_mouse"] and res["cursor_px"] > 1
+    assert res["undone"] and res["redone"] and res["f12"]
     assert res["drag_frame"] == [40, 48] and res["after_drag_frame"] == [80, 96]
     assert res["close_button_prompt"] == "quit" and res["closing_after_button"] is False
     assert res["quit_dirty"] is False and res["prompt"] == "quit"

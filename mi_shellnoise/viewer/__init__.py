@@ -10,7 +10,9 @@ from __future__ import annotations
 
 def configure(parser):
     parser.add_argument("scene", help="scene file (TOML) to open")
-    parser.add_argument("--method", default="oit", help="realtime method to start with")
+    parser.add_argument("--method", default="oit", choices=("instancing", "oit", "hybrid", "sorted",
+                                                             "raymarch"),
+                        help="realtime method to start with (realtime.METHODS)")
     parser.add_argument("--size", type=int, nargs=2, default=(1280, 800), metavar=("W", "H"),
                         help="window size")
     parser.add_argument("--script", help="run a Python script of viewer actions, then quit "
