@@ -2,8 +2,8 @@
 #define FRAGMENT
 // Depth-tested pass: the closest kernel per pixel (depth = its tau-weighted depth along the
 // ray, log-mapped). instancing (shape_r > 0): the kernel's opaque shape is the union of its
-// Gaussians' ellipsoids of Mahalanobis radius shape_r, drawn with the kernel's colour and
-// depth-tested at the closest Gaussian's depth (paper Fig. 4 left). hybrid (shape_r = 0):
+// Gaussians' ellipsoids of Mahalanobis radius shape_r, each pixel with the colour of the
+// Gaussian the ray passes closest to, depth-tested at its depth (paper Fig. 4 left). hybrid (shape_r = 0):
 // every fragment whose opacity exceeds alpha_cut competes; the closest kernel's index is kept.
 #include "common.glsl"
 #include "splat_in.glsl"
