@@ -156,3 +156,19 @@ def test_noise_renders_like_its_numpy_gaussians(ctx):
     b = Renderer(gs, cam).render("sorted")
     assert np.isfinite(a).all() and a[..., 3].max() > 0.3
     assert np.abs(a - b).max() < 1e-3
+
+
+@pytest.mark.parametrize("name", ["grass", "rings", "lichen"])
+def test_example_scene_impulses_equal_numpy(ctx, name):
+    """The GPU's impulse set of each small example scene is numpy's (cell, candidate) set."""
+    import os
+    from mi_shellnoise import scene as scene_mod
+    path = os.path.join(os.path.dirname(__file__), "..", "validation", "scenes", name + ".toml")
+    nz = scene_mod.load(path).noise()
+    gen = Generator(ctx, nz)
+    gen.run_impulses()
+    got, want = gen.read_impulses(), nz.impulses()
+    assert len(want) > 1000
+    assert np.array_equal(got["cell"], want.cell) and np.array_equal(got["candidate"], want.candidate)
+    assert np.abs(got["position"] - want.position).max() < 1e-4 * nz.h
+    assert np.abs(got["frame"] - want.frame).max() < 2e-6
