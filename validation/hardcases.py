@@ -12,7 +12,8 @@ and gets a verdict:
   thing), or against a closed form (one colour: L = c (1 - T) + T L_bg exactly, T from the
   closed-form optical depth, which scales to a million Gaussians). Mitsuba's box-filtered
   pixels are held to the oracle's 4x4-grid box filter.
-- ``pass``: finite and in bounds, and under the method's ``TOLERANCE`` where one is stated:
+- ``pass``: finite and in bounds, and under the method's ``TOLERANCE`` where one is stated
+  (pixel-centre cases only: a low-pass is not a box filter):
   ``sorted`` (exact for kernels that do not overlap along a ray, float32: 2e-3) and
   ``mitsuba_ea`` (unbiased: 4 x its half-sample noise estimate + 5e-3 for the 4x4 grid's own
   box-filter error). WBOIT, hybrid, instancing are approximations: their error is reported.
@@ -240,7 +241,7 @@ def run(methods: dict, full: bool = False, log=print, only=None) -> list[dict]:
                     refs[grid] = None
                     rec["note"] = f"no oracle: {type(e).__name__}: {e}"
             ref = refs[grid]
-            tol = TOLERANCE.get(name)
+            tol = None if hc.box else TOLERANCE.get(name)      # EWA low-pass != box filter
             if name.startswith("mitsuba") and noise is not None:
                 tol = 4 * noise + 5e-3
             if ref is not None and finite:
