@@ -210,3 +210,20 @@ def test_a_drag_is_one_undo_entry(grass):
     doc.set_gaussian(0, mass=0.005)
     assert doc.undo() and doc.scene.kernel().mass[0] == 0.0043
     assert doc.undo() and doc.text() == t0 and not doc.can_undo
+
+
+def test_recovery_after_a_crash(grass):
+    doc = Document(grass)
+    doc.set_shell(seed=12)
+    doc.paint["bend"] = np.full((81, 1), 7.0, np.float32)      # a painted field, unsaved
+    assert not Document.has_recovery(grass)
+    doc.write_recovery()
+    before = open(grass).read()
+    del doc                                                  # the session ends, unsaved
+    assert Document.has_recovery(grass) and open(grass).read() == before
+    rec = Document.recover(grass)
+    assert rec.dirty and rec.scene.shell["seed"] == 12 and np.all(rec.paint["bend"] == 7)
+    rec.save()
+    assert not Document.has_recovery(grass) and not os.path.exists(rec.recovery_dir)
+    sc = scene_mod.load(grass)
+    assert sc.shell["seed"] == 12 and np.allclose(sc.noise().fields["bend"], np.radians(7))

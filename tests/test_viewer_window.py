@@ -199,3 +199,60 @@ def test_scripted_window_run(tmp_path):
     s = w // 96
     expect = np.repeat(np.repeat(imageio.to_srgb8(shot[..., :3]), s, 0), s, 1)
     assert np.abs(crop.astype(int) - expect).max() <= 1
+
+
+CRASH = textwrap.dedent('''
+    import os
+    def run(viewer):
+        yield
+        viewer.act(viewer.doc.set_shell, seed=21)
+        viewer.act(viewer.doc.set_gaussian, 0, mass=0.0045)
+        assert viewer.autosave(force=True)
+        yield
+        os._exit(7)                       # the session dies with unsaved edits
+''')
+
+RECOVER = textwrap.dedent('''
+    import json
+    def run(viewer):
+        yield
+        out = {"prompt": viewer.prompt}
+        viewer.answer("recover")
+        out["dirty"] = viewer.doc.dirty
+        out["seed"] = viewer.doc.scene.shell["seed"]
+        yield
+        viewer.save()
+        viewer.request_quit()
+        out["closed"] = viewer.closed
+        json.dump(out, open(OUT, "w"))
+        yield
+''')
+
+
+@pytest.mark.skipif(not have_xvfb(), reason="needs xvfb-run (Debian package xvfb)")
+def test_edits_survive_a_crash(tmp_path):
+    pytest.importorskip("moderngl_window")
+    pytest.importorskip("imgui_bundle")
+    scene = tmp_path / "grass.toml"
+    text = open(os.path.join(SCENES, "grass.toml")).read().replace(
+        "resolution = [256, 256]", "resolution = [48, 40]")
+    scene.write_text(text)
+    out = tmp_path / "out.json"
+
+    def view(script_text):
+        script = tmp_path / "s.py"
+        script.write_text(f"OUT = {str(out)!r}\n" + script_text)
+        return subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1024x768x24", sys.executable,
+                               "-m", "mi_shellnoise.cli", "view", str(scene), "--script",
+                               str(script), "--size", "700", "400"],
+                              capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    r = view(CRASH)
+    assert r.returncode == 7, r.stderr[-3000:]
+    assert scene.read_text() == text                         # the file was never touched
+    r = view(RECOVER)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert res == {"prompt": "recover", "dirty": True, "seed": 21, "closed": True}
+    sc = scene_mod.load(str(scene))
+    assert sc.shell["seed"] == 21 and sc.shell["kernel"][0]["mass"] == 0.0045
+    assert not any(p.name.endswith(".recovery") for p in tmp_path.iterdir())

@@ -111,6 +111,11 @@ class Viewer:
         self.profile_file = prof.get("file", "") if isinstance(prof, dict) else ""
         self._images_changed = False          # reference / error map to upload
         self.app = None                       # the App (events), when there is a window
+        self.autosave_s = 15.0                # unsaved edits autosaved this often (recovery)
+        self._autosaved = (self.doc.version, time.perf_counter())
+        if Document.has_recovery(path):
+            self.prompt = "recover"
+            self.status = "unsaved edits of a session that ended early were found"
 
     # ------------------------------------------------------------------ view
     def camera(self, full: bool = False) -> Camera:
@@ -213,8 +218,19 @@ class Viewer:
         return True
 
     def answer(self, choice: str):
-        """The unsaved-changes prompt: "save", "discard" or "cancel"."""
+        """The prompts: unsaved changes ("save", "discard" or "cancel") and recovery of a
+        crashed session's edits ("recover" or "discard")."""
         what, self.prompt = self.prompt, None
+        if what == "recover":
+            if choice == "recover":
+                self.doc = Document.recover(self.doc.path)
+                self.live = Live(self.doc, self.camera(), ctx=self.ctx)
+                self._surface = None
+                self.status = "recovered the unsaved edits (not saved yet)"
+                self.touch()
+            else:
+                self.doc.discard_recovery()
+            return
         if choice == "cancel" or what is None:
             return
         if choice == "save":
@@ -227,7 +243,23 @@ class Viewer:
     def _close(self):
         self.ref.cleanup()
         self.doc.close()
+        self.doc.discard_recovery()          # saved, or discarded on purpose
         self.closed = True
+
+    def autosave(self, force: bool = False):
+        """Write the recovery copy of unsaved edits (every ``autosave_s`` while dirty)."""
+        v, t = self._autosaved
+        if self.doc.stroke_field is not None or not self.doc.dirty or v == self.doc.version:
+            return False
+        if not force and time.perf_counter() - t < self.autosave_s:
+            return False
+        try:
+            self.doc.write_recovery()
+        except OSError as e:
+            self.status = f"autosave failed: {e}"
+            return False
+        self._autosaved = (self.doc.version, time.perf_counter())
+        return True
 
     # ------------------------------------------------------------------ painting
     @property
@@ -326,6 +358,7 @@ class Viewer:
 
     # ------------------------------------------------------------------ frame
     def update(self, dt: float):
+        self.autosave()
         if self.animate:
             self.clock += dt
             self.live.set_time(self.clock)
@@ -873,11 +906,17 @@ class App:
         im, v = self.imgui, self.v
         if v.prompt is None:
             return
-        im.open_popup("Unsaved changes")
+        title = "Recover edits" if v.prompt == "recover" else "Unsaved changes"
+        im.open_popup(title)
         im.set_next_window_pos((self.wnd.buffer_size[0] / 2 - 160, self.wnd.buffer_size[1] / 3))
-        if im.begin_popup_modal("Unsaved changes", None, im.WindowFlags_.always_auto_resize)[0]:
-            im.text(f"{os.path.basename(v.doc.path)} has unsaved changes.")
-            for label, choice in (("Save", "save"), ("Discard", "discard"), ("Cancel", "cancel")):
+        if im.begin_popup_modal(title, None, im.WindowFlags_.always_auto_resize)[0]:
+            if v.prompt == "recover":
+                im.text(f"{os.path.basename(v.doc.path)}: a session ended with unsaved edits.")
+                choices = (("Recover", "recover"), ("Discard", "discard"))
+            else:
+                im.text(f"{os.path.basename(v.doc.path)} has unsaved changes.")
+                choices = (("Save", "save"), ("Discard", "discard"), ("Cancel", "cancel"))
+            for label, choice in choices:
                 if im.button(label):
                     self._try(v.answer, choice)
                     im.close_current_popup()

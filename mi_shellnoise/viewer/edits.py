@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import math
 import os
 import re
+import shutil
 import tempfile
+import time
 
 import numpy as np
 import tomlkit
@@ -375,7 +378,56 @@ class Document:
         _atomic_write(path, lambda f: f.write(text.encode("utf-8")))
         self.scene = scene_mod.load(path)            # read back from disk: the check
         self._saved = self._key()
+        self.discard_recovery()
         return path
+
+    # recovery ------------------------------------------------------------------
+    @property
+    def recovery_dir(self) -> str:
+        return os.path.join(self.base_dir, f".{os.path.basename(self.path)}.recovery")
+
+    def write_recovery(self):
+        """Autosave of unsaved edits (text as is + painted arrays) in a hidden folder beside the
+        scene; the scene file itself is untouched. ``recover`` reads it back after a crash."""
+        d = self.recovery_dir
+        os.makedirs(d, exist_ok=True)
+        for name, arr in self.paint.items():
+            _atomic_write(os.path.join(d, f"{name}.npy"),
+                          lambda f, a=arr: np.save(f, np.asarray(a, np.float32)))
+        index = {"fields": sorted(self.paint), "time": time.time()}
+        _atomic_write(os.path.join(d, "index.json"), lambda f: f.write(json.dumps(index).encode()))
+        text = self.text()
+        _atomic_write(os.path.join(d, "scene.toml"), lambda f: f.write(text.encode("utf-8")))
+
+    def discard_recovery(self):
+        shutil.rmtree(self.recovery_dir, ignore_errors=True)
+
+    @staticmethod
+    def has_recovery(path: str) -> bool:
+        """An autosave newer than the scene file (a session that ended without saving)."""
+        path = os.path.abspath(path)
+        r = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.recovery",
+                         "scene.toml")
+        try:
+            return os.path.getmtime(r) >= os.path.getmtime(path)
+        except OSError:
+            return os.path.exists(r)
+
+    @classmethod
+    def recover(cls, path: str) -> "Document":
+        """The document as it was autosaved (unsaved: ``dirty``), for the scene at ``path``."""
+        path = os.path.abspath(path)
+        d = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.recovery")
+        with open(os.path.join(d, "scene.toml"), encoding="utf-8") as f:
+            text = f.read()
+        with open(os.path.join(d, "index.json"), encoding="utf-8") as f:
+            index = json.load(f)
+        doc = cls(path, text)
+        doc.paint = {k: np.load(os.path.join(d, f"{k}.npy"), allow_pickle=False)
+                     for k in index["fields"]}
+        doc.scene = doc._validate()
+        doc._saved = None                           # not what the scene file holds
+        return doc
 
     def close(self):
         """Remove the painted-field files this session wrote that the saved scene does not use
@@ -480,6 +532,12 @@ def _atomic_write(path: str, write):
         with contextlib.suppress(FileNotFoundError):
             os.chmod(tmp, os.stat(path).st_mode & 0o777)   # keep the file's permissions
         os.replace(tmp, path)
+        with contextlib.suppress(OSError):              # the rename itself made durable
+            dfd = os.open(d, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
