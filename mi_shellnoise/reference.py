@@ -169,7 +169,12 @@ def run(args) -> int:
     if spp < 1 or args.pass_spp < 1:
         raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")
     t = time.perf_counter()
-    r = Renderer(sc, args.method, args.variant)
+    from .mitsuba import FlatKernelError
+    try:
+        r = Renderer(sc, args.method, args.variant)
+    except FlatKernelError as e:
+        print(f"error: {args.scene}: --method medium: {e}", file=sys.stderr)
+        return 2
     prep = time.perf_counter() - t
     hdr = header_of(sc, r.method, seed, args.pass_spp, r.camera)
     res = run_passes(r, args.output, spp, args.pass_spp, seed, hdr, args.resume, args.quiet,

@@ -50,12 +50,13 @@ def test_no_light_is_the_ea_integrator():
     ("hg", (1 - 0.25) / (4 * np.pi * (1 + 0.5) ** 3)),          # g = 0.5, backscatter
 ])
 def test_single_scattering_of_a_sheet(phase, expected):
-    """Front-lit sheet seen head-on: (1 - e^-tau) albedo c E p(light -> eye), no self-shadow
-    (a ray leaving a sheet ignores it); lit from behind: the same (a blade transmits)."""
+    """Sheet seen head-on, light along the normal: the thin-slab limit of single scattering,
+    front-lit (1 - e^-2tau) / 2 and back-lit tau e^-tau, times albedo c E p(light -> eye)."""
     for direction in ((0, 0, -1), (0, 0, 1)):
         img = render(lit(albedo=mi.ScalarColor3f(1, 1, 1), phase=phase, g=0.5), CAM, spp=16,
                      extra=sun(direction))
-        want = (1 - np.exp(-TAU)) * np.array([1, 0.5, 0.25])
+        slab = -np.expm1(-2 * TAU) / 2 if direction[2] < 0 else TAU * np.exp(-TAU)
+        want = slab * np.array([1, 0.5, 0.25])
         if phase == "hg" and direction == (0, 0, 1):
             want = want * (1 - 0.25) / (1 + 0.25 - 2 * 0.5) ** 1.5 / (4 * np.pi)
         else:
@@ -72,7 +73,9 @@ def test_shadow_through_a_second_sheet():
     tau2 = 0.15 / (2 * np.pi * 0.0625) / abs(d_light[2])
     cam = Camera(origin=(0, 0, -3), target=(0, 0, 0), resolution=(5, 5), fov_y_deg=0.5)
     img = render(lit(two, albedo=mi.ScalarColor3f(1, 1, 1)), cam, spp=16, extra=sun(d_light))
-    want = (1 - np.exp(-TAU)) * np.exp(-tau2) / (4 * np.pi)
+    tl = TAU / abs(d_light[2])                     # sheet 0 along the light; back-lit from below
+    slab = TAU * (np.exp(-tl) - np.exp(-TAU)) / (TAU - tl)
+    want = slab * np.exp(-tau2) / (4 * np.pi)
     assert 0.3 < tau2 < 2
     assert np.allclose(img[2, 2], want, rtol=3e-3), (img[2, 2], want)
 
@@ -118,3 +121,14 @@ def test_multiple_scattering_adds_light_and_stays_finite():
     iso = render(lit(gs, albedo=mi.ScalarColor3f(0.9, 0.9, 0.9), max_depth=6), cam, 64, 1,
                  extra=ex)
     assert iso.mean() > one.mean() * 1.02          # the extra bounces add energy
+
+
+@pytest.mark.parametrize("direction", [(0.3, 0.2, -1.0), (0.5, -0.1, 1.0)])
+def test_sheet_is_the_limit_of_thin_volumes(direction):
+    """Single scattering of a sheet equals that of the same Gaussian with sz = 1e-3 sx
+    (front- and back-lit, oblique light) within 1% (Monte Carlo error at 256 spp ~0.3%)."""
+    d = np.asarray(direction) / np.linalg.norm(direction)
+    thin = GaussianSet([[0, 0, 0]], [np.eye(3)], [[0.5, 0.5, 0.0005]], [1.0], [[1, 1, 1]])
+    a = render(lit(SHEET, albedo=mi.ScalarColor3f(1, 1, 1)), CAM, spp=16, extra=sun(d))
+    b = render(lit(thin, albedo=mi.ScalarColor3f(1, 1, 1)), CAM, spp=256, extra=sun(d))
+    assert np.allclose(a[2, 2, 0], b[2, 2, 0], rtol=1e-2), (a[2, 2], b[2, 2])

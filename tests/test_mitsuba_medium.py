@@ -13,8 +13,8 @@ mi_shellnoise.register()
 from mi_shellnoise.camera import Camera  # noqa: E402
 from mi_shellnoise.model import gaussian  # noqa: E402
 from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
-from mi_shellnoise.mitsuba.medium import FlatKernelError  # noqa: E402
-from mi_shellnoise.mitsuba.render import render  # noqa: E402
+from mi_shellnoise.mitsuba import FlatKernelError  # noqa: E402
+from mi_shellnoise.mitsuba.render import medium_box, render  # noqa: E402
 
 
 def blobs(n=25, seed=3):
@@ -54,7 +54,7 @@ def test_volpath_medium_matches_lit_integrator():
     med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9)})
     med.set_gaussians(gs)
     vp = mi.load_dict({"type": "volpath", "max_depth": 2})
-    a = render(vp, cam, spp=192, extra=dict(SUN, _medium=med))
+    a = render(vp, cam, spp=192, extra=dict(SUN, box=medium_box(med, med.bbox_lo, med.bbox_hi)))
     lit = mi.load_dict({"type": "shellnoise_lit", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9),
                         "max_depth": 2})
     lit.set_gaussians(gs)

@@ -3,6 +3,10 @@ current variant; importing this package never calls ``mi.set_variant``."""
 from __future__ import annotations
 
 
+class FlatKernelError(ValueError):
+    """A flat (sheet) kernel given to something that needs point densities (the medium)."""
+
+
 def register():
     """Register every plugin type of this package for the current Mitsuba variant."""
     import mitsuba as mi

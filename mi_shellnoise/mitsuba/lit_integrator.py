@@ -32,8 +32,10 @@ on an event, weight 1 - T, transmittance exact); at the event a light is sampled
 (``Tracer.depth``), surfaces occlude by ``scene.ray_test``. A path continues by sampling the
 phase function exactly and drawing the next event the same way (forced events weighted by
 1 - T, so no path is lost to escape; light escaping to an environment emitter after a bounce
-is not added). A ray leaving a sheet it scattered on ignores that sheet (a blade is lit from
-both sides). Unbiased for the model + phase stated; no Russian roulette.
+is not added). Sheets: the light reaching an event on a sheet is attenuated by the exact
+thin-slab limit of its own optical depth (``_sheet_factor``); a scattered ray leaving a
+sheet ignores that sheet (the thin-slab limit of multiple scattering inside one sheet is not
+modelled: an approximation for max_depth > 2). Unbiased otherwise; no Russian roulette.
 
 .. code-block:: python
 
@@ -50,7 +52,7 @@ import numpy as np
 from . import hashing
 from .data import build_tracer
 from .ea_integrator import ShellNoiseEA, _rgb
-from .gaussian import GaussianRecords, one_minus_exp
+from .gaussian import GaussianRecords, along_ray, one_minus_exp
 from .grid import CandidateGrid
 from .phase import Phase
 from .tracer import Tracer, lane_key, uniform
@@ -85,9 +87,38 @@ class ShellNoiseLit(ShellNoiseEA):
     def _skip(self, gid, active):
         return dr.select(active & dr.gather(mi.Bool, self.sheet, gid, active), gid, NO_SKIP)
 
-    def _direct(self, scene, x, d, gid, key, n, active):
-        """Light arriving at event x (direction of travel d) and scattered towards -d... i.e.
-        phase(d_light -> -d) * L_light * T_noise * visibility, one light sample."""
+    def _sheet_tau(self, gid, o, d, active):
+        """Optical depth of record ``gid`` along the whole line o + t d (closed form)."""
+        W, mean, sz, pref, _ = self.tracer.rec.gather(gid, active)
+        rg = along_ray(W, mean, sz, pref, o, d, self.tracer.rc)
+        return rg.optical_depth(mi.Float(-dr.inf), mi.Float(dr.inf))
+
+    def _sheet_factor(self, gid, o, d, x, wl, active):
+        """Exact sheet limit of single scattering: an event inside a thin slab sees the light
+        through the rest of the slab. With tau_c, tau_l the sheet's depth along the camera-side
+        ray and the light ray, the mean self-attenuation given the event is
+        front-lit  tau_c (1 - e^-(tau_c + tau_l)) / ((tau_c + tau_l)(1 - e^-tau_c)),
+        back-lit   tau_c (e^-tau_l - e^-tau_c) / ((tau_c - tau_l)(1 - e^-tau_c))
+        (the limit of a slab of thickness -> 0 at fixed optical depth). 1 for volumes."""
+        sheet = active & dr.gather(mi.Bool, self.sheet, gid, active)
+        tc = self._sheet_tau(gid, o, d, sheet)
+        tl = self._sheet_tau(gid, x, wl, sheet)
+        W = dr.gather(mi.Matrix3f, self.tracer.rec.W, gid, sheet)
+        n = mi.Vector3f(W[2, 0], W[2, 1], W[2, 2])           # sheet normal (row Q_2)
+        front = dr.dot(d, n) * dr.dot(wl, n) < 0
+        ec = one_minus_exp(tc)
+        f_front = tc * one_minus_exp(tc + tl) / dr.maximum((tc + tl) * ec, 1e-30)
+        diff = tc - tl
+        small = dr.abs(diff) < 1e-4 * dr.maximum(tc, 1e-30)
+        f_back = dr.select(small, tc * dr.exp(-tc),
+                           tc * (dr.exp(-tl) - dr.exp(-tc)) / dr.select(small, 1.0, diff)) / \
+            dr.maximum(ec, 1e-30)
+        f = dr.select(front, f_front, f_back)
+        return dr.select(sheet & (tc > 0), dr.clip(f, 0.0, 1.0), 1.0)
+
+    def _direct(self, scene, x, d, gid, key, n, active, o=None):
+        """Light scattered at event x towards the viewer (the ray came along d from o):
+        phase(light -> -d) * L_light * T_noise * visibility (* sheet factor), one sample."""
         it = dr.zeros(mi.Interaction3f)
         it.p = x
         u = mi.Point2f(uniform(key, n), uniform(key, n + 1))
@@ -99,6 +130,8 @@ class ShellNoiseLit(ShellNoiseEA):
         shadow = mi.Ray3f(x, ds.d, dist * (1 - 1e-4), mi.Float(0.0), it.wavelengths)
         vis = ~scene.ray_test(shadow, ok) if self._has_shapes(scene) else mi.Bool(True)
         T = dr.exp(-self.tracer.depth(x, ds.d, dist, ok, self._skip(gid, ok)))
+        if o is not None:
+            T *= self._sheet_factor(gid, o, d, x, ds.d, ok)
         # light travels along -ds.d into the event and leaves along -d (towards the viewer)
         ph = self.phase.eval(-ds.d, -d, self._axis(gid, ok))
         return dr.select(ok & vis, w_em * T * ph, 0.0)
@@ -123,7 +156,7 @@ class ShellNoiseLit(ShellNoiseEA):
         if scatter:
             x = ray.o + t * ray.d
             beta = dr.select(ev, w * albedo * col, 0.0)
-            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev)
+            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev, ray.o)
             if self.max_depth > 2:
                 L = self._bounces(scene, x, mi.Vector3f(ray.d), gid, beta, L, key, ev,
                                   albedo, emission)
@@ -143,8 +176,9 @@ class ShellNoiseLit(ShellNoiseEA):
             w = one_minus_exp(A)
             L += dr.select(ev, beta * w * emission * col, 0.0)
             beta = dr.select(ev, beta * w * albedo * col, 0.0)
+            x_prev = x
             x = dr.select(ev, x + t * wo, x)
-            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev)
+            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev, x_prev)
             act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1)
             return depth + 1, x, wo, g2, beta, L, act
         state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active)),

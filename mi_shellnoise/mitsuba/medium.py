@@ -35,12 +35,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from . import FlatKernelError
 from .data import build_tracer, load_gaussians
 from .ea_integrator import _rgb
-
-
-class FlatKernelError(ValueError):
-    pass
 
 
 def check_volumetric(gs):
@@ -106,17 +103,17 @@ class ShellNoiseMedium(mi.Medium):
 
 
 def medium_scene(gs, background, scene):
-    """(scene-dict entries, integrator dict) of a volpath render with the medium at the
-    camera (the whole scene is the medium's inside) and the scene's lights."""
+    """(scene-dict entries, integrator dict) of a volpath render: the medium inside a
+    null-BSDF box over the kernels' bounds, the scene's lights (no backdrop)."""
     from .lit_integrator import scene_lights
-    raise_if = check_volumetric
-    raise_if(gs)
+    from .render import medium_box
+    check_volumetric(gs)
     med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(
         [float(v) for v in scene.material.albedo]) if max(scene.material.albedo) > 0
         else mi.ScalarColor3f(0.8, 0.8, 0.8)})
     med.set_gaussians(gs)
     extra = dict(scene_lights(scene))
-    extra["_medium"] = med
+    extra["noise"] = medium_box(med, med.bbox_lo, med.bbox_hi)
     return extra, {"type": "volpath", "max_depth": int(scene.render.get("max_depth", 2))}
 
 

@@ -22,6 +22,16 @@ def sensor_dict(camera: Camera, spp: int = 1, shift=(0.0, 0.0, 0.0)) -> dict:
                      "component_format": "float32"}}
 
 
+def medium_box(medium, lo, hi) -> dict:
+    """A null-BSDF cube over [lo, hi] holding ``medium`` (a dict or object) inside: how volpath
+    is given a bounded medium. (A medium attached to the sensor instead renders dense media
+    far too dark in Mitsuba 3.9: a uniform slab of sigma_t 1000 came out black.)"""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    T = mi.ScalarTransform4f().translate((0.5 * (lo + hi)).tolist()) @ \
+        mi.ScalarTransform4f().scale((0.5 * (hi - lo)).tolist())
+    return {"type": "cube", "to_world": T, "bsdf": {"type": "null"}, "interior": medium}
+
+
 def scene_dict(camera: Camera, spp: int = 1, shift=(0.0, 0.0, 0.0), extra=None) -> dict:
     """Scene with the camera's sensor; ``extra`` entries are added (``_medium``: a medium
     object the sensor sits in)."""

@@ -1,0 +1,249 @@
+"""``shellnoise bench reference``: speed, memory and convergence of the Mitsuba references.
+
+For each scene (default: the fur bunny and the grass, at 256x256), all in one run on one
+device (printed first):
+
+* emission-absorption (paper Eq. 5): ``shellnoise_ea`` (exact, this project's ground truth)
+  and Mitsuba's ``volprim_rf_basic`` on the kernels exported to ``ellipsoids`` (approximate);
+* lit (one directional light, albedo 0.8, isotropic phase, single scattering):
+  ``shellnoise_lit`` and Mitsuba's ``volpath`` with its ``heterogeneous`` medium on a
+  ``--voxels``^3 voxelization of the same noise (``voxels``), plus ``volpath`` with the
+  ``shellnoise`` medium where the kernels are volumetric;
+* seconds per spp (median of ``--repeat`` 1-spp passes after a warm-up), camera rays per
+  second, device memory of the kernel representation, and the error (relative RMSE) against a
+  high-spp render of the exact renderer of the family versus time (spp 1, 2, 4, ...); the
+  reference's own noise is estimated from two independent halves;
+* the kernel lookup choice: point evaluations of n_a per second by the candidate grid and by
+  on-the-fly impulse generation in the 27 neighbour cells, and their memory per kernel;
+* ``shellnoise_lit`` kernel cost by requested effect (no light / single / multiple).
+"""
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+
+import numpy as np
+
+SCENES = ("fur_bunny", "grass")
+LIGHT = {"type": "directional", "direction": [-0.3, -1.0, -0.2],
+         "irradiance": {"type": "rgb", "value": [3.0, 3.0, 3.0]}}
+ALBEDO = (0.8, 0.8, 0.8)
+
+
+def configure(p):
+    p.add_argument("scenes", nargs="*", default=list(SCENES), help="example names or TOML paths")
+    p.add_argument("--resolution", type=int, default=256)
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--ref-spp", type=int, default=64, help="spp of the high-spp references")
+    p.add_argument("--max-spp", type=int, default=16, help="largest spp of the error curves")
+    p.add_argument("--voxels", type=int, default=256)
+    p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
+
+
+def _mb(b):
+    return f"{b / 2**20:.1f} MB"
+
+
+def _rel(img, ref):
+    return float(np.sqrt(np.mean((img - ref) ** 2)) / max(ref.mean(), 1e-12))
+
+
+class Method:
+    """A Mitsuba scene + integrator; ``white``/``bg``: composite bg * (1 - alpha) with alpha
+    from a render of ``white`` (volprim_rf_basic adds no background)."""
+
+    def __init__(self, name, mi, scene, integrator, memory, white=None, bg=None):
+        self.name, self.mi, self.scene, self.integrator = name, mi, scene, integrator
+        self.memory, self.white, self.bg = memory, white, bg
+
+    def _render(self, scene, spp, seed):
+        img = self.mi.render(scene, integrator=self.integrator, spp=int(spp), seed=int(seed))
+        return np.array(img, np.float64)[..., :3]
+
+    def render(self, spp, seed):
+        img = self._render(self.scene, spp, seed)
+        if self.white is not None:
+            alpha = np.clip(self._render(self.white, spp, seed)[..., :1], 0, 1)
+            img = img + (1 - alpha) * np.asarray(self.bg, np.float64)
+        return img
+
+    def time_spp(self, repeat):
+        """Median seconds of one 1-spp pass after a warm-up pass."""
+        self.render(1, 999)                                  # compile / warm-up
+        ts = []
+        for r in range(repeat):
+            t = time.perf_counter()
+            self.render(1, 1000 + r)
+            ts.append(time.perf_counter() - t)
+        return statistics.median(ts)
+
+    def curve(self, ref, max_spp):
+        out, total, acc, n, spp = [], 0.0, None, 0, 1
+        while n < max_spp:
+            t = time.perf_counter()
+            img = self.render(spp, 7 + n)
+            total += time.perf_counter() - t
+            acc = img * spp if acc is None else acc + img * spp
+            n += spp
+            out.append((n, total, _rel(acc / n, ref)))
+            spp = n
+        return out
+
+
+def run(args):
+    import mitsuba as mi
+    import drjit as dr
+    import mi_shellnoise
+    if mi.variant() is None:
+        mi.set_variant("llvm_ad_rgb")
+    mi_shellnoise.register()
+    from . import scene as scene_mod
+    from .mitsuba import voxels
+    from .mitsuba.data import build_tracer, memory
+    from .mitsuba.ellipsoids import bytes_per_kernel, ellipsoids_dict
+    from .mitsuba.render import medium_box, scene_dict
+    if args.quick:
+        args.resolution, args.ref_spp, args.max_spp, args.voxels = 128, 16, 4, 128
+    threads = dr.thread_count() if hasattr(dr, "thread_count") else "?"
+    print(f"device: {platform.processor() or platform.machine()}, {threads} threads, "
+          f"Mitsuba {mi.__version__} {mi.variant()} (Dr.Jit LLVM on CPU); "
+          f"{args.resolution}x{args.resolution}")
+    for name in args.scenes:
+        path = name if name.endswith(".toml") else scene_mod.example_scene(name)
+        sc = scene_mod.load(path).with_camera(resolution=(args.resolution, args.resolution))
+        t = time.perf_counter()
+        sn = sc.noise()
+        gs = sn.gaussians()
+        t_gen = time.perf_counter() - t
+        shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0))
+        local = type(gs)(gs.mean - shift, gs.frame, gs.scale, gs.mass, gs.colour,
+                         gs.truncation, gs.impulse)
+        kernels = len(np.unique(gs.impulse))
+        flat = bool(np.any(gs.flat))
+        print(f"\n== {sc.name or name}: {kernels} kernels, {len(gs)} Gaussians "
+              f"({'flat' if flat else 'volumetric'}), generated in {t_gen:.1f} s (numpy)")
+        cam = sc.camera
+        bg = [float(v) for v in sc.background]
+        rays = cam.width * cam.height
+
+        def scene_of(extra):
+            return mi.load_dict(scene_dict(cam, 1, shift, extra))
+
+        t = time.perf_counter()
+        ea = mi.load_dict({"type": "shellnoise_ea", "background": mi.ScalarColor3f(bg)})
+        ea.set_gaussians(local)
+        t_build = time.perf_counter() - t
+        mem = memory(ea.tracer)
+        eye = np.asarray(cam.origin, float) - shift
+        t = time.perf_counter()
+        vp_scene = scene_of({"noise": ellipsoids_dict(local, eye)})
+        t_bvh = time.perf_counter() - t
+        volprim = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,
+                                "srgb_primitives": False})
+        ea_m = Method("shellnoise_ea (exact)", mi, scene_of({}), ea, mem["total_bytes"])
+        white = scene_of({"noise": ellipsoids_dict(local, eye, True)}) if any(bg) else None
+        vp_m = Method("volprim_rf_basic (ellipsoids)", mi, vp_scene, volprim,
+                      bytes_per_kernel() * len(gs), white, bg)
+        # lit family: black background (Mitsuba's volpath sees no backdrop without an
+        # emitter, and an environment emitter would also light the noise)
+        lit = mi.load_dict({"type": "shellnoise_lit",
+                            "albedo": mi.ScalarColor3f(*ALBEDO), "max_depth": 2})
+        lit.set_gaussians(local)
+        lit_m = Method("shellnoise_lit (exact T)", mi, scene_of({"sun": LIGHT}), lit,
+                       mem["total_bytes"])
+        t = time.perf_counter()
+        sig, col, lo, hi = voxels.voxelize(local, args.voxels)
+        t_vox = time.perf_counter() - t
+        het = voxels.heterogeneous_dict(sig, col, lo, hi, ALBEDO)
+        vol_m = Method(f"volpath heterogeneous {args.voxels}^3", mi,
+                       scene_of({"sun": LIGHT, "noise": medium_box(het, lo, hi)}),
+                       mi.load_dict({"type": "volpath", "max_depth": 2}),
+                       voxels.nbytes(args.voxels))
+        lit_family = [lit_m, vol_m]
+        if not flat:
+            med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(*ALBEDO)})
+            med.set_gaussians(local)
+            lit_family.append(Method("volpath shellnoise medium", mi,
+                                     scene_of({"sun": LIGHT, "noise": medium_box(
+                                         med, med.bbox_lo, med.bbox_hi)}),
+                                     mi.load_dict({"type": "volpath", "max_depth": 2}),
+                                     mem["total_bytes"]))
+        print(f"setup: candidate grid {t_build:.2f} s ({mem['entries_per_gaussian']:.1f} "
+              f"entries/Gaussian, {mem['bytes_per_gaussian']:.0f} B/Gaussian, "
+              f"{mem['bytes_per_gaussian'] * len(gs) / kernels:.0f} B/kernel, total "
+              f"{_mb(mem['total_bytes'])}); ellipsoids scene {t_bvh:.2f} s; "
+              f"voxelization {t_vox:.1f} s")
+        for family, methods in (("emission-absorption", [ea_m, vp_m]), ("lit", lit_family)):
+            exact = methods[0]
+            t = time.perf_counter()
+            a = exact.render(args.ref_spp // 2, 101)
+            b = exact.render(args.ref_spp // 2, 202)
+            t_ref = time.perf_counter() - t
+            ref = 0.5 * (a + b)
+            noise = float(np.sqrt(np.mean((a - b) ** 2)) / 2 / max(ref.mean(), 1e-12))
+            print(f"-- {family}: reference {exact.name} {args.ref_spp} spp in {t_ref:.1f} s, "
+                  f"its own relative RMSE {noise:.4f}")
+            print(f"   {'method':34s} {'s/spp':>8s} {'Mrays/s':>8s} {'memory':>10s}  "
+                  "rel. RMSE vs reference at (spp, s)")
+            base = None
+            for m in methods:
+                s = m.time_spp(args.repeat)
+                base = base or s
+                curve = m.curve(ref, args.max_spp)
+                pts = "  ".join(f"({n},{tt:.2f}s) {e:.4f}" for n, tt, e in curve)
+                print(f"   {m.name:34s} {s:8.3f} {rays / s / 1e6:8.3f} {_mb(m.memory):>10s}  "
+                      f"{pts}   [x{s / base:.2f} time of {exact.name.split()[0]}]")
+        if not flat:
+            _lookup(sn, local, len(gs), kernels, args, build_tracer, mi, dr)
+        _effects(mi, local, cam, shift, bg, scene_of, args)
+    return 0
+
+
+def _lookup(sn, local, n_gauss, kernels, args, build_tracer, mi, dr):
+    """Point evaluations of n_a: candidate grid vs on-the-fly impulses (27 neighbours)."""
+    rng = np.random.default_rng(0)
+    P = 1 << 18
+    x = local.mean[rng.integers(0, n_gauss, P)] + rng.normal(0, 0.5, (P, 3)) * \
+        np.median(local.scale[:, 0])
+    tr = build_tracer(local)
+    xs = mi.Point3f(*x.T.astype(np.float32))
+    out = {}
+
+    def rate(f):
+        dr.eval(f())
+        ts = []
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            dr.eval(f())
+            ts.append(time.perf_counter() - t)
+        return P / statistics.median(ts)
+    out["candidate grid"] = (rate(lambda: tr.noise_at(xs)[0]),
+                             (tr.rec.nbytes + tr.grid.nbytes) / kernels)
+    if getattr(sn, "cells", None) is not None:
+        from .mitsuba.impulses import DeviceShell
+        ds = DeviceShell(sn)
+        shift = 0.5 * (sn.gaussians().mean.min(0) + sn.gaussians().mean.max(0))
+        xw = mi.Point3f(*(x + shift).T.astype(np.float32))
+        out["on-the-fly impulses"] = (rate(lambda: ds.noise_at(xw)[0]), ds.nbytes / kernels)
+    print("-- kernel lookup (n_a at points near the shell): " + "; ".join(
+        f"{k}: {r / 1e6:.2f} M points/s, {b:.0f} B/kernel" for k, (r, b) in out.items()))
+
+
+def _effects(mi, local, cam, shift, bg, scene_of, args):
+    """shellnoise_lit by requested effect: what the kernel costs (s/spp)."""
+    rows = []
+    for label, extra, props in (
+            ("no light (EA kernel)", {}, {"albedo": mi.ScalarColor3f(*ALBEDO)}),
+            ("light, max_depth 2", {"sun": LIGHT}, {"albedo": mi.ScalarColor3f(*ALBEDO),
+                                                    "max_depth": 2}),
+            ("light, max_depth 4", {"sun": LIGHT}, {"albedo": mi.ScalarColor3f(*ALBEDO),
+                                                    "max_depth": 4}),
+            ("light, max_depth 4, fibre", {"sun": LIGHT}, {"albedo": mi.ScalarColor3f(*ALBEDO),
+                                                           "max_depth": 4, "phase": "fibre"})):
+        integ = mi.load_dict({"type": "shellnoise_lit", "background": mi.ScalarColor3f(bg),
+                              **props})
+        integ.set_gaussians(local)
+        m = Method(label, mi, scene_of(extra), integ, 0)
+        rows.append(f"{label}: {m.time_spp(args.repeat):.3f}")
+    print("-- shellnoise_lit s/spp by requested effect: " + "; ".join(rows))
