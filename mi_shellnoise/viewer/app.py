@@ -202,12 +202,22 @@ class Viewer:
             self.prompt = "reload"
             return False
         self.doc.close()
-        self.doc = Document(self.doc.path)
-        self.live = Live(self.doc, self.camera(), ctx=self.ctx)
-        self._surface = None
+        if discard:
+            self.doc.discard_recovery()
+        self._open(Document(self.doc.path))
         self.status = f"reloaded {self.doc.path}"
         self.touch()
         return True
+
+    def _open(self, doc):
+        """A new document in the window (the old renderer's GPU memory released)."""
+        if self.live.renderer is not None:
+            self.live.renderer.release()
+        self.doc = doc
+        self.live = Live(self.doc, self.camera(), ctx=self.ctx)
+        self._surface = None
+        self._preview_version = -1
+        self.touch()
 
     def request_quit(self):
         """Quit, or ask first when there are unsaved changes."""
@@ -223,9 +233,7 @@ class Viewer:
         what, self.prompt = self.prompt, None
         if what == "recover":
             if choice == "recover":
-                self.doc = Document.recover(self.doc.path)
-                self.live = Live(self.doc, self.camera(), ctx=self.ctx)
-                self._surface = None
+                self._open(Document.recover(self.doc.path))
                 self.status = "recovered the unsaved edits (not saved yet)"
                 self.touch()
             else:
