@@ -8,7 +8,8 @@ A *method* renders a case (scene, view) with knob values and says what a frame c
     s.close()
 
 ``family``: "realtime" (realtime.Renderer: frame time = wall clock around ``Renderer.render``,
-GPU work finished and the image read back), "reference" (Mitsuba emission-absorption: frame
+GPU work finished and the image read back; adapter knobs: ``kernels`` = fraction of kernels
+kept, see :func:`kernel_subset`, and raymarch's ``step_rel`` = step / its cell grid's side), "reference" (Mitsuba emission-absorption: frame
 time = one ``render(spp)`` call) or "oracle" (the float64 model, mi_shellnoise.model.oracle).
 A *reference* adapter (refcache) has ``name``, ``version()`` and ``render(case, spp, seed)``.
 A renderer whose module is missing is reported by ``missing()``, never an exception.
@@ -46,27 +47,49 @@ def _source_hash(*modules) -> str:
 
 # --------------------------------------------------------------------------- realtime
 
+def kernel_subset(gs, keep: float, seed: int = 7):
+    """The ``kernels`` knob: a fraction ``keep`` of the impulses (whole kernels, chosen by a
+    fixed hash of the impulse index) with masses scaled by 1 / keep, so that the expected
+    optical depth is unchanged (a stochastic level of detail: fewer kernels, more variance)."""
+    if keep >= 1:
+        return gs
+    from mi_shellnoise.model import hashing
+    imp = np.asarray(gs.impulse, np.int64)
+    u = hashing.rand01(hashing.rand_u32(hashing.cell_key(imp, 0, 0, seed), 15))
+    sub = gs.subset(np.nonzero(u < keep)[0])
+    sub.mass = sub.mass / keep
+    return sub
+
+
 class _RealtimeSession:
     def __init__(self, method, case):
-        from realtime.renderer import Renderer
-        self.method = method
-        self.r = Renderer(case.gaussians(), case.camera, case.background)
+        self.method, self.case = method, case
+        self.renderers = {}
+
+    def renderer(self, keep: float):
+        if keep not in self.renderers:
+            from realtime.renderer import Renderer
+            gs = kernel_subset(self.case.gaussians(), keep)
+            self.renderers[keep] = Renderer(gs, self.case.camera, self.case.background)
+        return self.renderers[keep]
 
     def frame(self, **knobs):
+        knobs = dict(knobs)
+        r = self.renderer(float(knobs.pop("kernels", 1.0)))
         if "step_rel" in knobs:              # raymarch step as a fraction of its grid's cell
             from realtime import context, raymarch
             from realtime.oit import r_lowpass
-            knobs = dict(knobs)
             rel = float(knobs.pop("step_rel"))
-            g = raymarch.grid(self.r, context.Timer(self.r.ctx), r_lowpass(knobs.get("lowpass")))
+            g = raymarch.grid(r, context.Timer(r.ctx), r_lowpass(knobs.get("lowpass")))
             knobs["step"] = rel * g.c
         t = time.perf_counter()
-        img = self.r.render(self.method, **knobs)
+        img = r.render(self.method, **knobs)
         ms = (time.perf_counter() - t) * 1e3
         return np.asarray(img[..., :3], np.float32), ms
 
     def close(self):
-        self.r.release()                    # the GL context is process-wide: kept
+        for r in self.renderers.values():
+            r.release()                     # the GL context is process-wide: kept
 
 
 class RealtimeMethod:

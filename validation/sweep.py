@@ -28,9 +28,12 @@ ORACLE_CHECK_PIXELS = 8
 
 
 def knob_points(grid: dict | None) -> list[dict]:
-    """Product of the knob lists, in the given order ({} -> one point with no knobs)."""
+    """Product of the knob lists, in the given order ({} -> one point with no knobs);
+    ``{"grids": [g1, g2, ...]}``: the union of the products of each."""
     if not grid:
         return [{}]
+    if "grids" in grid:
+        return [p for g in grid["grids"] for p in knob_points(g)]
     names = list(grid)
     return [dict(zip(names, vals)) for vals in itertools.product(*(
         v if isinstance(v, list) else [v] for v in grid.values()))]

@@ -1,0 +1,41 @@
+"""Knob grids, the kernel-count knob, timing by median."""
+import numpy as np
+import pytest
+
+from mi_shellnoise.model.gaussian import GaussianSet
+from validation import methods, sweep
+
+
+def test_knob_points_product_and_union():
+    assert sweep.knob_points(None) == [{}]
+    pts = sweep.knob_points({"a": [1, 2], "b": [3, 4, 5]})
+    assert len(pts) == 6 and pts[0] == {"a": 1, "b": 3} and pts[-1] == {"a": 2, "b": 5}
+    pts = sweep.knob_points({"grids": [{"a": [1, 2]}, {"k": [0.5]}]})
+    assert pts == [{"a": 1}, {"a": 2}, {"k": 0.5}]
+    assert sweep.knob_points({"a": 7}) == [{"a": 7}]
+
+
+def test_kernel_subset_keeps_whole_kernels_and_expected_mass():
+    n = 20000
+    gs = GaussianSet(np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1)), np.ones((n, 3)),
+                     np.ones(n), np.ones((n, 3)), impulse=np.repeat(np.arange(n // 2), 2))
+    assert methods.kernel_subset(gs, 1.0) is gs
+    for keep in (0.5, 0.25):
+        s = methods.kernel_subset(gs, keep)
+        assert len(s) / n == pytest.approx(keep, abs=0.02)
+        assert s.mass.sum() / gs.mass.sum() == pytest.approx(1.0, abs=0.05)
+        counts = np.bincount(s.impulse)
+        assert set(counts[counts > 0]) == {2}                  # both Gaussians of a kernel
+    a, b = methods.kernel_subset(gs, 0.5), methods.kernel_subset(gs, 0.5)
+    assert np.array_equal(a.impulse, b.impulse)                # deterministic
+
+
+def test_time_point_takes_the_median_after_warmup():
+    class S:
+        def __init__(self):
+            self.times = iter([1000.0, 5.0, 1.0, 3.0])         # first: warm-up (compilation)
+
+        def frame(self):
+            return np.zeros((2, 2, 3), np.float32), next(self.times)
+    img, ms, all_ms = sweep.time_point(S(), {}, warmup=1, repeats=3)
+    assert ms == 3.0 and all_ms == [5.0, 1.0, 3.0]
