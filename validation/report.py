@@ -186,6 +186,20 @@ def headline(results) -> list:
     return rows
 
 
+def headline_blocks(results) -> list:
+    """The compact headline (README): per case, each method's best FLIP / its ms per frame."""
+    rows = headline(results)
+    ms = list(dict.fromkeys(r["method"] for r in rows))
+    cell = {(r["case"], r["method"]): f"{r['flip']:.3f} / {fmt(r['ms'], 3)}" for r in rows}
+    dev = results.get("device", {})
+    cases_ = list(dict.fromkeys(r["case"] for r in rows))
+    return [("p", f"Best mean FLIP (lower is better) / ms per frame at that setting, against "
+                  f"converged Mitsuba emission-absorption references; device: {dev.get('cpu', '?')} "
+                  f"({dev.get('cores', '?')} cores), {dev.get('gl_renderer', '?')}; suite "
+                  f"{results['suite'].get('name')}, {results['suite'].get('resolution')} px."),
+            ("table", ["case"] + ms, [[c] + [cell.get((c, m), "-") for m in ms] for c in cases_])]
+
+
 def build(results: dict, out: Path) -> list:
     """Write images and plots; return the document's blocks."""
     dev = results.get("device", {})
@@ -204,7 +218,9 @@ def build(results: dict, out: Path) -> list:
         B.append(("h", 2, "Problems"))
         B.append(("table", ["where", "error"], [[p.get("scene") or p.get("method") or "?",
                                                  p["error"]] for p in results["problems"]]))
-    B.append(("h", 2, "Headline: each method's best FLIP and its cost"))
+    B.append(("h", 2, "Headline"))
+    B += headline_blocks(results)
+    B.append(("h", 2, "Each method's best FLIP, its knobs and its cost"))
     B.append(("table", ["case", "method", "knobs", "FLIP", "RMSE", "ms/frame"],
               [[r["case"], r["method"], json.dumps(r["knobs"]), r["flip"], r["rmse"], r["ms"]]
                for r in headline(results)]))
@@ -276,6 +292,7 @@ def write(results: dict, out) -> dict:
     blocks = build(results, out)
     results["headline"] = headline(results)
     (out / "report.md").write_text(to_markdown(blocks))
+    (out / "headline.md").write_text(to_markdown(headline_blocks(results)))
     (out / "report.html").write_text(to_html(blocks))
     (out / "results.json").write_text(dumps(results))
     return {k: str(out / k) for k in ("report.md", "report.html", "results.json")}
