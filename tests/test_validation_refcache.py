@@ -91,6 +91,15 @@ def test_refine_reaches_target_noise(tmp_path):
     assert again.cached and again.spp == ref.spp and again.meta["converged"]
 
 
+def test_large_renders_are_split_into_calls_with_own_seeds(tmp_path, monkeypatch):
+    monkeypatch.setattr(refcache, "MAX_SAMPLES_PER_CALL", 24 * 20 * 3)     # 3 spp per call
+    cache, fake, case = refcache.RefCache(tmp_path), FakeRenderer(), _case()
+    ref = cache.get(case, fake, 16)
+    assert ref.spp == 16 and [n for n, _ in fake.calls] == [3, 3, 2, 3, 3, 2]
+    assert len({s for _, s in fake.calls}) == 6
+    assert ref.noise_rmse == pytest.approx(SIGMA / 4, rel=0.1)
+
+
 def test_refine_respects_caps(tmp_path):
     cache, fake, case = refcache.RefCache(tmp_path), FakeRenderer(), _case()
     ref = cache.get(case, fake, 4)

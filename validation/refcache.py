@@ -31,6 +31,7 @@ import numpy as np
 from . import images
 
 _MODEL_FILES = ("gaussian.py", "oracle.py")
+MAX_SAMPLES_PER_CALL = 1 << 25     # pixel samples per render call (memory of a wavefront)
 
 
 def model_version() -> str:
@@ -160,11 +161,21 @@ class RefCache:
         return ref
 
     def _render(self, key, case, renderer, ref, add: int) -> Reference:
+        """Add ``add`` samples (half to each half image), in calls of at most
+        ``MAX_SAMPLES_PER_CALL`` pixel samples, every call with its own seed."""
         half = max(1, (add + 1) // 2)
         seed = 0 if ref is None else ref.next_seed
+        per_call = max(1, MAX_SAMPLES_PER_CALL // (case.camera.width * case.camera.height))
         t = time.perf_counter()
-        a = np.asarray(renderer.render(case, half, seed), np.float64)
-        b = np.asarray(renderer.render(case, half, seed + 1), np.float64)
+        halves = []
+        for _ in range(2):
+            acc, done = 0.0, 0
+            while done < half:
+                n = min(per_call, half - done)
+                acc = acc + np.asarray(renderer.render(case, n, seed), np.float64) * n
+                seed, done = seed + 1, done + n
+            halves.append(acc / half)
+        a, b = halves
         dt = time.perf_counter() - t
         if ref is not None:
             n = ref.spp // 2
@@ -172,7 +183,7 @@ class RefCache:
             b = (ref.b * n + b * half) / (n + half)
         new = Reference(key, a.astype(np.float32), b.astype(np.float32),
                         (0 if ref is None else ref.spp) + 2 * half,
-                        (0.0 if ref is None else ref.seconds) + dt, seed + 2, renderer.name,
+                        (0.0 if ref is None else ref.seconds) + dt, seed, renderer.name,
                         False, {} if ref is None else dict(ref.meta))
         self.save(new)
         return new
