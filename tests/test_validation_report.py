@@ -149,3 +149,10 @@ def test_views_and_suites():
         assert s["suite"]["name"] == name and s["scene"]
     with pytest.raises(FileNotFoundError, match="have: default"):
         cases.load_suite("nope")
+
+
+def test_list_prints_the_plan(capsys):
+    from mi_shellnoise import cli as main_cli
+    assert main_cli.main(["validate", "smoke", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert "explicit/far" in out and "4 knob points in 2 cases" in out

@@ -31,6 +31,8 @@ def configure(p):
     p.add_argument("--methods", nargs="*", default=None, help="method names to run (default: "
                    "the suite's)")
     p.add_argument("--no-hardcases", action="store_true", help="skip the hard-case suite")
+    p.add_argument("--list", action="store_true", help="print the suite's cases and knob "
+                   "points and exit (renders nothing)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -143,20 +145,49 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
     return results
 
 
+def list_suite(suite, only=None, method_names=None) -> int:
+    """The plan of a suite: cases, resolution, knob points per method; no rendering."""
+    reg = methods_mod.registry()
+    wanted = suite.get("methods", {})
+    if method_names:
+        wanted = {m: wanted.get(m, {}) for m in method_names}
+    cs, problems = cases_mod.suite_cases(suite)
+    total = 0
+    for c in cs:
+        if only and c.scene not in only:
+            continue
+        grid = wanted if c.methods is None else c.methods
+        n = {m: len(sweep.knob_points(g)) for m, g in grid.items()}
+        total += sum(n.values())
+        print(f"{c.name:24} {c.camera.width}x{c.camera.height}  " +
+              " ".join(f"{m}:{k}" for m, k in n.items()))
+    for m in wanted:
+        why = reg[m].missing() if m in reg else "no adapter"
+        if why:
+            print(f"missing: {m}: {why}")
+    for p in problems:
+        print(f"problem: {p['scene']}: {p['error']}")
+    print(f"{total} knob points in {len(cs)} cases")
+    return 0
+
+
 def run(args) -> int:
     if args.compare:
         a, b = (_load_results(p) for p in args.compare)
         for line in report.compare(a, b):
             print(line)
         return 0
-    if not args.output:
-        print("shellnoise validate: -o DIR is required (or --compare A B)", file=sys.stderr)
-        return 2
     name = args.suite or ("full" if args.full else "default")
     try:
         suite = cases_mod.load_suite(name)
     except FileNotFoundError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.list:
+        return list_suite(suite, args.only, args.methods)
+    if not args.output:
+        print("shellnoise validate: -o DIR is required (or --compare A B, --list)",
+              file=sys.stderr)
         return 2
     log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     res = run_suite(suite, args.output, args.cache, args.only, args.methods,
