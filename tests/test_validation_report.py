@@ -155,4 +155,4 @@ def test_list_prints_the_plan(capsys):
     from mi_shellnoise import cli as main_cli
     assert main_cli.main(["validate", "smoke", "--list"]) == 0
     out = capsys.readouterr().out
-    assert "explicit/far" in out and "4 knob points in 2 cases" in out
+    assert "explicit/far" in out and "12 knob points in 2 cases" in out
