@@ -189,3 +189,8 @@ def test_shell_far_from_origin_matches_origin():
         assert np.all(np.abs(rel[:, [0, 2]]) < 1.0 + sn.h)
     expect = 2.0 * 400           # impulses_per_cell x (2 / 0.1)^2
     assert all(abs(c - expect) < 5 * np.sqrt(expect) for c in counts), counts
+
+
+def test_explicit_impulses_keep_their_identity():
+    gs = S.load(S.example_scene("explicit")).noise().gaussians()
+    assert len(set(gs.impulse.tolist())) == 6 and len(gs) == 8   # two blobs of 2 Gaussians

@@ -80,10 +80,14 @@ class GaussianSet:
     @staticmethod
     def concat(sets) -> "GaussianSet":
         sets = list(sets)
+        imp, base = [], 0          # impulse ids stay distinct across the sets
+        for s in sets:
+            imp.append(np.asarray(s.impulse, np.int64) + base)
+            base = int(imp[-1].max()) + 1 if len(s) else base
         return GaussianSet(*(np.concatenate([getattr(s, k) for s in sets]) for k in
                              ("mean", "frame", "scale", "mass", "colour")),
                            sets[0].truncation if sets else 3.0,
-                           np.concatenate([s.impulse for s in sets]))
+                           np.concatenate(imp) if imp else None)
 
     @staticmethod
     def from_covariance(mean, cov, mass, colour, truncation=3.0) -> "GaussianSet":
