@@ -16,7 +16,7 @@ uniform float shape_r;
 void main() {
     vec3 d = here_dir();
     if (shape_r > 0.0) {                  // instancing
-        KEval e = kernel_here();
+        KEval e = kernel_shape_here();
         if (!(e.e2 < shape_r * shape_r)) discard;
         colour = vec4(e.ce, 1.0);
         gl_FragDepth = log_depth(e.te);
