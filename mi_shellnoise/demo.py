@@ -26,7 +26,7 @@ def configure(p):
     p.add_argument("scene", nargs="?", default=None,
                    help="scene TOML (default: the embedded fur bunny)")
     p.add_argument("-o", "--output", default="shellnoise-demo", help="output folder")
-    p.add_argument("--spp", type=int, default=16, help="reference samples per pixel")
+    p.add_argument("--spp", type=int, default=64, help="reference samples per pixel")
     p.add_argument("--no-render", action="store_true",
                    help="only the model outputs (kernels, slice, kernel preview)")
 
@@ -88,11 +88,46 @@ def run(args):
 
 
 def _render(sc, out, spp):
-    """Realtime frame and reference, where those renderers exist in this build."""
-    for mod, fn in (("realtime.demo", "demo_frame"), ("mi_shellnoise.reference", "demo_reference")):
-        try:
-            f = getattr(importlib.import_module(mod), fn)
-        except (ImportError, AttributeError) as e:
-            print(f"skipped {mod}.{fn}: not available in this build ({e})")
-            continue
-        f(sc, out, spp=spp)
+    """The realtime frame (sorted EWA splatting, GPU impulses) and the exact Mitsuba reference
+    of the scene's camera, with their difference: what the approximation costs, in one look."""
+    import statistics
+    try:
+        from realtime.renderer import Renderer as Realtime
+    except ImportError as e:
+        print(f"skipped the realtime frame: {e}")
+        Realtime = None
+    frame = None
+    if Realtime is not None:
+        r = Realtime(sc.noise(), sc.camera, sc.background)
+        r.render("sorted")                                   # warm-up: compile, generate
+        times = []
+        for _ in range(3):
+            t = time.perf_counter()
+            frame = r.render("sorted")
+            times.append(time.perf_counter() - t)
+        r.release()
+        imageio.write_exr(os.path.join(out, "realtime.exr"), frame)
+        imageio.write_png(os.path.join(out, "realtime.png"), frame)
+        print(f"realtime (sorted EWA splatting): {1e3 * statistics.median(times):.0f} ms per "
+              f"frame (median of 3, this machine's OpenGL) -> {out}/realtime.png")
+    try:
+        from .reference import Renderer as Reference
+    except ImportError as e:
+        print(f"skipped the reference: {e}")
+        return
+    ref = Reference(sc)
+    t = time.perf_counter()
+    img = ref.render(spp, seed=0)
+    secs = time.perf_counter() - t
+    imageio.write_exr(os.path.join(out, "reference.exr"), img,
+                      {"spp": spp, "seed": 0, "scene_hash": sc.content_hash(),
+                       "method": ref.method})
+    imageio.write_png(os.path.join(out, "reference.png"), img)
+    print(f"reference ({ref.method}, {spp} spp): {secs:.1f} s -> {out}/reference.png "
+          f"(converge further: shellnoise reference SCENE -o ref.exr --spp 1024)")
+    if frame is not None:
+        diff = np.abs(frame[..., :3] - img)
+        imageio.write_png(os.path.join(out, "difference.png"), np.clip(4 * diff, 0, 1))
+        rmse = float(np.sqrt(np.mean((frame[..., :3] - img) ** 2)))
+        print(f"realtime vs reference: RMSE {rmse:.4f} (linear radiance) -> "
+              f"{out}/difference.png (x4)")
