@@ -39,6 +39,8 @@ def configure(p):
     p.add_argument("--max-spp", type=int, default=16, help="largest spp of the error curves")
     p.add_argument("--voxels", type=int, default=256)
     p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
+    p.add_argument("--oracle", action="store_true", help="only: convergence of shellnoise_ea "
+                   "against the float64 oracle on the explicit scene (48x48)")
 
 
 def _mb(b):
@@ -105,6 +107,8 @@ def run(args):
     from .mitsuba.render import medium_box, scene_dict
     if args.quick:
         args.resolution, args.ref_spp, args.max_spp, args.voxels = 128, 16, 4, 128
+    if args.oracle:
+        return oracle_convergence(mi, dr, scene_mod)
     threads = dr.thread_count() if hasattr(dr, "thread_count") else "?"
     print(f"device: {platform.processor() or platform.machine()}, {threads} threads, "
           f"Mitsuba {mi.__version__} {mi.variant()} (Dr.Jit LLVM on CPU); "
@@ -247,3 +251,44 @@ def _effects(mi, local, cam, shift, bg, scene_of, args):
         m = Method(label, mi, scene_of(extra), integ, 0)
         rows.append(f"{label}: {m.time_spp(args.repeat):.3f}")
     print("-- shellnoise_lit s/spp by requested effect: " + "; ".join(rows))
+
+
+def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
+    """Error of shellnoise_ea against the float64 oracle versus spp and seconds, and its
+    transmittance at pixel centres against the oracle's (exact: float32 rounding only)."""
+    from .model import oracle
+    from .reference import Renderer
+    from .mitsuba.tracer import lane_key
+    sc = scene_mod.load(scene_mod.example_scene("explicit")).with_camera(resolution=(res, res))
+    gs = sc.noise().gaussians()
+    bg = np.asarray(sc.background, float)
+    t = time.perf_counter()
+    ref = oracle.render(gs, sc.camera, bg, spp_grid=8)
+    t_or = time.perf_counter() - t
+    ref16 = oracle.render(gs, sc.camera, bg, spp_grid=4)
+    print(f"oracle (float64, 8x8 box grid per pixel) {res}x{res}: {t_or:.1f} s; its grid error "
+          f"(4x4 vs 8x8) {_rel(ref16, ref):.4f}")
+    r = Renderer(sc, "ea", gaussians=gs)
+    acc, n, total, spp, rows = None, 0, 0.0, 1, []
+    while n < max_spp:
+        t = time.perf_counter()
+        img = r.render(spp, 31 + n).astype(np.float64)
+        total += time.perf_counter() - t
+        acc = img * spp if acc is None else acc + img * spp
+        n += spp
+        rows.append(f"{n} spp {total:.2f} s: {_rel(acc / n, ref):.4f}")
+        spp = n
+    print("shellnoise_ea rel. RMSE vs oracle: " + "; ".join(rows))
+    # transmittance through pixel centres, absorption only
+    d = sc.camera.pixel_rays().reshape(-1, 3)
+    o = np.asarray(sc.camera.origin, float) - r.shift
+    local = type(gs)(gs.mean - r.shift, gs.frame, gs.scale, gs.mass, gs.colour, gs.truncation)
+    T_or = np.array([oracle.ray_radiance(local, o, di)[1] for di in d])
+    s = mi.load_dict({"type": "independent"})
+    s.seed(0, len(d))
+    _, T, _, _ = r.integrator.tracer.radiance(mi.Point3f(*np.tile(o, (len(d), 1)).T.astype(
+        np.float32)), mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), s)
+    T = np.array(T)
+    print(f"transmittance at pixel centres, 1 spp: max |T - T_oracle| = "
+          f"{np.abs(T - T_or).max():.2e} (min T {T_or.min():.3g}; float32 rounding)")
+    return 0

@@ -16,9 +16,12 @@ t (chosen with probability g_i(t) / n_a(t)). Two exact steps:
    the candidates' independent event processes, conditioned on at least one (no root finding:
    each Gaussian's own closed form is inverted with erf^-1; a sheet fires at its plane).
 
+3. The colour returned is E[colour | event at t*] = n_rgb(t*) over the cell's volumetric
+   candidates (a sheet's own colour when the event is on a sheet): Rao-Blackwellization of
+   which overlapping Gaussian fired.
+
 So transmittance has no variance, a single-colour scene has none at all, and the only variance
-left is which of overlapping differently coloured kernels causes the event (plus pixel
-anti-aliasing). Random numbers inside the loops come from the project's counter-based hash
+left is where the event falls along the ray (plus pixel anti-aliasing). Random numbers inside the loops come from the project's counter-based hash
 keyed per lane (``uniform``); a Mitsuba sampler in loop state makes Dr.Jit fall back to slow
 evaluated loops (measured 10x here).
 
@@ -112,6 +115,19 @@ class Tracer:
         _, _, _, t_min, col, gid = state
         return t_min, col, gid
 
+    def colour_at(self, start, end, o, d, t, fallback, active=True, skip=None):
+        """n_rgb at o + t d from the cell's volumetric candidates: E[colour | event at t]
+        (Rao-Blackwell: removes the variance of which overlapping Gaussian fired). Where none
+        has density (the event was on a sheet), ``fallback``: that sheet's colour."""
+        def body(i, col, wsum):
+            rg, c = self._ray_gaussian(i, o, d, i < end, skip)
+            g = rg.extinction(t)
+            return i + 1, col + g * c, wsum + g
+        _, col, wsum = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Color3f(0.0),
+                                      mi.Float(0.0)), lambda i, *_: i < end, body,
+                                     label="colour_at")
+        return dr.select(wsum > 0, col / dr.select(wsum > 0, wsum, 1.0), fallback)
+
     def noise_at(self, x, active=True):
         """(n_a(x), n_rgb(x)) at points: the candidates of x's cell (Eq. 2; sheets: 0)."""
         g = self.grid
@@ -191,6 +207,8 @@ class Tracer:
         A, chosen, s0, s1, ta, tb, _ = self.sample_event(o, d, tmax, key, active, skip)
         chosen &= mi.Bool(active)
         t_ev, col, gid = self.sample_in_cell(s0, s1, o, d, ta, tb, key, chosen, skip)
+        sheet = dr.gather(mi.Float, self.rec.sz, gid, chosen) == 0
+        col = self.colour_at(s0, s1, o, d, t_ev, col, chosen & ~sheet, skip)
         return A, chosen, t_ev, col, gid
 
     def radiance(self, o, d, tmax, sampler, active=True):
