@@ -39,6 +39,8 @@ def configure(p):
     p.add_argument("--max-spp", type=int, default=16, help="largest spp of the error curves")
     p.add_argument("--voxels", type=int, default=256)
     p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
+    p.add_argument("--slab", action="store_true", help="only: the issue's speed anchor, a "
+                   "slab of 3k Gaussians at 128x128")
     p.add_argument("--oracle", action="store_true", help="only: convergence of shellnoise_ea "
                    "against the float64 oracle on the explicit scene (48x48)")
 
@@ -109,6 +111,8 @@ def run(args):
         args.resolution, args.ref_spp, args.max_spp, args.voxels = 128, 16, 4, 128
     if args.oracle:
         return oracle_convergence(mi, dr, scene_mod)
+    if args.slab:
+        return slab_anchor(mi, args.repeat)
     threads = dr.thread_count() if hasattr(dr, "thread_count") else "?"
     print(f"device: {platform.processor() or platform.machine()}, {threads} threads, "
           f"Mitsuba {mi.__version__} {mi.variant()} (Dr.Jit LLVM on CPU); "
@@ -291,4 +295,28 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     T = np.array(T)
     print(f"transmittance at pixel centres, 1 spp: max |T - T_oracle| = "
           f"{np.abs(T - T_or).max():.2e} (min T {T_or.min():.3g}; float32 rounding)")
+    return 0
+
+
+def slab_anchor(mi, repeat=5):
+    """The issue's anchor scene: 1.5k two-Gaussian impulses (3k Gaussians) in a slab, 128x128
+    (issue 3 quotes 22 ms/spp for a biased jittered ray-marcher, 0.7 s/spp for volpath on a
+    256^3 heterogeneous voxelization, on this kind of machine)."""
+    from .camera import Camera
+    from .model.gaussian import GaussianSet
+    from .mitsuba.render import scene_dict
+    rng = np.random.default_rng(0)
+    n = 3000
+    R = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    gs = GaussianSet(rng.uniform([-1, -1, -0.1], [1, 1, 0.1], (n, 3)), R,
+                     rng.uniform(0.01, 0.03, (n, 3)), rng.uniform(4e-4, 1.2e-3, n),
+                     rng.uniform(0.3, 1, (n, 3)))
+    cam = Camera(origin=(0, -2.5, 2.0), target=(0, 0, 0), up=(0, 0, 1), resolution=(128, 128))
+    ea = mi.load_dict({"type": "shellnoise_ea"})
+    ea.set_gaussians(gs)
+    m = Method("shellnoise_ea", mi, mi.load_dict(scene_dict(cam)), ea, 0)
+    s = m.time_spp(repeat)
+    img = m.render(4, 0)
+    print(f"slab anchor (3k Gaussians, 128x128): shellnoise_ea {s * 1e3:.1f} ms/spp "
+          f"({128 * 128 / s / 1e6:.2f} M rays/s), mean opacity {img.mean():.3f}")
     return 0

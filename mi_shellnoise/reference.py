@@ -62,7 +62,7 @@ class Renderer:
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
 
     def __init__(self, scene, method: str = "auto", variant: str = "llvm_ad_rgb",
-                 camera=None, gaussians=None, cell_factor: float = 1.0):
+                 camera=None, gaussians=None, cell_factor=None):
         import mitsuba as mi
         if mi.variant() != variant:
             mi.set_variant(variant)

@@ -19,7 +19,7 @@ def load_gaussians(path: str) -> GaussianSet:
     return scene_mod.load(path).noise().gaussians()
 
 
-def build_tracer(gs: GaussianSet, cell_factor: float = 1.0, centre=(0.0, 0.0, 0.0)) -> Tracer:
+def build_tracer(gs: GaussianSet, cell_factor: float | None = None, centre=(0.0, 0.0, 0.0)) -> Tracer:
     """Device records + candidate grid of ``gs`` (means relative to ``centre``)."""
     return Tracer(GaussianRecords(gs, centre), CandidateGrid(gs, centre, cell_factor=cell_factor))
 

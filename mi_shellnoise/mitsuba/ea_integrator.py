@@ -13,7 +13,7 @@
      (Default: 0)
  * - cell_factor
    - |float|
-   - Candidate-grid cell side in units of the median Gaussian bounding-box side. (Default: 1)
+   - Candidate-grid cell side in units of the median Gaussian bounding-box side. (Default: 0.6)
 
 Unbiased, with exact transmittance (no Monte Carlo variance in T), flat kernels and grazing
 rays included; see ``tracer`` for the estimator. Scene surfaces end rays (their emitters
@@ -35,6 +35,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .data import build_tracer, load_gaussians
+from .grid import DEFAULT_CELL_FACTOR
 
 
 def _rgb(props, name, default=0.0):
@@ -51,7 +52,7 @@ class ShellNoiseEA(mi.SamplingIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         self.background = _rgb(props, "background")
-        self.cell_factor = float(props.get("cell_factor", 1.0))
+        self.cell_factor = float(props.get("cell_factor", DEFAULT_CELL_FACTOR))
         self.tracer = None
         path = props.get("filename", "")
         if path:

@@ -6,8 +6,8 @@ Every Gaussian is listed in every cell that its truncated support's bounding box
 of a ray over a cell segment is exactly the sum of its candidates' closed forms over that
 segment: the grid decides only which Gaussians are evaluated, never what they contribute.
 Storage is CSR: ``offsets`` (cells + 1, uint32) and ``items`` (entries, uint32 record index).
-Cells are cubes; the default side is ``cell_factor`` times the median bounding-box side of
-the Gaussians (about 8 entries per Gaussian at 1), enlarged when the dense grid would exceed
+Cells are cubes; the default side is ``cell_factor`` (0.6) times the median bounding-box side
+of the Gaussians, enlarged when the dense grid would exceed
 ``max_cells``.
 """
 from __future__ import annotations
@@ -17,6 +17,10 @@ import mitsuba as mi
 import numpy as np
 
 from ..model.gaussian import GaussianSet
+
+# cell side / median support-box side: measured best of 0.35..1.5 on a 3k-Gaussian slab and
+# the grass (0.6: 48 ms/spp vs 60 at 1.0; grass 95 vs 150), ~5-15 entries per Gaussian
+DEFAULT_CELL_FACTOR = 0.6
 
 
 def support_boxes(gs: GaussianSet, centre):
@@ -30,7 +34,8 @@ class CandidateGrid:
     """Dense uniform grid with CSR candidate lists (host build in numpy, device arrays)."""
 
     def __init__(self, gs: GaussianSet, centre=(0, 0, 0), cell: float | None = None,
-                 cell_factor: float = 1.0, max_cells: int = 1 << 24):
+                 cell_factor: float = None, max_cells: int = 1 << 24):
+        cell_factor = DEFAULT_CELL_FACTOR if cell_factor is None else cell_factor
         lo, hi = support_boxes(gs, centre)
         if len(gs) == 0:
             lo, hi = np.zeros((1, 3)), np.ones((1, 3))

@@ -73,7 +73,7 @@ class ShellNoiseMedium(mi.Medium):
         if path:
             self.set_gaussians(load_gaussians(str(path)))
 
-    def set_gaussians(self, gs, cell_factor: float = 1.0):
+    def set_gaussians(self, gs, cell_factor=None):
         check_volumetric(gs)
         self.tracer = build_tracer(gs, cell_factor)
         self.majorant = majorant_bound(self.tracer)
