@@ -5,7 +5,10 @@ Every Gaussian is listed in every cell that its truncated support's bounding box
 (half-extent r_c sqrt(Sigma_kk) per axis: the exact box of the ellipsoid), so the optical depth
 of a ray over a cell segment is exactly the sum of its candidates' closed forms over that
 segment: the grid decides only which Gaussians are evaluated, never what they contribute.
-Storage is CSR: ``offsets`` (cells + 1, uint32) and ``items`` (entries, uint32 record index).
+Storage is sparse, in bricks of 8^3 cells: ``brick_slot`` (one uint32 per brick of the dense
+brick grid: the brick's slot among the occupied ones, or EMPTY) and, per occupied brick, CSR
+``offsets`` of its 512 cells into ``items`` (uint32 record indices); a shell's empty space
+costs 4 bytes per 512 cells.
 Cells are cubes; the default side is ``cell_factor`` (0.6) times the median bounding-box side
 of the Gaussians, enlarged when the dense grid would exceed
 ``max_cells``.
@@ -21,6 +24,8 @@ from ..model.gaussian import GaussianSet
 # cell side / median support-box side: measured best of 0.35..1.5 on a 3k-Gaussian slab and
 # the grass (0.6: 48 ms/spp vs 60 at 1.0; grass 95 vs 150), ~5-15 entries per Gaussian
 DEFAULT_CELL_FACTOR = 0.6
+BRICK = 8                       # cells per brick side (the shift and mask below assume 8)
+EMPTY = 0xFFFFFFFF
 
 
 def support_boxes(gs: GaussianSet, centre):
@@ -34,7 +39,7 @@ class CandidateGrid:
     """Dense uniform grid with CSR candidate lists (host build in numpy, device arrays)."""
 
     def __init__(self, gs: GaussianSet, centre=(0, 0, 0), cell: float | None = None,
-                 cell_factor: float = None, max_cells: int = 1 << 24):
+                 cell_factor: float = None, max_cells: int = 1 << 27):
         cell_factor = DEFAULT_CELL_FACTOR if cell_factor is None else cell_factor
         lo, hi = support_boxes(gs, centre)
         if len(gs) == 0:
@@ -63,26 +68,36 @@ class CandidateGrid:
         span = (c1 - c0 + 1)[g]
         ijk = c0[g] + np.stack([k % span[:, 0], (k // span[:, 0]) % span[:, 1],
                                 k // (span[:, 0] * span[:, 1])], -1)
-        lin = ijk[:, 0] + res[0] * (ijk[:, 1] + res[1] * ijk[:, 2])
-        order = np.argsort(lin, kind="stable")
-        ncells = int(np.prod(res))
-        counts = np.bincount(lin, minlength=ncells)
+        rb = (res + BRICK - 1) // BRICK                                  # brick grid
+        b = ijk // BRICK
+        blin = b[:, 0] + rb[0] * (b[:, 1] + rb[1] * b[:, 2])
+        occupied, slot = np.unique(blin, return_inverse=True)
+        loc = ijk % BRICK
+        gidx = slot * BRICK ** 3 + loc[:, 0] + BRICK * (loc[:, 1] + BRICK * loc[:, 2])
+        order = np.argsort(gidx, kind="stable")
+        counts = np.bincount(gidx, minlength=len(occupied) * BRICK ** 3)
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
-        self.entries = int(len(lin))
-        self.ncells = ncells
-        self.max_per_cell = int(counts.max()) if ncells else 0
+        brick_slot = np.full(int(np.prod(rb)), EMPTY, np.uint32)
+        brick_slot[occupied] = np.arange(len(occupied), dtype=np.uint32)
+        self.entries = int(len(gidx))
+        self.ncells = int(np.prod(res))
+        self.bricks, self.occupied = int(np.prod(rb)), int(len(occupied))
+        self.max_per_cell = int(counts.max()) if len(counts) else 0
         self.offsets = mi.UInt32(offsets)
+        self.brick_slot = mi.UInt32(brick_slot)
         self.items = mi.UInt32(g[order].astype(np.uint32))
+        self.d_rb = dr.opaque(mi.Vector3i, [int(v) for v in rb])
         self.d_lo = dr.opaque(mi.Point3f, [float(v) for v in blo])
         self.d_res = dr.opaque(mi.Vector3i, [int(v) for v in res])
         self.d_inv_cell = dr.opaque(mi.Float, 1.0 / cell)
 
     @property
     def nbytes(self) -> int:
-        return 4 * (self.ncells + 1 + self.entries)
+        return 4 * (self.bricks + self.occupied * BRICK ** 3 + 1 + self.entries)
 
     def stats(self) -> dict:
         return {"cells": self.ncells, "res": self.res.tolist(), "cell": self.cell,
+                "bricks": self.bricks, "occupied_bricks": self.occupied,
                 "entries": self.entries, "max_per_cell": self.max_per_cell,
                 "bytes": self.nbytes}
 
@@ -125,9 +140,15 @@ class CandidateGrid:
 
     def cell_range(self, cell, active=True):
         """[start, end) of the candidate list of ``cell`` (Vector3i, inside the grid)."""
-        lin = mi.UInt32(cell.x + self.d_res.x * (cell.y + self.d_res.y * cell.z))
-        return (dr.gather(mi.UInt32, self.offsets, lin, active),
-                dr.gather(mi.UInt32, self.offsets, lin + 1, active))
+        b = cell >> 3
+        slot = dr.gather(mi.UInt32, self.brick_slot,
+                         mi.UInt32(b.x + self.d_rb.x * (b.y + self.d_rb.y * b.z)), active)
+        occ = mi.Bool(active) & (slot != EMPTY)
+        loc = cell & 7
+        gi = slot * (BRICK ** 3) + mi.UInt32(loc.x + BRICK * (loc.y + BRICK * loc.z))
+        start = dr.gather(mi.UInt32, self.offsets, gi, occ)
+        end = dr.gather(mi.UInt32, self.offsets, gi + 1, occ)
+        return dr.select(occ, start, 0), dr.select(occ, end, 0)
 
     def in_grid(self, cell):
         return dr.all((cell >= 0) & (cell < self.d_res))
