@@ -27,19 +27,27 @@ void main() {
     vec2 sc = vec2(cam_tan * viewport.x / viewport.y, cam_tan);      // (x/z, y/z) -> NDC
     vec2 cs[KG];
     mat2 Es[KG];
+    vec3 wf[KG], wr[KG], wu[KG];           // S'^-1 R^T of f, r sc.x, u sc.y: qd = wf + x wr + y wu
     int n = 0;
     bool full = false;
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
-        vec3 s3 = rc * dilated_scale(g);
+        vec3 sd = dilated_scale(g), s3 = rc * sd;
         vec3 m = g.mean_mass.xyz - cam_o;
-        vec3 ar = vec3(dot(g.c0.xyz, cam_r), dot(g.c1.xyz, cam_r), dot(g.c2.xyz, cam_r)) * s3;
-        vec3 au = vec3(dot(g.c0.xyz, cam_u), dot(g.c1.xyz, cam_u), dot(g.c2.xyz, cam_u)) * s3;
-        vec3 af = vec3(dot(g.c0.xyz, cam_f), dot(g.c1.xyz, cam_f), dot(g.c2.xyz, cam_f)) * s3;
+        vec3 Rr = vec3(dot(g.c0.xyz, cam_r), dot(g.c1.xyz, cam_r), dot(g.c2.xyz, cam_r));
+        vec3 Ru = vec3(dot(g.c0.xyz, cam_u), dot(g.c1.xyz, cam_u), dot(g.c2.xyz, cam_u));
+        vec3 Rf = vec3(dot(g.c0.xyz, cam_f), dot(g.c1.xyz, cam_f), dot(g.c2.xyz, cam_f));
+        vec3 ar = Rr * s3, au = Ru * s3, af = Rf * s3;
+        wf[i] = Rf / sd;
+        wr[i] = Rr / sd * sc.x;
+        wu[i] = Ru / sd * sc.y;
         float mf = dot(m, cam_f);
         float Sff = dot(af, af), ext_f = sqrt(Sff);
-        if (mf + ext_f <= 0.0) continue;                              // wholly behind the camera
-        if (mf - ext_f <= 1e-5 * length(m)) { full = true; break; }   // crosses the camera plane
+        bool behind = mf + ext_f <= 0.0;                               // wholly behind the camera
+        v_qo[i] = vec4((-m * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz)) / sd, behind ? 0.0 : g.mean_mass.w);
+        v_col[i] = vec4(g.colour.rgb, sd.x * sd.y * sd.z);
+        if (behind || full) continue;
+        if (mf - ext_f <= 1e-5 * length(m)) { full = true; continue; } // crosses the camera plane
         float a = (mf - ext_f) * (mf + ext_f);
         vec2 q = vec2(dot(m, cam_r), dot(m, cam_u));
         vec2 s = vec2(dot(ar, af), dot(au, af));
@@ -82,18 +90,6 @@ void main() {
         if (any(isnan(corner)) || any(isinf(corner))) corner = vec2(-2.0);
     }
     gl_Position = vec4(corner, 0.0, 1.0);
-    vec3 D = cam_f + corner.x * sc.x * cam_r + corner.y * sc.y * cam_u;
-    v_D = D;
-    for (int i = 0; i < KG; ++i) {
-        Gauss g = gs[k * KG + i];
-        vec3 s = dilated_scale(g);
-        mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
-        vec3 m = g.mean_mass.xyz - cam_o;
-        float ext_f = rc * length(vec3(dot(g.c0.xyz, cam_f), dot(g.c1.xyz, cam_f),
-                                       dot(g.c2.xyz, cam_f)) * s);
-        bool behind = dot(m, cam_f) + ext_f <= 0.0;
-        v_qo[i] = vec4((-m * R) / s, behind ? 0.0 : g.mean_mass.w);
-        v_qd[i] = (D * R) / s;
-        v_col[i] = vec4(g.colour.rgb, s.x * s.y * s.z);
-    }
+    v_D = cam_f + corner.x * sc.x * cam_r + corner.y * sc.y * cam_u;
+    for (int i = 0; i < KG; ++i) v_qd[i] = wf[i] + corner.x * wr[i] + corner.y * wu[i];
 }
