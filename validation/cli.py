@@ -53,7 +53,8 @@ def device_info() -> dict:
     except OSError:
         pass
     info = {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version()}
+            "python": platform.python_version(),
+            "load_average": [round(x, 2) for x in os.getloadavg()]}   # other work on the machine
     try:
         from realtime import context
         info["gl_renderer"] = context.device_name(context.create())
@@ -89,6 +90,7 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
     """Run a loaded suite; write the report into ``out``; returns the results dict."""
     import mi_shellnoise  # noqa: F401  (points Dr.Jit at a working libLLVM before first use)
     t0 = time.perf_counter()
+    load0 = [round(x, 2) for x in os.getloadavg()]
     cfg = dict(suite.get("suite", {}))
     reg = registry or methods_mod.registry()
     wanted = dict(suite.get("methods", {}))
@@ -139,7 +141,7 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
         hm = {n: reg[n] for n in avail if reg[n].family in ("realtime", "reference")}
         results["hardcases"] = hardcases.run(hm, log=log)
     results["seconds"] = time.perf_counter() - t0
-    results["device"] = device_info()                     # after Mitsuba chose its variant
+    results["device"] = dict(device_info(), load_average_start=load0)  # after Mitsuba's variant
     paths = report.write(results, out)
     log(f"wrote {', '.join(paths.values())} ({results['seconds']:.0f} s)")
     return results

@@ -242,7 +242,7 @@ def run(methods: dict, full: bool = False, log=print, only=None) -> list[dict]:
                     rec["note"] = f"no oracle: {type(e).__name__}: {e}"
             ref = refs[grid]
             tol = None if hc.box else TOLERANCE.get(name)      # EWA low-pass != box filter
-            if name.startswith("mitsuba") and noise is not None:
+            if name == "mitsuba_ea" and noise is not None:      # exact (volprim is not)
                 tol = 4 * noise + 5e-3
             if ref is not None and finite:
                 rec["rmse_oracle"] = float(np.sqrt(np.mean((img - ref) ** 2)))
