@@ -208,9 +208,10 @@ def build(results: dict, out: Path) -> list:
                    f"{dev.get('cpu', '?')} ({dev.get('cores', '?')} cores), OpenGL "
                    f"{dev.get('gl_renderer', '?')}, Mitsuba variant {dev.get('mitsuba_variant', '?')}; "
                    f"load average (1, 5, 15 min) at start {dev.get('load_average_start', '?')}, "
-                   f"at end {dev.get('load_average', '?')} (other work on the machine slows "
-                   "every method alike within a point, not across runs). All times on this "
-                   "device in this run; ms per frame = median of repeated frames after warm-up."))
+                   f"at end {dev.get('load_average', '?')} (other processes perturb timings: "
+                   "compare ms within one run, and read differences under ~20% as noise). All "
+                   "times on this device in this run; ms per frame = median of repeated frames "
+                   "after warm-up."))
     B.append(("table", ["package", "version"], sorted(results.get("versions", {}).items())))
     B.append(("h", 2, "Methods"))
     B.append(("table", ["method", "family", "status"],
