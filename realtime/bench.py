@@ -82,6 +82,8 @@ def configure(p):
     p.add_argument("--resolutions", nargs="+", default=["512x512", "1280x720"])
     p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--ns", type=int, default=0,
+                   help="samples per kernel ray for the splatting methods (0: analytic)")
     p.add_argument("--max-frame-s", type=float, default=30.0, dest="max_frame_s",
                    help="a method slower than this per frame is timed once")
     p.add_argument("--json", help="also write the figures to this JSON file")
@@ -103,7 +105,7 @@ def run(args) -> int:
     print(f"device: {context.device_name(ctx)}; CPU: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}")
     print(f"wall ms per frame (render + readback), median of {args.repeat} after 1 warm-up; "
-          "ratio = method / instancing")
+          f"ratio = method / instancing; kernel rays: {'ns = %d' % args.ns if args.ns else 'analytic'}")
     rows = []
     for name in args.scenes:
         base = scene_mod.load(_scene_path(name))
@@ -123,7 +125,9 @@ def run(args) -> int:
             for W, H in res:
                 cam = sc.with_camera(resolution=(W, H)).camera
                 r = Renderer(noise, cam, sc.background)
-                res_m = run_methods(r, args.methods, args.repeat, 1, max_frame_s=args.max_frame_s)
+                knobs = {m: {"ns": args.ns} for m in args.methods if m != "raymarch" and args.ns}
+                res_m = run_methods(r, args.methods, args.repeat, 1, knobs=knobs,
+                                    max_frame_s=args.max_frame_s)
                 base_ms = res_m.get("instancing", {}).get("median_ms")
                 print(f"{name} {r.n_kernels:>8d} kernels  {W}x{H}  (f={f:.3f}, cells {len(noise)}, "
                       f"numpy cells {build_s:.1f} s, GPU impulses {r.generate_ms:.1f} ms)")
