@@ -210,12 +210,13 @@ def run(methods: dict, full: bool = False, log=print, only=None) -> list[dict]:
                 if m.family == "reference":
                     from .refcache import noise_estimate
                     s = m.open(case)
-                    a, ms = s.frame(spp=MITSUBA_SPP // 2)
-                    b, _ = s.frame(spp=MITSUBA_SPP // 2)
+                    spp = MITSUBA_SPP if name == "mitsuba_ea" else 4   # volprim: no tolerance
+                    a, ms = s.frame(spp=spp // 2)
+                    b, _ = s.frame(spp=spp // 2)
                     img = 0.5 * (a.astype(np.float64) + b)
                     noise = noise_estimate(a, b) if np.all(np.isfinite(img)) else None
                     grid = hc.box or 4
-                    rec["knobs"] = {"spp": MITSUBA_SPP}
+                    rec["knobs"] = {"spp": spp}
                 else:
                     knobs = {"lowpass": 0.0} if (m.family == "realtime" and name != "raymarch"
                                                  and not hc.box) else {}
