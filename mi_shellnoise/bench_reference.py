@@ -38,6 +38,7 @@ def configure(p):
     p.add_argument("--ref-spp", type=int, default=64, help="spp of the high-spp references")
     p.add_argument("--max-spp", type=int, default=16, help="largest spp of the error curves")
     p.add_argument("--voxels", type=int, default=256)
+    p.add_argument("--budget", type=float, default=90.0, help="seconds per error curve")
     p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
     p.add_argument("--slab", action="store_true", help="only: the issue's speed anchor, a "
                    "slab of 3k Gaussians at 128x128")
@@ -73,8 +74,11 @@ class Method:
         return img
 
     def time_spp(self, repeat):
-        """Median seconds of one 1-spp pass after a warm-up pass."""
+        """Median seconds of one 1-spp pass after a warm-up pass (one pass when slow)."""
+        t = time.perf_counter()
         self.render(1, 999)                                  # compile / warm-up
+        if time.perf_counter() - t > 10:
+            repeat = 1
         ts = []
         for r in range(repeat):
             t = time.perf_counter()
@@ -82,9 +86,9 @@ class Method:
             ts.append(time.perf_counter() - t)
         return statistics.median(ts)
 
-    def curve(self, ref, max_spp):
+    def curve(self, ref, max_spp, budget=np.inf):
         out, total, acc, n, spp = [], 0.0, None, 0, 1
-        while n < max_spp:
+        while n < max_spp and total < budget:
             t = time.perf_counter()
             img = self.render(spp, 7 + n)
             total += time.perf_counter() - t
@@ -198,7 +202,7 @@ def run(args):
             for m in methods:
                 s = m.time_spp(args.repeat)
                 base = base or s
-                curve = m.curve(ref, args.max_spp)
+                curve = m.curve(ref, args.max_spp, args.budget)
                 pts = "  ".join(f"({n},{tt:.2f}s) {e:.4f}" for n, tt, e in curve)
                 print(f"   {m.name:34s} {s:8.3f} {rays / s / 1e6:8.3f} {_mb(m.memory):>10s}  "
                       f"{pts}   [x{s / base:.2f} time of {exact.name.split()[0]}]")

@@ -149,3 +149,15 @@ def test_sheet_on_grid_faces_exact():
     for cf in (1.0, 0.37):
         _, T = trace(build_tracer(gs, cell_factor=cf), o, d, 2)
         assert np.abs(T - Tr[:, None]).max() < 2e-6
+
+
+def test_plugins_load_from_xml_and_dict(tmp_path):
+    """Registered types are usable from XML (filename = a scene TOML) and from load_dict."""
+    from mi_shellnoise import scene as scene_mod
+    path = scene_mod.example_scene("explicit")
+    integ = mi.load_string(f'<integrator version="3.0.0" type="shellnoise_ea">'
+                           f'<string name="filename" value="{path}"/>'
+                           f'<rgb name="background" value="0.1, 0.2, 0.3"/></integrator>')
+    assert integ.tracer.rec.count == 8 and integ.background == pytest.approx([0.1, 0.2, 0.3])
+    lit = mi.load_dict({"type": "shellnoise_lit", "filename": path, "phase": "hg", "g": 0.3})
+    assert lit.phase.kind == "hg" and lit.tracer.rec.count == 8
