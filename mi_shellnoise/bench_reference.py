@@ -39,6 +39,8 @@ def configure(p):
     p.add_argument("--max-spp", type=int, default=16, help="largest spp of the error curves")
     p.add_argument("--voxels", type=int, default=256)
     p.add_argument("--budget", type=float, default=90.0, help="seconds per error curve")
+    p.add_argument("--max-nulls", type=float, default=5000.0, help="skip the shellnoise medium "
+                   "when majorant x diagonal exceeds this")
     p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
     p.add_argument("--slab", action="store_true", help="only: the issue's speed anchor, a "
                    "slab of 3k Gaussians at 128x128")
@@ -173,9 +175,17 @@ def run(args):
                        mi.load_dict({"type": "volpath", "max_depth": 2}),
                        voxels.nbytes(args.voxels))
         lit_family = [lit_m, vol_m]
+        skip_medium = None
         if not flat:
             med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(*ALBEDO)})
             med.set_gaussians(local)
+            diag = float(np.linalg.norm(np.subtract(med.bbox_hi, med.bbox_lo)))
+            nulls = med.majorant * diag          # tentative collisions of a crossing ray
+            if nulls > args.max_nulls:
+                skip_medium = (f"volpath shellnoise medium: skipped, global majorant "
+                               f"{med.majorant:.3g} x diagonal {diag:.3g} = {nulls:.3g} "
+                               "tentative collisions per ray (one majorant per ray)")
+        if not flat and skip_medium is None:
             lit_family.append(Method("volpath shellnoise medium", mi,
                                      scene_of({"sun": LIGHT, "noise": medium_box(
                                          med, med.bbox_lo, med.bbox_hi)}),
@@ -186,6 +196,8 @@ def run(args):
               f"{mem['bytes_per_gaussian'] * len(gs) / kernels:.0f} B/kernel, total "
               f"{_mb(mem['total_bytes'])}); ellipsoids scene {t_bvh:.2f} s; "
               f"voxelization {t_vox:.1f} s")
+        if skip_medium:
+            print(skip_medium)
         for family, methods in (("emission-absorption", [ea_m, vp_m]), ("lit", lit_family)):
             exact = methods[0]
             t = time.perf_counter()
@@ -266,7 +278,6 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     transmittance at pixel centres against the oracle's (exact: float32 rounding only)."""
     from .model import oracle
     from .reference import Renderer
-    from .mitsuba.tracer import lane_key
     sc = scene_mod.load(scene_mod.example_scene("explicit")).with_camera(resolution=(res, res))
     gs = sc.noise().gaussians()
     bg = np.asarray(sc.background, float)

@@ -3,7 +3,6 @@ import numpy as np
 import pytest
 
 import mi_shellnoise
-import drjit as dr
 import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")

@@ -18,7 +18,7 @@ def test_resume_equals_uninterrupted(small_scene, tmp_path):
     hdr = reference.header_of(small_scene, r.method, 3, 2, r.camera)
     full = tmp_path / "full.exr"
     part = tmp_path / "part.exr"
-    a = reference.run_passes(r, str(full), 8, 2, 3, hdr, quiet=True)
+    reference.run_passes(r, str(full), 8, 2, 3, hdr, quiet=True)
     b = reference.run_passes(r, str(part), 8, 2, 3, hdr, quiet=True, stop_after=2)
     assert b["spp"] == 4
     img, h = imageio.read_exr(str(part))

@@ -50,7 +50,6 @@ import mitsuba as mi
 import numpy as np
 
 from . import hashing
-from .data import build_tracer
 from .ea_integrator import ShellNoiseEA, _rgb
 from .gaussian import GaussianRecords, along_ray, one_minus_exp
 from .grid import CandidateGrid
