@@ -151,10 +151,11 @@ class MitsubaMethod:
             "mi_shellnoise.reference", "mi_shellnoise.mitsuba")
 
     def render(self, case, spp, seed):
-        key = id(case)
-        if key not in self._sessions:
-            self._sessions = {key: _MitsubaSession(case, self.integrator)}
-        return self._sessions[key].r.render(int(spp), int(seed))
+        # one prepared scene at a time; the case is held so that its id cannot be reused
+        held = self._sessions.get("case")
+        if held is not case:
+            self._sessions = {"case": case, "session": _MitsubaSession(case, self.integrator)}
+        return self._sessions["session"].r.render(int(spp), int(seed))
 
 
 # --------------------------------------------------------------------------- float64 oracle

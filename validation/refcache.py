@@ -140,12 +140,14 @@ class RefCache:
         return ref
 
     def refine(self, case, renderer, ref: Reference, target_noise: float, max_spp: int,
-               budget_s: float = np.inf) -> Reference:
-        """Add samples until ``ref.noise_rmse <= target_noise``, ``max_spp`` or the time budget
-        is reached (the meta records which)."""
+               budget_s: float = np.inf, aim: float = 0.8) -> Reference:
+        """Add samples until ``ref.noise_rmse <= aim * target_noise`` (the margin keeps a rerun,
+        whose e_min may differ in the last bits, from refining again), ``max_spp`` or the time
+        budget is reached; ``converged`` records ``noise <= target_noise``."""
         start = time.perf_counter()
-        while ref.noise_rmse > target_noise and ref.spp < max_spp:
-            want = ref.spp * (ref.noise_rmse / max(target_noise, 1e-30)) ** 2 * 1.2
+        goal = aim * target_noise
+        while ref.noise_rmse > goal and ref.spp < max_spp:
+            want = ref.spp * (ref.noise_rmse / max(goal, 1e-30)) ** 2 * 1.2
             total = int(min(max_spp, 2 ** np.ceil(np.log2(max(want, ref.spp + 2)))))
             per_spp = ref.seconds / max(ref.spp, 1)
             left = budget_s - (time.perf_counter() - start)

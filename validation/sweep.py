@@ -63,7 +63,7 @@ def score(points, ref_img, full=True):
                             {"rmse": metrics.rmse(ref_img, p["image"])})
 
 
-def fronts(points, families) -> dict:
+def fronts(points) -> dict:
     """{metric: [indices on the front]} over all finite scored points."""
     idx = [i for i, p in enumerate(points) if p.get("metrics")]
     out = {}
@@ -146,7 +146,7 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
         else:
             ref.meta.update(target_noise=target, converged=True)
     score(points, ref.image)
-    f = fronts(points, None)
+    f = fronts(points)
     for i, p in enumerate(points):
         p["pareto"] = [m for m, idx in f.items() if i in idx]
     fastest = {}
