@@ -39,3 +39,14 @@ def test_time_point_takes_the_median_after_warmup():
             return np.zeros((2, 2, 3), np.float32), next(self.times)
     img, ms, all_ms = sweep.time_point(S(), {}, warmup=1, repeats=3)
     assert ms == 3.0 and all_ms == [5.0, 1.0, 3.0]
+
+
+def test_no_gl_context_is_reported_missing(monkeypatch):
+    from realtime import context
+
+    def refuse(*a, **k):
+        raise RuntimeError("no EGL display")
+    monkeypatch.setattr(context, "create", refuse)
+    why = methods.RealtimeMethod("oit").missing()
+    assert why and "no OpenGL 4.3 context" in why and "no EGL display" in why
+    assert "has no 'nope'" in methods.RealtimeMethod("nope").missing()

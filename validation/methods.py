@@ -102,10 +102,17 @@ class RealtimeMethod:
         why = _missing("realtime.renderer")
         if why:
             return why
-        from realtime import renderer
+        from realtime import context, renderer
         if self.name not in renderer.METHODS:
             return f"realtime.renderer.METHODS has no {self.name!r}"
-        return _missing(f"realtime.{self.name}")
+        why = _missing(f"realtime.{self.name}")
+        if why:
+            return why
+        try:
+            context.create()                # no OpenGL 4.3 here: missing, not a failure
+        except Exception as e:
+            return f"no OpenGL 4.3 context: {type(e).__name__}: {e}"
+        return None
 
     def open(self, case):
         return _RealtimeSession(self.name, case)
@@ -139,7 +146,17 @@ class MitsubaMethod:
         self._sessions = {}
 
     def missing(self):
-        return _missing("mi_shellnoise.reference")
+        why = _missing("mi_shellnoise.reference")
+        if why:
+            return why
+        try:
+            import mi_shellnoise  # noqa: F401  (libLLVM for Dr.Jit before the variant is set)
+            import mitsuba as mi
+            if mi.variant() is None:
+                mi.set_variant("llvm_ad_rgb")
+        except Exception as e:
+            return f"mitsuba llvm_ad_rgb: {type(e).__name__}: {e}"
+        return None
 
     def open(self, case):
         return _MitsubaSession(case, self.integrator)
