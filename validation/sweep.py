@@ -23,7 +23,7 @@ import numpy as np
 from . import metrics, pareto
 from .refcache import RefCache
 
-ORACLE_CHECK_MAX_GAUSSIANS = 100_000     # ~0.1 ms per Gaussian per pixel
+ORACLE_CHECK_MAX_GAUSSIANS = 100_000     # grass, 10.8k: 1.6 s for 8 pixels x 16 rays
 ORACLE_CHECK_PIXELS = 8
 
 
