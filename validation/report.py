@@ -17,6 +17,8 @@ import numpy as np
 from . import images, metrics
 
 PLOT_METRICS = ("flip", "rmse", "de_mean", "de_p95", "dssim")
+METHOD_ORDER = ("instancing", "oit", "hybrid", "sorted", "raymarch", "mitsuba_ea",
+                "mitsuba_volprim", "oracle")          # one colour per method in every plot
 GRID_SCALE = 2
 
 
@@ -134,8 +136,9 @@ def plot_scene(scene: str, cases: list, metric: str, out: Path) -> str:
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
     fig, axes = plt.subplots(1, len(cases), figsize=(4.6 * len(cases), 3.8), squeeze=False)
-    methods = sorted({p["method"] for c in cases for p in c["points"]})
-    colours = {m: plt.cm.tab10(k % 10) for k, m in enumerate(methods)}
+    present = {p["method"] for c in cases for p in c["points"]}
+    methods = [m for m in METHOD_ORDER if m in present] + sorted(present - set(METHOD_ORDER))
+    colours = {m: plt.cm.tab10((METHOD_ORDER + tuple(methods)).index(m) % 10) for m in methods}
     for ax, c in zip(axes[0], cases):
         pts = [(i, p) for i, p in enumerate(c["points"]) if p.get("metrics")]
         for m in methods:
