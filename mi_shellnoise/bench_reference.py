@@ -39,6 +39,7 @@ def configure(p):
     p.add_argument("--max-spp", type=int, default=16, help="largest spp of the error curves")
     p.add_argument("--voxels", type=int, default=256)
     p.add_argument("--budget", type=float, default=90.0, help="seconds per error curve")
+    p.add_argument("--lookup-only", action="store_true", help="only the kernel lookup rates")
     p.add_argument("--max-nulls", type=float, default=5000.0, help="skip the shellnoise medium "
                    "when majorant x diagonal exceeds this")
     p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
@@ -198,7 +199,7 @@ def run(args):
               f"voxelization {t_vox:.1f} s")
         if skip_medium:
             print(skip_medium)
-        for family, methods in (("emission-absorption", [ea_m, vp_m]), ("lit", lit_family)):
+        for family, methods in () if args.lookup_only else (("emission-absorption", [ea_m, vp_m]), ("lit", lit_family)):
             exact = methods[0]
             t = time.perf_counter()
             a = exact.render(args.ref_spp // 2, 101)
@@ -220,7 +221,8 @@ def run(args):
                       f"{pts}   [x{s / base:.2f} time of {exact.name.split()[0]}]")
         if not flat:
             _lookup(sn, local, len(gs), kernels, args, build_tracer, mi, dr)
-        _effects(mi, local, cam, shift, bg, scene_of, args)
+        if not args.lookup_only:
+            _effects(mi, local, cam, shift, bg, scene_of, args)
     return 0
 
 
@@ -236,10 +238,12 @@ def _lookup(sn, local, n_gauss, kernels, args, build_tracer, mi, dr):
 
     def rate(f):
         dr.eval(f())
+        dr.sync_thread()
         ts = []
         for _ in range(args.repeat):
             t = time.perf_counter()
             dr.eval(f())
+            dr.sync_thread()                 # the LLVM backend runs kernels asynchronously
             ts.append(time.perf_counter() - t)
         return P / statistics.median(ts)
     out["candidate grid"] = (rate(lambda: tr.noise_at(xs)[0]),

@@ -14,6 +14,10 @@
  * - cell_factor
    - |float|
    - Candidate-grid cell side in units of the median Gaussian bounding-box side. (Default: 0.6)
+ * - events
+   - |int|
+   - Independent events drawn per camera ray in the same walk (colour noise / events).
+     (Default: 1)
 
 Unbiased, with exact transmittance (no Monte Carlo variance in T), flat kernels and grazing
 rays included; see ``tracer`` for the estimator. Scene surfaces end rays (their emitters
@@ -36,6 +40,7 @@ import mitsuba as mi
 
 from .data import build_tracer, load_gaussians
 from .grid import DEFAULT_CELL_FACTOR
+from .tracer import EVENTS
 
 
 def _rgb(props, name, default=0.0):
@@ -53,6 +58,7 @@ class ShellNoiseEA(mi.SamplingIntegrator):
         super().__init__(props)
         self.background = _rgb(props, "background")
         self.cell_factor = float(props.get("cell_factor", DEFAULT_CELL_FACTOR))
+        self.events = int(props.get("events", EVENTS))
         self.tracer = None
         path = props.get("filename", "")
         if path:
@@ -76,7 +82,7 @@ class ShellNoiseEA(mi.SamplingIntegrator):
             raise RuntimeError("shellnoise_ea: no Gaussians (give 'filename' or call "
                                "set_gaussians)")
         Lb, tmax = self.background_radiance(scene, ray, active)
-        L, T, _, _ = self.tracer.radiance(ray.o, ray.d, tmax, sampler, active)
+        L, T, _, _ = self.tracer.radiance(ray.o, ray.d, tmax, sampler, active, self.events)
         L = L + T * Lb
         return dr.select(active, L, 0.0), mi.Bool(active), []
 

@@ -37,7 +37,9 @@ from . import hashing
 from .grid import CandidateGrid
 
 A_STOP = 40.0
-EVENTS = 4          # events per camera ray and walk: 2-2.6x less colour noise per second than 1
+EVENTS = 1          # events per camera ray and walk (see docs/REFERENCE.md: 4 quarter the
+                    # colour variance at pixel centres, but pixel anti-aliasing dominates
+                    # real renders: fur bunny 2x time for 8% less error)
 
 
 def lane_key(sampler, active=True):
