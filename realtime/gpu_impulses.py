@@ -77,8 +77,7 @@ class Generator:
              "scale_jitter": float(p.scale_jitter), "tiles": float(p.profile_tiles),
              "prof_size": (int(prof.shape[1]), int(prof.shape[0]))}
         self._imp_u = (u, table.tobytes())       # set before each run: shaders are shared
-        mean_kept = 3.0 * p.impulses_per_cell
-        self._guess = int(C * (mean_kept + 4.0 * np.sqrt(mean_kept + 1.0))) + 1024
+        self._guess = 0          # first run counts only, then the buffer is sized to the count
 
     def set_kernel(self, kernel):
         """The kernel's Gaussians as uniforms of expand.comp (what a kernel edit changes)."""
