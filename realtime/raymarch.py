@@ -1,7 +1,9 @@
-"""``raymarch``: per-pixel ray marching through cells (paper Eq. 7-9), ``step`` controlled.
+"""``raymarch``: per-pixel ray marching through cells (paper Eq. 7-9), ``step`` controlled
+(default h / 16: h the shell's cell size, or the grid's cell for explicit Gaussians).
 
-The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
-median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS``) with, per cell,
+The cells are a uniform grid over the content (side ``c``: the ShellNoise's h or twice the
+median Gaussian reach, whichever is larger, coarsened to at most ``MAX_CELLS`` cells and
+``MAX_ENTRIES`` list entries) with, per cell,
 the list of Gaussians whose support, dilated by the low-pass sigma at that Gaussian's depth,
 reaches it: CSR lists built with numpy from the Gaussian records (read back from the GPU when
 it generated them), rebuilt when the content, the camera or the filter changes. shaders/raymarch.frag marches a global lattice of samples ``step`` apart
@@ -17,6 +19,7 @@ from . import context, gaussians
 from .oit import r_lowpass
 
 MAX_CELLS = 1 << 22
+MAX_ENTRIES = 1 << 24     # 64 MiB of lists (and about 1.5 GB of numpy temporaries)
 
 
 class CellGrid:
@@ -31,12 +34,19 @@ class CellGrid:
             mean, ext = np.zeros((1, 3)), np.zeros((1, 3))
         lo, hi = (mean - ext).min(0), (mean + ext).max(0)
         size = np.maximum(hi - lo, 1e-9)
-        c = float(cell) if cell else 2.0 * float(np.median(ext.max(1)))
+        # cell side: the shell's h, or twice the median reach, whichever is larger (a strong
+        # low-pass at a low resolution makes every reach large), coarsened until the lists
+        # hold at most MAX_ENTRIES entries
+        c = max(float(cell or 0.0), 2.0 * float(np.median(ext.max(1))))
         c = max(c, float(np.prod(size) / MAX_CELLS) ** (1 / 3), float(size.max()) / 1024, 1e-9)
-        dims = np.maximum(np.ceil(size / c).astype(np.int64), 1)
-        a = np.clip(np.floor((mean - ext - lo) / c).astype(np.int64), 0, dims - 1)
-        b = np.clip(np.floor((mean + ext - lo) / c).astype(np.int64), 0, dims - 1)
-        n = np.prod(b - a + 1, axis=1) if len(records) else np.zeros(0, np.int64)
+        while True:
+            dims = np.maximum(np.ceil(size / c).astype(np.int64), 1)
+            a = np.clip(np.floor((mean - ext - lo) / c).astype(np.int64), 0, dims - 1)
+            b = np.clip(np.floor((mean + ext - lo) / c).astype(np.int64), 0, dims - 1)
+            n = np.prod(b - a + 1, axis=1) if len(records) else np.zeros(0, np.int64)
+            if n.sum() <= MAX_ENTRIES:
+                break
+            c *= 1.5
         gid = np.repeat(np.arange(len(n)), n)
         k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)          # rank within its box
         span = (b - a + 1)[gid]
@@ -93,7 +103,8 @@ def grid(r, timer, lowpass):
 def render(r, timer, step=None, lowpass=None, t_stop=1e-4, max_samples=1 << 14):
     lp = r_lowpass(lowpass)
     g = grid(r, timer, lp)
-    step = float(step) if step else g.c / 16
+    h = r.generator.h if r.generator is not None else g.c
+    step = float(step) if step else h / 16
     if not step > 0:
         raise ValueError(f"step must be > 0, got {step}")
     ctx = r.ctx
