@@ -1,8 +1,8 @@
 """``raymarch``: per-pixel ray marching through cells (paper Eq. 7-9), ``step`` controlled
 (default h / 16: h the shell's cell size, or the grid's cell for explicit Gaussians).
 
-The cells are a uniform grid over the content (side ``c``: the ShellNoise's h or twice the
-median Gaussian reach, whichever is larger, coarsened to at most ``MAX_CELLS`` cells and
+The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
+median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS`` cells and
 ``MAX_ENTRIES`` list entries) with, per cell,
 the list of Gaussians whose support, dilated by the low-pass sigma at that Gaussian's depth,
 reaches it: CSR lists built with numpy from the Gaussian records (read back from the GPU when
@@ -34,10 +34,10 @@ class CellGrid:
             mean, ext = np.zeros((1, 3)), np.zeros((1, 3))
         lo, hi = (mean - ext).min(0), (mean + ext).max(0)
         size = np.maximum(hi - lo, 1e-9)
-        # cell side: the shell's h, or twice the median reach, whichever is larger (a strong
-        # low-pass at a low resolution makes every reach large), coarsened until the lists
-        # hold at most MAX_ENTRIES entries
-        c = max(float(cell or 0.0), 2.0 * float(np.median(ext.max(1))))
+        # cell side: the shell's h (explicit sets: twice the median reach), coarsened until the
+        # lists hold at most MAX_ENTRIES entries (a strong low-pass at a low resolution makes
+        # every reach large: the fur bunny at 64x64 would need 800M entries at h)
+        c = float(cell) if cell else 2.0 * float(np.median(ext.max(1)))
         c = max(c, float(np.prod(size) / MAX_CELLS) ** (1 / 3), float(size.max()) / 1024, 1e-9)
         while True:
             dims = np.maximum(np.ceil(size / c).astype(np.int64), 1)
