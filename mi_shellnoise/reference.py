@@ -88,6 +88,11 @@ class Renderer:
                 extra = scene_lights(scene, self.shift)
             self.integrator = mi.load_dict(props)
             self.integrator.set_gaussians(local, cell_factor)
+        elif self.method == "volprim" and len(gs) == 0:      # `ellipsoids` refuses 0 shapes
+            self.bg = np.asarray(bg, np.float32)
+            self.integrator = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,
+                                            "srgb_primitives": False})
+            self.background_only = True
         elif self.method == "volprim":
             from .mitsuba.ellipsoids import ellipsoids_dict
             eye = np.asarray(self.camera.origin, float) - self.shift
@@ -110,6 +115,8 @@ class Renderer:
         img = self.mi.render(self.mi_scene, integrator=self.integrator, spp=int(spp),
                              seed=int(seed))
         img = np.array(img, np.float32)[..., :3]
+        if getattr(self, "background_only", False):
+            return img + self.bg
         if getattr(self, "alpha_scene", None) is not None:
             alpha = np.array(self.mi.render(self.alpha_scene, integrator=self.integrator,
                                             spp=int(spp), seed=int(seed)), np.float32)[..., :1]

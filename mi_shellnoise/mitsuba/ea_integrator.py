@@ -60,13 +60,16 @@ class ShellNoiseEA(mi.SamplingIntegrator):
         self.cell_factor = float(props.get("cell_factor", DEFAULT_CELL_FACTOR))
         self.events = int(props.get("events", EVENTS))
         self.tracer = None
+        self.empty = False
         path = props.get("filename", "")
         if path:
             self.set_gaussians(load_gaussians(str(path)))
 
     def set_gaussians(self, gs, cell_factor=None):
         """Use these world Gaussians (a ``model.gaussian.GaussianSet``)."""
-        self.tracer = build_tracer(gs, self.cell_factor if cell_factor is None else cell_factor)
+        self.empty = len(gs) == 0      # e.g. density 0 everywhere: the image is the background
+        self.tracer = None if self.empty else \
+            build_tracer(gs, self.cell_factor if cell_factor is None else cell_factor)
         return self
 
     def background_radiance(self, scene, ray, active):
@@ -78,6 +81,9 @@ class ShellNoiseEA(mi.SamplingIntegrator):
         return Le, dr.select(si.is_valid(), si.t, dr.inf)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
+        if self.empty:
+            Lb, _ = self.background_radiance(scene, ray, active)
+            return dr.select(active, Lb, 0.0), mi.Bool(active), []
         if self.tracer is None:
             raise RuntimeError("shellnoise_ea: no Gaussians (give 'filename' or call "
                                "set_gaussians)")

@@ -69,6 +69,9 @@ class ShellNoiseLit(ShellNoiseEA):
         super().__init__(props)
 
     def set_gaussians(self, gs, cell_factor=None):
+        if len(gs) == 0:
+            return super().set_gaussians(gs, cell_factor)
+        self.empty = False
         cf = self.cell_factor if cell_factor is None else cell_factor
         rec = GaussianRecords(gs, (0.0, 0.0, 0.0), with_axis=self.phase.needs_axis)
         self.tracer = Tracer(rec, CandidateGrid(gs, (0.0, 0.0, 0.0), cell_factor=cf))
@@ -144,7 +147,7 @@ class ShellNoiseLit(ShellNoiseEA):
         albedo = mi.Color3f(self.albedo)
         scatter = bool(lights) and max(self.albedo) > 0 and self.max_depth >= 2
         emission = self.emission if self.emission >= 0 else (0.0 if lights else 1.0)
-        if not scatter and emission == 1.0:
+        if self.empty or (not scatter and emission == 1.0):
             return super().sample(scene, sampler, ray, medium, active)   # the EA kernel
         active = mi.Bool(active)
         Lb, tmax = self.background_radiance(scene, ray, active)
