@@ -182,7 +182,11 @@ class Renderer:
         timer = context.Timer(self.ctx)
         self.ctx.viewport = (0, 0, self.camera.width, self.camera.height)
         t0 = time.perf_counter()
-        img = mod.render(self, timer, **knobs)
+        if self.n_kernels == 0:        # e.g. density 0 everywhere: nothing to draw or sort
+            img = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
+            img[..., :3] = self.background
+        else:
+            img = mod.render(self, timer, **knobs)
         wall = (time.perf_counter() - t0) * 1e3
         frags = sum(p.get("fragments", 0) for p in timer.passes.values())
         self.last_stats = {"method": method, "kernels": self.n_kernels,
