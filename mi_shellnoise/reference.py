@@ -61,10 +61,15 @@ class Renderer:
     """A prepared Mitsuba scene + integrator for one scene and method; ``render(spp, seed)``
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
 
-    def __init__(self, scene, method: str = "auto", variant: str = "llvm_ad_rgb",
+    def __init__(self, scene, method: str = "auto", variant: str | None = None,
                  camera=None, gaussians=None, cell_factor=None):
         import mitsuba as mi
+        # a variant the user already set is kept; none set: the LLVM one (or the one asked for)
+        variant = variant or mi.variant() or "llvm_ad_rgb"
         if mi.variant() != variant:
+            if variant.startswith("llvm"):
+                from . import llvm
+                llvm.require()         # a clear error, not an abort, without libLLVM >= 16
             mi.set_variant(variant)
         from . import register
         register()
