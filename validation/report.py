@@ -158,8 +158,10 @@ def plot_scene(scene: str, cases: list, metric: str, out: Path) -> str:
             ax.axhline(noise, color="grey", ls=":", lw=1, label="reference noise")
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        lo, hi = ax.get_xlim()
+        narrow = hi < 10 * lo          # within a decade: label every minor tick
         ax.xaxis.set_minor_formatter(FuncFormatter(
-            lambda v, _: f"{v:g}" if str(f"{v:.1e}")[0] in "25" else ""))
+            lambda v, _, n=narrow: f"{v:.3g}" if n or str(f"{v:.1e}")[0] in "25" else ""))
         if metric in ("rmse", "de_mean", "de_p95", "dssim"):
             ax.set_yscale("log")
         ax.set_xlabel("ms per frame")
