@@ -35,12 +35,12 @@ def render_all(name, res=(64, 64)):
 
 @pytest.mark.parametrize("name", FAST)
 def test_example_scene_renders(name):
-    render_all(name)
+    assert set(render_all(name)) == set(METHODS)     # the checks are in render_all
 
 
 @pytest.mark.slow
 def test_fur_bunny_renders():
-    render_all("fur_bunny")
+    assert set(render_all("fur_bunny")) == set(METHODS)
 
 
 def test_raymarch_converges_to_the_oracle():
