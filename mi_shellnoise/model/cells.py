@@ -102,6 +102,9 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
     vn = np.asarray(mesh.vertex_normals, np.float64)
     # pieces for enumeration: (face, barycentric corners of the piece)
     pv, pf, pidx = _split(V, F, SPLIT * h)
+    pn = np.cross(pv[:, 1] - pv[:, 0], pv[:, 2] - pv[:, 0])      # the pieces' planes
+    pn /= np.linalg.norm(pn, axis=1, keepdims=True)
+    pd = _dot(pn, pv[:, 0])
     lo = np.floor((pv.min(1) - reach) / h).astype(np.int64)
     hi = np.floor((pv.max(1) + reach) / h).astype(np.int64)
     ext = hi - lo + 1
@@ -125,12 +128,10 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
         off = np.stack([local % e[:, 0], (local // e[:, 0]) % e[:, 1], local // (e[:, 0] * e[:, 1])], 1)
         ijk = lo[piece] + off
         c = (ijk + 0.5) * h
-        a, b, cc = pv[piece, 0], pv[piece, 1], pv[piece, 2]
         # cheap reject by the piece's plane before the exact closest point
-        nrm = np.cross(b - a, cc - a)
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        near = np.abs(_dot(c - a, nrm)) <= reach
-        piece, ijk, c, a, b, cc = piece[near], ijk[near], c[near], a[near], b[near], cc[near]
+        near = np.abs(_dot(c, pn[piece]) - pd[piece]) <= reach
+        piece, ijk, c = piece[near], ijk[near], c[near]
+        a, b, cc = pv[piece, 0], pv[piece, 1], pv[piece, 2]
         q, bary = closest_point_triangle(c, a, b, cc)
         d = np.linalg.norm(c - q, axis=1)
         ok = d <= reach
