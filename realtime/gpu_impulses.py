@@ -61,6 +61,8 @@ class Generator:
         rec[:, 18] = f["spin"]
         rec[:, 20:23] = f["scale"]
         rec[:, 24:27] = f["tint"]
+        if getattr(noise, "cut", None) is not None:  # open-boundary cut in the spare w slots
+            rec[:, [7, 11, 15, 19]] = noise.cut
         self._buf("cells", rec.tobytes() if C else np.zeros(CELL_RECORD, np.float32).tobytes())
         prof = np.asarray(noise.profile, np.float32)
         self._buf("profile", np.ascontiguousarray(prof).tobytes())

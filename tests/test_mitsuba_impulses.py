@@ -100,3 +100,19 @@ def test_noise_at_points_matches_numpy(fuzz):
     assert np.abs(na - ref_na).max() < 1e-4 * ref_na.max()
     ok = ref_na > 1e-3 * ref_na.max()
     assert np.abs(rgb[ok] - ref_rgb[ok]).max() < 1e-3
+
+
+def test_open_boundary_cut_matches_numpy():
+    """An open mesh (a plane): the boundary cut keeps the same candidates as numpy."""
+    text = FUZZ.replace('shape = "sphere"\nradius = 0.5\nsubdivisions = 2',
+                        'shape = "plane"\nsize = [1.0, 1.0]\ndivisions = 3')
+    sn = scene_mod.loads(text).noise()
+    assert np.any(sn.cut[:, :3] != 0)
+    imp = sn.impulses()
+    out = DeviceShell(sn).all_candidates()
+    a = set(zip(imp.cell.tolist(), imp.candidate.tolist()))
+    b = set(zip(out["cell"].tolist(), out["candidate"].tolist()))
+    assert len(a) > 200 and len(a ^ b) <= max(1, len(a) // 10000)
+    xz = np.abs(imp.position[:, [0, 2]])
+    over = xz.max(1) > 0.5 + 1e-9                 # overhang only at the corners (cut docstring)
+    assert np.all(xz[over].min(1) > 0.5 - sn.h) and over.mean() < 0.01

@@ -19,6 +19,7 @@ def test_bunny_surface_covered_and_closest_points_exact(h):
     cl = C.shell_cells(m, h, (0.0, 0.05))
     pts, fi = trimesh.sample.sample_surface(m, 20000, seed=1)
     assert covered(cl, pts).all()
+    assert not np.any(cl.cut)                          # closed: no boundary cut anywhere
     lifted = pts + 0.05 * m.face_normals[fi]          # the top of the shell too
     assert covered(cl, lifted).all()
     sel = np.random.default_rng(0).choice(len(cl), 300, replace=False)
@@ -45,10 +46,17 @@ def test_open_mesh_and_duplicated_vertices():
     assert np.min(np.sum(cl.N * radial, 1)) > 0.97
 
 
-def test_plane_cells_straddle():
+def test_plane_cells_straddle_and_cut_at_the_boundary():
     cl = C.shell_cells(meshes.plane((1.0, 1.0)), 0.1)
     assert set(np.unique(cl.ijk[:, 1]).tolist()) == {-1, 0}
     assert np.allclose(cl.N, [0, 1, 0])
+    cut = cl.cut[np.any(cl.cut[:, :3] != 0, axis=1)]
+    assert len(cut) and np.allclose(np.linalg.norm(cut[:, :3], axis=1), 1)
+    assert np.allclose(cut[:, 1], 0)                    # in the tangent plane
+    # the cut line passes through the boundary: world x.e = 0.5 for the outward normal e
+    idx = np.nonzero(np.any(cl.cut[:, :3] != 0, axis=1))[0]
+    world = cl.cut[idx, 3] + np.sum(cl.ijk[idx] * cl.h * cl.cut[idx, :3], 1)
+    assert np.allclose(world, 0.5)
 
 
 def test_tangent_frame_projects_orientation():

@@ -183,10 +183,10 @@ def test_shell_far_from_origin_matches_origin():
         local = imp.position - cell * sn.h
         assert np.all((local >= -1e-9) & (local <= sn.h + 1e-9))
         assert np.all(np.abs(sn.P_local) < 2 * sn.h)
-        rel = imp.position - np.array(eval_translate(t))
-        inside = np.all(np.abs(rel[:, [0, 2]]) < 1.0, axis=1)   # open mesh: the boundary cells'
-        counts.append(int(inside.sum()))                         # planes overhang by < h
-        assert np.all(np.abs(rel[:, [0, 2]]) < 1.0 + sn.h)
+        rel = np.abs(imp.position - np.array(eval_translate(t)))[:, [0, 2]]
+        over = rel.max(1) > 1.0 + 1e-9      # open mesh: cut at the boundary, corners aside
+        assert np.all(rel[over].min(1) > 1.0 - sn.h) and np.all(rel < 1.0 + sn.h)
+        counts.append(int((~over).sum()))
     expect = 2.0 * 400           # impulses_per_cell x (2 / 0.1)^2
     assert all(abs(c - expect) < 5 * np.sqrt(expect) for c in counts), counts
 

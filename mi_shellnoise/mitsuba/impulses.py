@@ -53,6 +53,8 @@ class DeviceShell:
         self.C = len(sn)
         self.ijk = mi.Int32(np.ascontiguousarray(sn.ijk, np.int32).ravel())
         self.P_local, self.N, self.T = f32(sn.P_local), f32(sn.N), f32(sn.T)
+        cut = sn.cells.cut if sn.cells.cut is not None else np.zeros((self.C, 4))
+        self.cut = f32(cut)                    # open-boundary cuts (zeros: none)
         fl = sn.fields
         self.density, self.bend, self.spin = f32(fl["density"]), f32(fl["bend"]), f32(fl["spin"])
         self.scale, self.tint = f32(fl["scale"]), f32(fl["tint"])
@@ -124,8 +126,11 @@ class DeviceShell:
         L = SQRT3 * h
         u0, u1 = u(0), u(1)
         hgt = p.height[0] + (p.height[1] - p.height[0]) * u(2)
-        loc = c0 + (L * (u0 - 0.5)) * T + (L * (u1 - 0.5)) * B + hgt * N
-        inside = dr.all((loc >= 0) & (loc < h))
+        p0 = c0 + (L * (u0 - 0.5)) * T + (L * (u1 - 0.5)) * B
+        loc = p0 + hgt * N
+        cut = dr.gather(mi.Vector4f, self.cut, c, active)          # open boundary
+        inside = dr.all((loc >= 0) & (loc < h)) & \
+            (dr.dot(p0, mi.Vector3f(cut.x, cut.y, cut.z)) <= cut.w)
         tiles = SQRT3 * p.profile_tiles
         uvx, uvy = (u0 - 0.5) * tiles + 0.5, (u1 - 0.5) * tiles + 0.5
         uvx, uvy = uvx - dr.floor(uvx), uvy - dr.floor(uvy)

@@ -37,6 +37,7 @@ class Cells:
     face: np.ndarray       # (C,)  triangle of P (index into the cleaned mesh)
     bary: np.ndarray       # (C, 3) barycentrics of P in that triangle
     distance: np.ndarray   # (C,)  |centre - P|
+    cut: np.ndarray = None  # (C, 4) open-boundary cut: keep p0 with p0 . cut[:3] <= cut[3]
 
     def __len__(self):
         return len(self.ijk)
@@ -161,7 +162,60 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
     nrm = np.where(ln > 1e-12, nrm / np.maximum(ln, 1e-300), fn)
     # (q / h - ijk) is exact (Sterbenz) and monotone rounding keeps a point on a cell face in
     # exactly one of the two cells: P_local(k - 1) = h (rejected), P_local(k) = 0 (kept)
-    return Cells(float(h), ijk, (q / h - ijk) * h, nrm, face, bary, d)
+    out = Cells(float(h), ijk, (q / h - ijk) * h, nrm, face, bary, d)
+    out.cut = boundary_cut(mesh, out, reach)
+    return out
+
+
+def boundary_cut(mesh, cl: Cells, reach: float) -> np.ndarray:
+    """Per-cell half-plane that stops the tangent plane at an open mesh's boundary.
+
+    For a cell whose centre is within ``reach`` of a boundary edge, the nearest boundary point Q
+    and the edge's outward direction e (in the triangle's plane, perpendicular to the edge,
+    projected on the cell's tangent plane) give the cut: a candidate's surface position p0
+    (cell-local, before the height offset) is kept iff p0 . e <= Q_local . e. Other cells (all
+    of a closed mesh) get (0, 0, 0, 0), which keeps everything. Where two boundary edges meet
+    (a corner) only the nearest edge cuts: the shell may still overhang by less than h there.
+    """
+    C = len(cl.ijk)
+    cut = np.zeros((C, 4))
+    F = np.asarray(mesh.faces, np.int64)
+    edges = np.sort(np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], 1).reshape(-1, 2), 1)
+    _, inv, cnt = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+    bnd = np.nonzero(cnt[inv.reshape(-1)] == 1)[0]           # (face * 3 + corner) of each
+    if len(bnd) == 0 or C == 0:
+        return cut
+    V = np.asarray(mesh.vertices, np.float64)
+    f, k = bnd // 3, bnd % 3
+    a, b = V[F[f, k]], V[F[f, (k + 1) % 3]]
+    other = V[F[f, (k + 2) % 3]]
+    e = np.cross(b - a, np.asarray(mesh.face_normals, np.float64)[f])
+    e *= np.where(_dot(e, other - a) > 0, -1.0, 1.0)[:, None]  # away from the triangle
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    # candidate (cell, edge) pairs: edge midpoints within reach + half the edge of the centre
+    from scipy.spatial import cKDTree
+    centres = cl.centres()
+    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+    near = cKDTree(centres).query_ball_point(mid, reach + half)
+    best = np.full(C, np.inf)
+    for ei, cells_i in enumerate(near):
+        if not cells_i:
+            continue
+        ci = np.asarray(cells_i)
+        ab = b[ei] - a[ei]
+        t = np.clip(((centres[ci] - a[ei]) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
+        Q = a[ei] + t[:, None] * ab
+        dist = np.linalg.norm(centres[ci] - Q, axis=1)
+        upd = (dist <= reach) & (dist < best[ci])
+        ci, Q = ci[upd], Q[upd]
+        best[ci] = dist[upd]
+        N = cl.N[ci]
+        en = e[ei] - _dot(np.broadcast_to(e[ei], N.shape), N)[:, None] * N
+        en /= np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300)
+        Ql = (Q / cl.h - cl.ijk[ci]) * cl.h
+        cut[ci, :3] = en
+        cut[ci, 3] = _dot(Ql, en)
+    return cut
 
 
 def _split(V, F, max_edge):

@@ -27,6 +27,8 @@ For cell c with key = cell_key(i, j, k, seed):
      tangent plane belongs to one cell, so the kept impulses have exactly lam / h^2 per unit
      of surface. (The paper projects random points of the cube; that concentrates impulses
      near the cube's centre, so we sample the plane's section uniformly instead.)
+   - open-boundary cut: keep only if dot(p0, cut.xyz) <= cut.w (``cells.boundary_cut``; all
+     zeros, which keeps everything, except near an open mesh's boundary)
    - profile (Fig. 5): uv = frac((u_0 - 1/2, u_1 - 1/2) sqrt(3) tiles + 1/2) (tangent-plane
      coordinates in units of h / tiles, 0.5 at the projected centre); I = image[min(floor(uv.y
      H), H-1), min(floor(uv.x W), W-1)] (row 0 at v = 0, nearest sample, periodic)
@@ -131,11 +133,12 @@ def sample_profile(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def generate(ijk, h, P_local, N, T, fields, params: ShellParams, profile=None,
-             chunk: int = 1 << 16) -> Impulses:
+             chunk: int = 1 << 16, cut=None) -> Impulses:
     """The kept impulses of the given cells (steps 1-2 above), vectorized over cells.
 
     ``fields``: mapping with per-cell arrays ``density`` (C,), ``bend`` (C,), ``spin`` (C,),
     ``scale`` (C, 3), ``tint`` (C, 3). ``profile``: (H, W) float image in [0, 1] or None.
+    ``cut``: (C, 4) open-boundary cuts (``cells.Cells.cut``) or None (no boundary).
     """
     ijk = np.asarray(ijk, np.int64).reshape(-1, 3)
     table = count_table(params.impulses_per_cell)
@@ -147,7 +150,8 @@ def generate(ijk, h, P_local, N, T, fields, params: ShellParams, profile=None,
         part = _generate_chunk(ijk[sl], h, np.asarray(P_local[sl], np.float64),
                                np.asarray(N[sl], np.float64), np.asarray(T[sl], np.float64),
                                {k: np.asarray(v)[sl] for k, v in fields.items()},
-                               params, table, prof)
+                               params, table, prof, None if cut is None else
+                               np.asarray(cut[sl], np.float64))
         part.cell += a
         total += len(part)
         if total > MAX_IMPULSES:
@@ -161,7 +165,8 @@ def generate(ijk, h, P_local, N, T, fields, params: ShellParams, profile=None,
                       ("cell", "candidate", "position", "frame", "scale", "weight", "tint")))
 
 
-def _generate_chunk(ijk, h, P_local, N, T, fields, p: ShellParams, table, prof) -> Impulses:
+def _generate_chunk(ijk, h, P_local, N, T, fields, p: ShellParams, table, prof,
+                    cut=None) -> Impulses:
     key = hashing.cell_key(ijk[:, 0], ijk[:, 1], ijk[:, 2], p.seed)
     count = np.searchsorted(table, hashing.rand_u32(key, 0), side="right")  # #{table <= u}
     nmax = int(count.max()) if len(count) else 0
@@ -177,9 +182,12 @@ def _generate_chunk(ijk, h, P_local, N, T, fields, p: ShellParams, table, prof) 
     L = SQRT3 * h
     u0, u1 = u(0), u(1)
     hgt = p.height[0] + (p.height[1] - p.height[0]) * u(2)
-    loc = (c0[:, None] + (L * (u0 - 0.5))[..., None] * T[:, None]
-           + (L * (u1 - 0.5))[..., None] * B[:, None] + hgt[..., None] * N[:, None])
+    p0 = (c0[:, None] + (L * (u0 - 0.5))[..., None] * T[:, None]
+          + (L * (u1 - 0.5))[..., None] * B[:, None])
+    loc = p0 + hgt[..., None] * N[:, None]
     inside = np.all((loc >= 0) & (loc < h), -1)
+    if cut is not None:
+        inside &= np.einsum("cjk,ck->cj", p0, cut[:, :3]) <= cut[:, 3:4]
     uv = np.stack([u0 - 0.5, u1 - 0.5], -1) * (SQRT3 * p.profile_tiles) + 0.5
     uv = uv - np.floor(uv)
     dens = np.asarray(fields["density"], np.float64)[:, None] * sample_profile(prof, uv)

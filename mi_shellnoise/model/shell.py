@@ -55,6 +55,11 @@ class ShellNoise:
     def N(self):
         return self.cells.N
 
+    @property
+    def cut(self):
+        """(C, 4) open-boundary cuts (zeros: none), cell-local: see cells.boundary_cut."""
+        return self.cells.cut
+
     def __len__(self):
         return 0 if self.cells is None else len(self.cells)
 
@@ -65,7 +70,8 @@ class ShellNoise:
         if self.cells is None:
             raise ValueError("an explicit shell has no procedural impulses; use gaussians()")
         return imp_mod.generate(self.cells.ijk, self.h, self.cells.P_local, self.cells.N,
-                                self.T, self.fields, self.params, self.profile)
+                                self.T, self.fields, self.params, self.profile,
+                                cut=self.cells.cut)
 
     def gaussians(self) -> GaussianSet:
         """The explicit world-space Gaussians of the noise (one row per Gaussian)."""

@@ -7,7 +7,8 @@
 #include "hashing.glsl"
 layout(local_size_x = 64) in;
 
-struct Cell { ivec4 ijk; vec4 P; vec4 N; vec4 T; vec4 f; vec4 scale; vec4 tint; };  // f: d, bend, spin
+// f: d, bend, spin, cut.w; (P.w, N.w, T.w): cut.xyz (the open-boundary cut, zeros: none)
+struct Cell { ivec4 ijk; vec4 P; vec4 N; vec4 T; vec4 f; vec4 scale; vec4 tint; };
 struct Imp { vec4 pos_w; vec4 c0; vec4 c1; vec4 c2; vec4 tint; uvec4 id; };   // c_i: frame col, s_i
 layout(std430, binding = 3) readonly buffer CellBuf { Cell cells[]; };
 layout(std430, binding = 4) writeonly buffer ImpBuf { Imp imps[]; };
@@ -41,8 +42,10 @@ void main() {
     for (uint j = 0u; j < n; ++j) {
         float a = u_(key, j, 0u), b = u_(key, j, 1u);
         float hgt = height_rng.x + (height_rng.y - height_rng.x) * u_(key, j, 2u);
-        vec3 loc = c0 + (L * (a - 0.5)) * T + (L * (b - 0.5)) * B + hgt * N;
+        vec3 p0 = c0 + (L * (a - 0.5)) * T + (L * (b - 0.5)) * B;
+        vec3 loc = p0 + hgt * N;
         if (any(lessThan(loc, vec3(0.0))) || any(greaterThanEqual(loc, vec3(h)))) continue;
+        if (dot(p0, vec3(cl.P.w, cl.N.w, cl.T.w)) > cl.f.w) continue;   // open boundary
         vec2 uv = vec2(a - 0.5, b - 0.5) * (sqrt(3.0) * tiles) + 0.5;
         uv -= floor(uv);
         int ix = min(int(floor(uv.x * float(prof_size.x))), prof_size.x - 1);
