@@ -57,7 +57,10 @@ def kernel_preview(sc, res=128):
     gs = im.to_gaussians(imp, kern, sc.params().truncation)
     r = kern.extent(gs.truncation)
     cam = Camera((0.0, -3.2 * r, 0.55 * r), (0.0, 0.0, 0.45 * r), (0, 0, 1), 40.0, (res, res))
-    gs.mass = gs.mass * 30.0 / max(gs.mass.max() / (np.prod(gs.scale[:, :2], 1).min() + 1e-30), 1)
+    # a preview, not the model: masses scaled so that the densest Gaussian has an optical
+    # depth of 3 through its centre along its z axis (a / (2 pi sx sy))
+    tau = gs.mass / (2 * np.pi * np.prod(gs.scale[:, :2], 1))
+    gs.mass = gs.mass * 3.0 / tau.max()
     return oracle.render(gs, cam, background=(0.02, 0.02, 0.02))
 
 
@@ -66,22 +69,22 @@ def run(args):
     out = args.output
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
-    st = export(sc, os.path.join(out, "kernels.npz"))
+    st, gs = export(sc, os.path.join(out, "kernels.npz"))
     print(f"{sc.name}: {st['cells']} cells, {st['impulses']} impulses, {st['gaussians']} "
           f"Gaussians in {st['cells_seconds'] + st['impulses_seconds']:.1f} s; definition "
           f"{st['definition_bytes'] / 1e6:.2f} MB vs explicit {st['explicit_bytes'] / 1e6:.2f} MB")
-    gs = sc.noise().gaussians()
     na, rgb = density_slice(sc, gs)
     imageio.write_exr(os.path.join(out, "density_slice.exr"),
                       np.concatenate([rgb, na[..., None]], -1), {"shellnoise_content": "RGB: n_rgb, A: n_a"})
     vis = rgb * (1 - np.exp(-na / max(np.percentile(na[na > 0], 50), 1e-30) if np.any(na > 0)
                             else 0))[..., None]
     imageio.write_png(os.path.join(out, "density_slice.png"), vis)
+    wrote = "kernels.npz, density_slice.exr/.png"
     prev = kernel_preview(sc)
-    if prev is not None:
+    if prev is not None:             # explicit scenes have no single kernel to preview
         imageio.write_png(os.path.join(out, "kernel_preview.png"), prev)
-    print(f"wrote {out}/kernels.npz, density_slice.exr/.png, kernel_preview.png "
-          f"({time.perf_counter() - t0:.1f} s)")
+        wrote += ", kernel_preview.png"
+    print(f"wrote {wrote} in {out}/ ({time.perf_counter() - t0:.1f} s)")
     if not args.no_render:
         _render(sc, out, args.spp)
     return 0

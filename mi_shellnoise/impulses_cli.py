@@ -22,7 +22,8 @@ def configure(p):
     p.add_argument("-o", "--output", required=True, help="output .npz")
 
 
-def export(sc, path: str) -> dict:
+def export(sc, path: str) -> tuple[dict, object]:
+    """Write the scene's Gaussians to ``path``; return (counts, memory, timings) and them."""
     t0 = time.perf_counter()
     sn = sc.noise()
     t1 = time.perf_counter()
@@ -41,11 +42,11 @@ def export(sc, path: str) -> dict:
     n_imp = len(np.unique(gs.impulse)) if len(gs) else 0
     return {"cells": len(sn), "impulses": n_imp, "gaussians": len(gs),
             "definition_bytes": sn.definition_bytes(), "explicit_bytes": explicit_bytes(len(gs)),
-            "cells_seconds": t1 - t0, "impulses_seconds": t2 - t1}
+            "cells_seconds": t1 - t0, "impulses_seconds": t2 - t1}, gs
 
 
 def run(args):
-    st = export(load(args.scene), args.output)
+    st, _ = export(load(args.scene), args.output)
     print(f"{args.output}: {st['cells']} cells, {st['impulses']} impulses, {st['gaussians']} "
           f"Gaussians")
     print(f"memory: definition {st['definition_bytes'] / 1e6:.3f} MB (cells + tables) versus "

@@ -194,10 +194,20 @@ class Scene:
         an [impulses] file."""
         sets = []
         trunc = self.params().truncation
+        kernels = {}                      # each named kernel is built once
         for i, e in enumerate(self.impulse_list):
             key = f"impulse[{i}]"
-            kern = self.kernel(e.get("kernel")) if (e.get("kernel") or not self.kernels) else \
-                self.kernel(next(iter(self.kernels)))
+            # the named kernel; else [[shell.kernel]]; else the only one of [kernels]
+            name = e.get("kernel")
+            if name is None and not self.shell.get("kernel"):
+                if len(self.kernels) != 1:
+                    raise SceneError(f"{self.path}: {key}.kernel: required (a name in "
+                                     f"[kernels]: {', '.join(self.kernels) or 'none'}) when "
+                                     "there is no [[shell.kernel]]")
+                name = next(iter(self.kernels))
+            if name not in kernels:
+                kernels[name] = self.kernel(name)
+            kern = kernels[name]
             try:
                 if "axes" in e:
                     frame = np.asarray(e["axes"], np.float64).T

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import cells as cells_mod
 from . import impulses as imp_mod
-from .fields import Field, FieldError
+from .fields import KINDS, Field, FieldError
 from .gaussian import GaussianSet
 from .kernel import Kernel
 
@@ -136,7 +136,6 @@ def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, 
     vmap = mesh.metadata.get("vertex_map") if mesh is not None else None
     nsrc = mesh.metadata.get("source_vertices") if mesh is not None else None
     defs = {}
-    from .fields import KINDS
     for name, (comps, default) in KINDS.items():
         spec = field_specs.get(name, default)
         if spec is None:
