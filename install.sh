@@ -13,7 +13,7 @@ have() { for f in "$@"; do [[ -e "$f" ]] && return 0; done; return 1; }
 need=()
 python3 - <<'PY' || need+=(libllvm19)
 import importlib.util, sys
-spec = importlib.util.spec_from_file_location("llvm", "mi_shellnoise/llvm.py")
+spec = importlib.util.spec_from_file_location("llvm", "mi_shellnoise/mitsuba/llvm.py")
 m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
 sys.exit(0 if m.candidates() else 1)
 PY

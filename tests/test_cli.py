@@ -5,12 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from mi_shellnoise import cli
+from mi_shellnoise.commands import cli
 from mi_shellnoise.scene import example_scene, load
 
 
 def sh(*args):
-    return subprocess.run([sys.executable, "-m", "mi_shellnoise.cli", *args],
+    return subprocess.run([sys.executable, "-m", "mi_shellnoise", *args],
                           capture_output=True, text=True, timeout=300)
 
 

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-import mi_shellnoise
+import mi_shellnoise.mitsuba
 import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")
-mi_shellnoise.register()
+mi_shellnoise.mitsuba.register()
 
 from mi_shellnoise.camera import Camera  # noqa: E402
 from mi_shellnoise.model import oracle  # noqa: E402

@@ -8,7 +8,7 @@ from mi_shellnoise import scene as S
 @pytest.mark.parametrize("method", ["ea", "lit", "volprim"])
 def test_empty_scene_is_the_background(method):
     pytest.importorskip("mitsuba")
-    from mi_shellnoise.reference import Renderer
+    from mi_shellnoise.mitsuba.reference import Renderer
     sc = S.load(S.example_scene("grass")).with_camera(resolution=(16, 12))
     sc.fields["density"] = 0.0
     if method == "lit":

@@ -3,7 +3,7 @@ the numpy model: same impulses (cell, candidate) bit for bit, same Gaussians, sa
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
 import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")

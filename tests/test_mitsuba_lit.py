@@ -3,12 +3,12 @@ functions normalized and sampled as they evaluate, multiple scattering finite an
 import numpy as np
 import pytest
 
-import mi_shellnoise
+import mi_shellnoise.mitsuba
 import drjit as dr
 import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")
-mi_shellnoise.register()
+mi_shellnoise.mitsuba.register()
 
 from mi_shellnoise.camera import Camera  # noqa: E402
 from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402

@@ -2,8 +2,10 @@
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401
-from mi_shellnoise import cli, imageio, reference
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
+from mi_shellnoise import imageio
+from mi_shellnoise.commands import cli
+from mi_shellnoise.mitsuba import reference
 from mi_shellnoise import scene as scene_mod
 
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
 import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")

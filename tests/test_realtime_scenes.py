@@ -61,7 +61,7 @@ def test_raymarch_converges_to_the_oracle():
 
 
 def test_cli_writes_exr_and_png(tmp_path, capsys):
-    from mi_shellnoise.cli import main
+    from mi_shellnoise.commands.cli import main
     from mi_shellnoise.imageio import read_exr
     out = tmp_path / "rings.exr"
     rc = main(["realtime", os.path.join(SCENES, "rings.toml"), "-o", str(out), "--method", "oit",

@@ -146,18 +146,29 @@ def test_expressions_evaluate():
     assert np.isinf(E.Expression("9 ** 9 ** 9")(x=np.zeros(1))[0])   # float: inf, no hang
 
 
+def test_model_import_is_light():
+    """The numpy model imports neither Mitsuba nor Dr.Jit (nor sets up libLLVM)."""
+    code = ("import sys, os; import mi_shellnoise.model.gaussian, mi_shellnoise.scene; "
+            "assert 'mitsuba' not in sys.modules and 'drjit' not in sys.modules, "
+            "sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit')); "
+            "print('ok')")
+    env = {k: v for k, v in os.environ.items() if k != "DRJIT_LIBLLVM_PATH"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
 def test_import_does_not_pick_a_variant():
-    code = ("import mitsuba as mi, mi_shellnoise, os; print(mi.variant());"
+    code = ("import mi_shellnoise.mitsuba, mitsuba as mi, os; print(mi.variant());"
             "print(os.environ.get('DRJIT_LIBLLVM_PATH'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     variant, lib = out.stdout.split()
     assert variant == "None"
-    from mi_shellnoise import llvm
+    from mi_shellnoise.mitsuba import llvm
     assert llvm._version(lib) >= llvm.MIN_VERSION
 
 
 def test_llvm_refuses_old_library(monkeypatch):
-    from mi_shellnoise import llvm
+    from mi_shellnoise.mitsuba import llvm
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-15.so")
     with pytest.raises(RuntimeError, match="libllvm19"):
         llvm.require()

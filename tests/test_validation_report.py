@@ -152,7 +152,7 @@ def test_views_and_suites():
 
 
 def test_list_prints_the_plan(capsys):
-    from mi_shellnoise import cli as main_cli
+    from mi_shellnoise.commands import cli as main_cli
     assert main_cli.main(["validate", "smoke", "--list"]) == 0
     out = capsys.readouterr().out
     assert "explicit/far" in out and "12 knob points in 2 cases" in out

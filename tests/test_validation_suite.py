@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from mi_shellnoise import cli
+from mi_shellnoise.commands import cli
 from validation import methods
 
 

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
 from mi_shellnoise import scene as scene_mod
 from mi_shellnoise.viewer.background import ReferenceJob, compare
 from mi_shellnoise.viewer.edits import Document

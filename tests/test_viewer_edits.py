@@ -8,7 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401  (libLLVM path before anything else)
+import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM path before anything else)
 from mi_shellnoise import scene as scene_mod
 from mi_shellnoise.camera import Camera
 from mi_shellnoise.scene import SceneError

@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
 from mi_shellnoise import scene as scene_mod
 from mi_shellnoise.camera import Camera
 from mi_shellnoise.viewer.camera import ViewCamera

@@ -5,7 +5,7 @@ import textwrap
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
 from mi_shellnoise import scene as scene_mod
 from mi_shellnoise.model import meshes
 from mi_shellnoise.viewer.edits import Document

@@ -15,7 +15,7 @@ import textwrap
 import numpy as np
 import pytest
 
-import mi_shellnoise  # noqa: F401
+import mi_shellnoise.mitsuba  # noqa: F401  (points Dr.Jit at a usable libLLVM first)
 from mi_shellnoise import imageio
 from mi_shellnoise import scene as scene_mod
 
@@ -149,7 +149,7 @@ def test_scripted_window_run(tmp_path):
     script = tmp_path / "script.py"
     script.write_text(f"OUT = {str(out)!r}\n" + SCRIPT)
     cmd = ["xvfb-run", "-a", "-s", "-screen 0 1280x800x24", sys.executable, "-m",
-           "mi_shellnoise.cli", "view", str(scene), "--script", str(script), "--size", "760",
+           "mi_shellnoise", "view", str(scene), "--script", str(script), "--size", "760",
            "420", "--screenshots", str(tmp_path / "shots")]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -243,7 +243,7 @@ def test_edits_survive_a_crash(tmp_path):
         script = tmp_path / "s.py"
         script.write_text(f"OUT = {str(out)!r}\n" + script_text)
         return subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1024x768x24", sys.executable,
-                               "-m", "mi_shellnoise.cli", "view", str(scene), "--script",
+                               "-m", "mi_shellnoise", "view", str(scene), "--script",
                                str(script), "--size", "700", "400"],
                               capture_output=True, text=True, timeout=300, cwd=tmp_path)
     r = view(CRASH)

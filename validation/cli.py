@@ -61,6 +61,7 @@ def device_info() -> dict:
     except Exception as e:
         info["gl_renderer"] = f"unavailable ({type(e).__name__}: {e})"
     try:
+        import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM for Dr.Jit first)
         import mitsuba as mi
         info["mitsuba_variant"] = mi.variant() or "not set"
     except Exception as e:

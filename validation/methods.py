@@ -122,7 +122,7 @@ class RealtimeMethod:
 
 class _MitsubaSession:
     def __init__(self, case, method):
-        from mi_shellnoise.reference import Renderer
+        from mi_shellnoise.mitsuba.reference import Renderer
         self.r = Renderer(case.scene_obj(), method, camera=case.camera, gaussians=case.gaussians())
         self.k = 0
 
@@ -146,11 +146,11 @@ class MitsubaMethod:
         self._sessions = {}
 
     def missing(self):
-        why = _missing("mi_shellnoise.reference")
+        why = _missing("mi_shellnoise.mitsuba.reference")
         if why:
             return why
         try:
-            import mi_shellnoise  # noqa: F401  (libLLVM for Dr.Jit before the variant is set)
+            import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM for Dr.Jit before the variant is set)
             import mitsuba as mi
             if mi.variant() is None:
                 mi.set_variant("llvm_ad_rgb")
@@ -163,9 +163,9 @@ class MitsubaMethod:
 
     # reference adapter (refcache)
     def version(self) -> str:
-        from mi_shellnoise import reference
+        from mi_shellnoise.mitsuba import reference
         return f"{reference.VERSION}-{self.integrator}-" + _source_hash(
-            "mi_shellnoise.reference", "mi_shellnoise.mitsuba")
+            "mi_shellnoise.mitsuba.reference", "mi_shellnoise.mitsuba")
 
     def render(self, case, spp, seed):
         # one prepared scene at a time; the case is held so that its id cannot be reused

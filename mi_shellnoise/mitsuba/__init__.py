@@ -1,6 +1,15 @@
-"""Mitsuba 3 plugins of shell spot noise (issue 3). ``register()`` registers them for the
-current variant; importing this package never calls ``mi.set_variant``."""
+"""Mitsuba 3 plugins of shell spot noise and the reference renderer built on them.
+
+Importing this package points Dr.Jit at a libLLVM >= 16 (``llvm.configure``: Dr.Jit 1.5 with
+LLVM 15 aborts the process on the first ``dr.minimum``) and never calls ``mi.set_variant``.
+``register()`` registers the plugins for the current variant; it runs on import when Mitsuba
+is already imported with a variant set.
+"""
 from __future__ import annotations
+
+from . import llvm as _llvm
+
+_llvm.configure()
 
 
 class FlatKernelError(ValueError):
@@ -16,3 +25,14 @@ def register():
     ea_integrator.register()
     lit_integrator.register()
     medium.register()
+
+
+def _register_if_variant():
+    import sys
+    mi = sys.modules.get("mitsuba")
+    if mi is None or mi.variant() is None:
+        return
+    register()
+
+
+_register_if_variant()

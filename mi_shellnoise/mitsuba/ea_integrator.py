@@ -26,7 +26,7 @@ emitters seen directly are ignored (``shellnoise_lit`` adds them).
 
 .. code-block:: python
 
-    mi.set_variant('llvm_ad_rgb'); import mi_shellnoise
+    mi.set_variant('llvm_ad_rgb'); import mi_shellnoise.mitsuba
     integ = mi.load_dict({'type': 'shellnoise_ea', 'filename': 'grass.toml'})
 
 .. code-block:: xml

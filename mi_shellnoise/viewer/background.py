@@ -33,7 +33,7 @@ TQDM = re.compile(r"(\d+)/(\d+)")
 class ReferenceJob:
     def __init__(self, command=None):
         # the command line before "SCENE -o OUT --spp N" (tests substitute a stand-in)
-        self.command = list(command or [sys.executable, "-m", "mi_shellnoise.cli", "reference"])
+        self.command = list(command or [sys.executable, "-m", "mi_shellnoise", "reference"])
         self.proc = None
         self.state = "idle"             # idle | running | done | failed | cancelled
         self.progress = 0.0

@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from . import imageio
-from .camera import Camera
-from .impulses_cli import export
-from .model import oracle, spatial
-from .scene import default_scene, load
+from .. import imageio
+from ..camera import Camera
+from .impulses import export
+from ..model import oracle, spatial
+from ..scene import default_scene, load
 
 
 def configure(p):
@@ -48,7 +48,7 @@ def density_slice(sc, gs, res=256):
 
 
 def kernel_preview(sc, res=128):
-    from .model import impulses as im
+    from ..model import impulses as im
     kern = sc.kernel() if sc.shell.get("kernel") else None
     if kern is None:
         return None
@@ -114,7 +114,7 @@ def _render(sc, out, spp):
         print(f"realtime (sorted EWA splatting): {1e3 * statistics.median(times):.0f} ms per "
               f"frame (median of 3, this machine's OpenGL) -> {out}/realtime.png")
     try:
-        from .reference import Renderer as Reference
+        from ..mitsuba.reference import Renderer as Reference
     except ImportError as e:
         print(f"skipped the reference: {e}")
         return

@@ -105,15 +105,15 @@ class Method:
 def run(args):
     import mitsuba as mi
     import drjit as dr
-    import mi_shellnoise
+    import mi_shellnoise.mitsuba
     if mi.variant() is None:
         mi.set_variant("llvm_ad_rgb")
-    mi_shellnoise.register()
-    from . import scene as scene_mod
-    from .mitsuba import voxels
-    from .mitsuba.data import build_tracer, memory
-    from .mitsuba.ellipsoids import bytes_per_kernel, ellipsoids_dict
-    from .mitsuba.render import medium_box, scene_dict
+    mi_shellnoise.mitsuba.register()
+    from .. import scene as scene_mod
+    from ..mitsuba import voxels
+    from ..mitsuba.data import build_tracer, memory
+    from ..mitsuba.ellipsoids import bytes_per_kernel, ellipsoids_dict
+    from ..mitsuba.render import medium_box, scene_dict
     if args.quick:
         args.resolution, args.ref_spp, args.max_spp, args.voxels = 128, 16, 4, 128
     if args.oracle:
@@ -249,7 +249,7 @@ def _lookup(sn, local, n_gauss, kernels, args, build_tracer, mi, dr):
     out["candidate grid"] = (rate(lambda: tr.noise_at(xs)[0]),
                              (tr.rec.nbytes + tr.grid.nbytes) / kernels)
     if getattr(sn, "cells", None) is not None:
-        from .mitsuba.impulses import DeviceShell
+        from ..mitsuba.impulses import DeviceShell
         ds = DeviceShell(sn)
         shift = 0.5 * (sn.gaussians().mean.min(0) + sn.gaussians().mean.max(0))
         xw = mi.Point3f(*(x + shift).T.astype(np.float32))
@@ -280,8 +280,8 @@ def _effects(mi, local, cam, shift, bg, scene_of, args):
 def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     """Error of shellnoise_ea against the float64 oracle versus spp and seconds, and its
     transmittance at pixel centres against the oracle's (exact: float32 rounding only)."""
-    from .model import oracle
-    from .reference import Renderer
+    from ..model import oracle
+    from ..mitsuba.reference import Renderer
     sc = scene_mod.load(scene_mod.example_scene("explicit")).with_camera(resolution=(res, res))
     gs = sc.noise().gaussians()
     bg = np.asarray(sc.background, float)
@@ -321,9 +321,9 @@ def slab_anchor(mi, repeat=5):
     """The issue's anchor scene: 1.5k two-Gaussian impulses (3k Gaussians) in a slab, 128x128
     (issue 3 quotes 22 ms/spp for a biased jittered ray-marcher, 0.7 s/spp for volpath on a
     256^3 heterogeneous voxelization, on this kind of machine)."""
-    from .camera import Camera
-    from .model.gaussian import GaussianSet
-    from .mitsuba.render import scene_dict
+    from ..camera import Camera
+    from ..model.gaussian import GaussianSet
+    from ..mitsuba.render import scene_dict
     rng = np.random.default_rng(0)
     n = 3000
     R = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]

@@ -12,11 +12,11 @@ import sys
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
-    "demo": ("mi_shellnoise.demo", "run the main job on the embedded default scene"),
-    "impulses": ("mi_shellnoise.impulses_cli", "write a scene's generated Gaussians to .npz"),
-    "reference": ("mi_shellnoise.reference", "converged Mitsuba reference render (EXR)"),
+    "demo": ("mi_shellnoise.commands.demo", "run the main job on the embedded default scene"),
+    "impulses": ("mi_shellnoise.commands.impulses", "write a scene's generated Gaussians to .npz"),
+    "reference": ("mi_shellnoise.commands.reference", "converged Mitsuba reference render (EXR)"),
     "realtime": ("realtime.cli", "render one frame with a realtime method (headless)"),
-    "bench": ("mi_shellnoise.bench", "print timings: bench realtime | bench reference"),
+    "bench": ("mi_shellnoise.commands.bench", "print timings: bench realtime | bench reference"),
     "validate": ("validation.cli", "error against references versus time, with a report"),
     "view": ("mi_shellnoise.viewer", "interactive authoring viewer"),
 }

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from . import imageio
-from .model.shell import explicit_bytes
-from .scene import load
+from .. import imageio
+from ..model.shell import explicit_bytes
+from ..scene import load
 
 
 def configure(p):

@@ -1,7 +1,7 @@
 """Find a libLLVM that Dr.Jit's LLVM backend can use, before that backend starts.
 
 Dr.Jit 1.5 emits ``llvm.minimum``; LLVM 15 (Debian 12's default) cannot lower it on x86 and
-kills the process on the first ``dr.minimum`` (shared/PLATFORM_NOTES.md). LLVM 16 or newer
+kills the process on the first ``dr.minimum``. LLVM 16 or newer
 works. This module points ``DRJIT_LIBLLVM_PATH`` at the newest suitable library unless the
 user already set it, and :func:`require` raises a clear error (not an abort) where none exists.
 Dr.Jit reads the variable lazily, when the LLVM backend first initializes, so setting it

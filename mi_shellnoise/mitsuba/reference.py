@@ -1,5 +1,6 @@
-"""``shellnoise reference SCENE -o out.exr``: a converged Mitsuba render, progressive and
-resumable.
+"""The Mitsuba reference renderer: a prepared scene + integrator per method (``Renderer``) and
+the progressive, resumable pass loop (``run_passes``) behind ``shellnoise reference``
+(command line: ``mi_shellnoise.commands.reference``).
 
 The render is a sequence of passes of ``--pass-spp`` samples each; pass k uses the Mitsuba
 seed ``pass_seed(seed, k)`` whatever happened before, so an interrupted render continued with
@@ -24,25 +25,10 @@ import time
 
 import numpy as np
 
-from . import imageio
+from .. import imageio
 
 METHODS = ("auto", "ea", "lit", "volprim", "medium")
 VERSION = "1"
-
-
-def configure(p):
-    p.add_argument("scene", help="scene TOML file")
-    p.add_argument("-o", "--output", required=True, help="output EXR (linear rgb)")
-    p.add_argument("--spp", type=int, default=None, help="total samples per pixel "
-                   "(default: the scene's render.spp, else 256)")
-    p.add_argument("--pass-spp", type=int, default=16, help="samples per progressive pass")
-    p.add_argument("--seed", type=int, default=None, help="base seed (default: render.seed or 0)")
-    p.add_argument("--method", choices=METHODS, default="auto")
-    p.add_argument("--resume", action="store_true", help="continue the render in OUTPUT")
-    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), default=None)
-    p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant")
-    p.add_argument("--png", default=None, help="also write a PNG for viewing")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def pass_seed(seed: int, k: int) -> int:
@@ -73,7 +59,7 @@ class Renderer:
             mi.set_variant(variant)
         from . import register
         register()
-        from .mitsuba import render as mrender
+        from . import render as mrender
         self.mi, self.scene = mi, scene
         self.method = choose_method(scene, method)
         self.camera = camera or scene.camera
@@ -88,7 +74,7 @@ class Renderer:
         if self.method in ("ea", "lit"):
             props = {"type": "shellnoise_" + self.method, "background": mi.ScalarColor3f(bg)}
             if self.method == "lit":
-                from .mitsuba.lit_integrator import lit_props, scene_lights
+                from .lit_integrator import lit_props, scene_lights
                 props.update(lit_props(scene))
                 extra = scene_lights(scene, self.shift)
             self.integrator = mi.load_dict(props)
@@ -99,7 +85,7 @@ class Renderer:
                                             "srgb_primitives": False})
             self.background_only = True
         elif self.method == "volprim":
-            from .mitsuba.ellipsoids import ellipsoids_dict
+            from .ellipsoids import ellipsoids_dict
             eye = np.asarray(self.camera.origin, float) - self.shift
             extra = {"noise": ellipsoids_dict(local, eye)}
             self.bg = np.asarray(bg, np.float32)
@@ -109,7 +95,7 @@ class Renderer:
             self.integrator = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,
                                             "srgb_primitives": False})
         elif self.method == "medium":
-            from .mitsuba.medium import medium_scene
+            from .medium import medium_scene
             extra, integ = medium_scene(local, bg, scene)
             self.integrator = mi.load_dict(integ)
         else:
@@ -169,29 +155,3 @@ def run_passes(renderer, out: str, spp: int, pass_spp: int, seed: int, header: d
     if png and mean is not None:
         imageio.write_png(png, mean)
     return {"spp": done, "passes": k, "seconds": seconds, "image": mean}
-
-
-def run(args) -> int:
-    from . import scene as scene_mod
-    sc = scene_mod.load(args.scene)
-    if args.resolution:
-        sc = sc.with_camera(resolution=tuple(args.resolution))
-    spp = int(args.spp or sc.render.get("spp", 256))
-    seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
-    if spp < 1 or args.pass_spp < 1:
-        raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")
-    t = time.perf_counter()
-    from .mitsuba import FlatKernelError
-    try:
-        r = Renderer(sc, args.method, args.variant)
-    except FlatKernelError as e:
-        print(f"error: {args.scene}: --method medium: {e}", file=sys.stderr)
-        return 2
-    prep = time.perf_counter() - t
-    hdr = header_of(sc, r.method, seed, args.pass_spp, r.camera)
-    res = run_passes(r, args.output, spp, args.pass_spp, seed, hdr, args.resume, args.quiet,
-                     png=args.png)
-    per = res["seconds"] / max(res["spp"], 1)
-    print(f"{args.output}: {res['spp']} spp, method {r.method}, {len(r.gaussians)} Gaussians, "
-          f"setup {prep:.2f} s, {per * 1e3:.1f} ms/spp")
-    return 0

@@ -4,7 +4,7 @@
 cells and baking the fields, generating the impulses and expanding them to Gaussians, median of
 ``--repeat`` runs, with the memory of the definition versus the explicit list.
 ``realtime`` and ``reference`` are defined by ``realtime.bench`` and
-``mi_shellnoise.bench_reference``.
+``mi_shellnoise.commands.bench_reference``.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import platform
 import statistics
 import time
 
-TARGETS = {"realtime": "realtime.bench", "reference": "mi_shellnoise.bench_reference"}
+TARGETS = {"realtime": "realtime.bench", "reference": "mi_shellnoise.commands.bench_reference"}
 
 
 def configure(p):
@@ -40,8 +40,8 @@ def run(args):
 
 
 def bench_model(args):
-    from .model.shell import explicit_bytes
-    from .scene import default_scene, load
+    from ..model.shell import explicit_bytes
+    from ..scene import default_scene, load
     cells_t, imp_t = [], []
     for _ in range(max(1, args.repeat)):
         sc = load(args.scene) if args.scene else default_scene()

@@ -1,0 +1,51 @@
+"""``shellnoise reference SCENE -o out.exr``: the command line of the Mitsuba reference
+(``mi_shellnoise.mitsuba.reference`` holds the renderer and the pass loop; its docstring
+says how passes, seeds and ``--resume`` work)."""
+from __future__ import annotations
+
+import sys
+import time
+
+from ..mitsuba.reference import METHODS, Renderer, header_of, run_passes
+
+
+def configure(p):
+    p.add_argument("scene", help="scene TOML file")
+    p.add_argument("-o", "--output", required=True, help="output EXR (linear rgb)")
+    p.add_argument("--spp", type=int, default=None, help="total samples per pixel "
+                   "(default: the scene's render.spp, else 256)")
+    p.add_argument("--pass-spp", type=int, default=16, help="samples per progressive pass")
+    p.add_argument("--seed", type=int, default=None, help="base seed (default: render.seed or 0)")
+    p.add_argument("--method", choices=METHODS, default="auto")
+    p.add_argument("--resume", action="store_true", help="continue the render in OUTPUT")
+    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), default=None)
+    p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant")
+    p.add_argument("--png", default=None, help="also write a PNG for viewing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+
+def run(args) -> int:
+    from .. import scene as scene_mod
+    sc = scene_mod.load(args.scene)
+    if args.resolution:
+        sc = sc.with_camera(resolution=tuple(args.resolution))
+    spp = int(args.spp or sc.render.get("spp", 256))
+    seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
+    if spp < 1 or args.pass_spp < 1:
+        raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")
+    t = time.perf_counter()
+    from ..mitsuba import FlatKernelError
+    try:
+        r = Renderer(sc, args.method, args.variant)
+    except FlatKernelError as e:
+        print(f"error: {args.scene}: --method medium: {e}", file=sys.stderr)
+        return 2
+    prep = time.perf_counter() - t
+    hdr = header_of(sc, r.method, seed, args.pass_spp, r.camera)
+    res = run_passes(r, args.output, spp, args.pass_spp, seed, hdr, args.resume, args.quiet,
+                     png=args.png)
+    per = res["seconds"] / max(res["spp"], 1)
+    print(f"{args.output}: {res['spp']} spp, method {r.method}, {len(r.gaussians)} Gaussians, "
+          f"setup {prep:.2f} s, {per * 1e3:.1f} ms/spp")
+    return 0
