@@ -18,8 +18,10 @@ for a misspelt one. The format (README "Scene format" has a full example):
     [kernels]   named kernels for explicit impulses: [[kernels.NAME]] like [[shell.kernel]]
     [camera]    origin, target, up, fov_y, resolution = [width, height]
     [render]    background = [r, g, b], spp, max_depth, time
-    [[light]]   type = "directional"|"point", direction|position, irradiance|intensity
+    [[light]]   type = "directional"|"point"|"spot"|"area" (``shot``)
     [material]  albedo = [r, g, b], phase = "isotropic" | {type = "hg", g} | {type = "fibre", ...}
+    [body], [[object]], [environment]: the rest of the shot (``shot``: body under the shell,
+                props, environment light)
 """
 from __future__ import annotations
 
@@ -40,6 +42,8 @@ from .model.fields import FieldError
 from .model.gaussian import GaussianSet
 from .model.kernel import Kernel, euler_xyz_deg
 from .model.shell import CellSizeError, ShellNoise, build
+from . import shot
+from .shot import Light  # noqa: F401  (re-exported: scene.Light)
 
 MODEL_VERSION = "1"    # bump when the model's definition changes (reference caches key on it)
 
@@ -62,17 +66,13 @@ SCHEMA = {
     "impulses": {"file"},
     "kernels": None,      # free names
     "impulse": {"position", "rotation", "axes", "scale", "weight", "tint", "kernel"},
-    "light": {"type", "direction", "position", "irradiance", "intensity"},
+    "light": shot.ALL_LIGHT_KEYS,
+    "body": shot.BODY_KEYS,
+    "object": shot.OBJECT_KEYS,
+    "environment": shot.ENVIRONMENT_KEYS,
 }
+LIST_TABLES = ("impulse", "light", "object")      # [[name]] arrays of tables
 GAUSSIAN_KEYS = {"offset", "rotation", "scales", "mass", "colour"}
-
-
-@dataclass
-class Light:
-    type: str = "directional"
-    direction: tuple = (0.0, -1.0, 0.0)
-    position: tuple = (0.0, 0.0, 0.0)
-    irradiance: tuple = (1.0, 1.0, 1.0)    # directional: W/m^2; point: intensity W/sr
 
 
 @dataclass
@@ -97,7 +97,12 @@ class Scene:
     render: dict = field(default_factory=dict)
     lights: list = field(default_factory=list)
     material: Material = field(default_factory=Material)
+    objects: list = field(default_factory=list)       # shot.Surface of [[object]]
+    environment: "shot.Environment | None" = None
     name: str = ""
+    _body_visible: bool | None = field(default=None, repr=False)   # None: closed meshes
+    _body_bsdf: "shot.Bsdf | None" = field(default=None, repr=False)
+    _body: object = field(default=None, repr=False)
     raw: dict = field(default_factory=dict, repr=False)
     _noise: ShellNoise | None = field(default=None, repr=False)
 
@@ -108,6 +113,36 @@ class Scene:
     @property
     def explicit(self) -> bool:
         return self.mesh is None
+
+    # ----------------------------------------------------------- the rest of the shot
+    @property
+    def body(self) -> "shot.Surface | None":
+        """The shell's mesh as an opaque surface ([body]), None when not drawn: drawn by
+        default when the mesh is closed (watertight), ``visible`` overrides; its BSDF
+        defaults to a diffuse of the first kernel Gaussian's colour."""
+        if self.mesh is None or self._body_visible is False:
+            return None
+        if self._body is None:
+            m = self.load_mesh()
+            if self._body_visible is None and not m.is_watertight:
+                self._body_visible = False
+                return None
+            bsdf = self._body_bsdf
+            if bsdf is None:
+                c = np.clip(np.broadcast_to(np.asarray(self.shell["kernel"][0].get(
+                    "colour", 1.0), float), (3,)), 0.0, 1.0)
+                bsdf = shot.Bsdf("diffuse", tuple(float(v) for v in c))
+            self._body = shot.Surface("body", bsdf, True, loader=lambda: m)
+        return self._body
+
+    def surfaces(self) -> list:
+        """Every opaque surface a renderer draws: the body (if drawn), then [[object]]s."""
+        return ([self.body] if self.body is not None else []) + list(self.objects)
+
+    @property
+    def has_emitters(self) -> bool:
+        """Lights or an environment: the scene is lit (else emission-absorption)."""
+        return bool(self.lights) or self.environment is not None
 
     def params(self) -> imp_mod.ShellParams:
         s = self.shell
@@ -409,11 +444,11 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
     _check_keys(path, "", raw, SCHEMA)
     for t, allowed in SCHEMA.items():
         if t in raw and allowed is not None:
-            items = raw[t] if t in ("impulse", "light") else [raw[t]]
-            if t in ("impulse", "light") and not isinstance(raw[t], list):
+            items = raw[t] if t in LIST_TABLES else [raw[t]]
+            if t in LIST_TABLES and not isinstance(raw[t], list):
                 raise SceneError(f"{path}: {t}: expected [[{t}]] tables")
             for i, item in enumerate(items):
-                _check_keys(path, t if len(items) == 1 and t not in ("impulse", "light")
+                _check_keys(path, t if len(items) == 1 and t not in LIST_TABLES
                             else f"{t}[{i}]", item, allowed)
     sc = Scene(path=path, raw=raw)
     sc.name = raw.get("scene", {}).get("name", os.path.splitext(os.path.basename(path))[0])
@@ -495,18 +530,7 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
             _num(path, f"render.{k}", rd[k], lo, 1 << 24, integer=True)
     if "time" in rd:
         _num(path, "render.time", rd["time"])
-    for i, L in enumerate(raw.get("light", [])):
-        k = f"light[{i}]"
-        typ = L.get("type", "directional")
-        if typ not in ("directional", "point"):
-            raise SceneError(f"{path}: {k}.type: expected \"directional\" or \"point\", got {typ!r}")
-        d = _vec(path, f"{k}.direction", L.get("direction", [0, -1, 0]))
-        if typ == "directional" and np.linalg.norm(d) == 0:
-            raise SceneError(f"{path}: {k}.direction: must not be zero")
-        p = _vec(path, f"{k}.position", L.get("position", [0, 0, 0]))
-        e = _vec(path, f"{k}.{'irradiance' if typ == 'directional' else 'intensity'}",
-                 L.get("irradiance", L.get("intensity", [1, 1, 1])), allow_scalar=True)
-        sc.lights.append(Light(typ, d, p, e))
+    _parse_shot(raw, path, sc)
     mat = raw.get("material", {})
     alb = _vec(path, "material.albedo", mat.get("albedo", [0, 0, 0]), allow_scalar=True)
     if min(alb) < 0 or max(alb) > 1:
@@ -520,6 +544,17 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
         _num(path, "material.phase.g", phase.get("g", 0.0), -0.99, 0.99)
     sc.material = Material(alb, phase)
     return sc
+
+
+def _parse_shot(raw, path, sc):
+    """[[light]], [body], [[object]], [environment] (module ``shot``)."""
+    sc.lights = shot.parse_lights(path, raw, sc.base_dir)
+    sc._body_visible, sc._body_bsdf = shot.parse_body(path, raw, sc)
+    sc.objects = shot.parse_objects(path, raw, sc.base_dir)
+    sc.environment = shot.parse_environment(path, raw, sc.base_dir)
+    if sc.environment is not None and "background" in raw.get("render", {}):
+        raise SceneError(f"{path}: render.background: not with an [environment] (escaping "
+                         "rays see the environment; remove one of them)")
 
 
 def example_scene(name: str) -> str:
