@@ -9,7 +9,7 @@ Image: rgb = radiance with the background composited, a = 1 - transmittance. Met
 are the CLI's ``--method``): ``instancing``, ``oit``, ``hybrid``, ``sorted``, ``raymarch``; each
 is a module of this package with ``render(renderer, timer, **knobs) -> image``. Knobs common to
 the splatting methods: ``ns`` (0: analytic optical depth per kernel; N: Eq. 10 with N samples),
-``lowpass`` (EWA pixel-filter variance in px^2, MODEL.md Eq. 4; 0 turns the filter off).
+``lowpass`` (EWA pixel-filter variance in px^2, Eq. 4, docs/MODEL.md s10; 0 turns the filter off).
 
 Kernels: ``group`` consecutive Gaussians of the Gaussian buffer (binding 0); a ShellNoise's
 impulses are generated and expanded on the GPU (``gpu_impulses``), so a field or kernel edit

@@ -1,4 +1,4 @@
-"""Closed-form optical depth (MODEL.md s5) against quadrature; sheets and grazing rays."""
+"""Closed-form optical depth (docs/MODEL.md s3) against quadrature; sheets and grazing rays."""
 import numpy as np
 import pytest
 from scipy.integrate import quad

@@ -1,4 +1,4 @@
-"""Impulse generation (MODEL.md s3, impulses.py spec): determinism, density, profile, far cells."""
+"""Impulse generation (docs/MODEL.md s8, impulses.py spec): determinism, density, profile, far cells."""
 import subprocess
 import sys
 

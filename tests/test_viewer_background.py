@@ -92,7 +92,7 @@ def test_compare_maps():
 
 
 def test_real_reference_of_the_current_view(doc):
-    """``shellnoise reference`` (issue 3) run by the job, compared with the realtime frame."""
+    """``shellnoise reference`` run by the job, compared with the realtime frame."""
     pytest.importorskip("mitsuba")
     from realtime import Renderer, context
     job = ReferenceJob()

@@ -1,4 +1,4 @@
-"""The hard-case suite: where renderers break (issue 5, item 5).
+"""The hard-case suite: where renderers break (docs/VALIDATION.md).
 
 Every case is a small explicit GaussianSet with a camera. Every available renderer renders it
 and gets a verdict:

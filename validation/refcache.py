@@ -9,7 +9,7 @@ independent estimate of the same expectation E with variance v / (spp/2), so
 and ``noise_rmse = rms(A - B) / 2`` is an unbiased (in the square) estimate of the reference's
 RMSE against its own converged limit. A method whose RMSE against R is e sees sqrt(e^2 +
 noise^2) in expectation: at noise <= e / 10 that inflates e by at most 0.5%, the suite's
-convergence rule (issue 5). ``refine`` adds samples to both halves until the estimate is under
+convergence rule (docs/VALIDATION.md). ``refine`` adds samples to both halves until the estimate is under
 a target, predicting the count from noise ~ 1 / sqrt(spp).
 
 Cache key: sha256 of the case's content (every Gaussian's parameters, the camera, the

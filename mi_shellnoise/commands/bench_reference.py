@@ -43,7 +43,7 @@ def configure(p):
     p.add_argument("--max-nulls", type=float, default=5000.0, help="skip the shellnoise medium "
                    "when majorant x diagonal exceeds this")
     p.add_argument("--quick", action="store_true", help="128x128, small references (smoke)")
-    p.add_argument("--slab", action="store_true", help="only: the issue's speed anchor, a "
+    p.add_argument("--slab", action="store_true", help="only: the speed anchor, a "
                    "slab of 3k Gaussians at 128x128")
     p.add_argument("--oracle", action="store_true", help="only: convergence of shellnoise_ea "
                    "against the float64 oracle on the explicit scene (48x48)")
@@ -318,9 +318,9 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
 
 
 def slab_anchor(mi, repeat=5):
-    """The issue's anchor scene: 1.5k two-Gaussian impulses (3k Gaussians) in a slab, 128x128
-    (issue 3 quotes 22 ms/spp for a biased jittered ray-marcher, 0.7 s/spp for volpath on a
-    256^3 heterogeneous voxelization, on this kind of machine)."""
+    """The speed anchor: 1.5k two-Gaussian impulses (3k Gaussians) in a slab, 128x128, where a
+    biased jittered ray-marcher ran 22 ms/spp and volpath on a 256^3 heterogeneous voxelization
+    0.7 s/spp on this kind of machine (docs/REFERENCE.md)."""
     from ..camera import Camera
     from ..model.gaussian import GaussianSet
     from ..mitsuba.render import scene_dict

@@ -1,4 +1,4 @@
-"""Dr.Jit twin of ``model.gaussian`` (MODEL.md sections 1 and 5): Gaussian records in device
+"""Dr.Jit twin of ``model.gaussian`` (docs/MODEL.md s2 and s3): Gaussian records in device
 arrays and the closed-form optical depth of a truncated Gaussian along a ray.
 
 A record is what a ray needs of one Gaussian, precomputed on the host in float64 and stored
@@ -6,7 +6,7 @@ as float32 (17 floats = 68 bytes):
 
     W     (3x3)  rows Q_0 / sx, Q_1 / sy, Q_2  (Q = M^-1): whitened x, y; the sheet axis unscaled
     mean  (3)    relative to ``GaussianRecords.centre`` (float64 on the host: kernels far from
-                 the origin keep their float32 precision, shared/PLATFORM_NOTES "1e5 units")
+                 the origin keep their float32 precision: at 1e5 units a float32 has a 0.008 step)
     sz    (1)    0 for a sheet
     pref  (1)    a |det Q| / (2 pi sx sy)
     colour(3)
@@ -87,7 +87,7 @@ def long_axis(gs: GaussianSet) -> np.ndarray:
 @dataclass
 class RayGaussian:
     """One Gaussian seen along o + t d: centre t_c, width sigma (0: sheet), support
-    half-width sigma * w (w = 0: missed) and line mass (MODEL.md s5)."""
+    half-width sigma * w (w = 0: missed) and line mass (docs/MODEL.md s3)."""
 
     t_c: mi.Float
     sigma: mi.Float
@@ -120,7 +120,7 @@ class RayGaussian:
 
 
 def along_ray(W, mean, sz, pref, o, d, truncation=3.0) -> RayGaussian:
-    """The closed form of MODEL.md s5 for rays o + t d (|d| = 1, o relative to the centre)."""
+    """The closed form of docs/MODEL.md s3 for rays o + t d (|d| = 1, o relative to the centre)."""
     v = o - mean
     a, b, c = W @ v                 # whitened origin: (qo_x/sx, qo_y/sy, qo_z)
     da, db, dc = W @ d              # whitened direction

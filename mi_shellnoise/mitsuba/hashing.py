@@ -1,4 +1,4 @@
-"""Dr.Jit twin of ``model.hashing`` (MODEL.md section 3): the PCG hash of every impulse.
+"""Dr.Jit twin of ``model.hashing`` (docs/MODEL.md s5): the PCG hash of every impulse.
 
 Same names, same definitions, bit for bit (tests/test_mitsuba_twins.py checks the golden
 values of ``model.hashing``). Arguments are Dr.Jit arrays of the current variant

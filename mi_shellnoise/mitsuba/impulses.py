@@ -1,4 +1,4 @@
-"""Dr.Jit port of the on-the-fly impulses (``model.impulses``, paper Sec. 3.1, MODEL.md s2-3):
+"""Dr.Jit port of the on-the-fly impulses (``model.impulses``, paper Sec. 3.1, docs/MODEL.md s8):
 shell cells in device arrays with a hash table for cell lookup, the candidate -> impulse ->
 Gaussian steps of ``model.impulses``' docstring step for step, and n_a / n_rgb at points by
 generating the impulses of the 27 neighbour cells on the fly (no storage of impulses).

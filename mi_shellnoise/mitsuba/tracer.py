@@ -1,4 +1,4 @@
-"""Exact emission-absorption along rays through a candidate grid (paper Eq. 5-6, MODEL.md s4).
+"""Exact emission-absorption along rays through a candidate grid (paper Eq. 5-6, docs/MODEL.md s10).
 
     L = (1 - T) * E[ c(t*) ] + T * L_bg,   T = exp(-A(l)) exactly (closed form),
     t* ~ n_a(x(t)) exp(-A(t)) / (1 - T)     (the first event, conditioned on one before l,

@@ -1,4 +1,4 @@
-"""Sparse shell cells over a triangle mesh (paper Sec. 3.1, MODEL.md section 3).
+"""Sparse shell cells over a triangle mesh (paper Sec. 3.1, docs/MODEL.md s6).
 
 Cell (i, j, k) is the cube [i h, (i+1) h) x [j h, (j+1) h) x [k h, (k+1) h). The shell's cells
 are all cells whose centre lies within ``reach = max(|h_min|, |h_max|) + sqrt(3)/2 h`` of the

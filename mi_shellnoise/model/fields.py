@@ -1,4 +1,4 @@
-"""Control fields of the noise (MODEL.md section 3): density, orientation, bend, spin, scale, colour.
+"""Control fields of the noise (docs/MODEL.md s7): density, orientation, bend, spin, scale, colour.
 
 A field is data, one of:
 

@@ -1,7 +1,7 @@
-"""World-space Gaussians and their closed forms (MODEL.md sections 1 and 5, paper Eq. 3).
+"""World-space Gaussians and their closed forms (docs/MODEL.md s2 and s3, paper Eq. 3).
 
 A Gaussian is stored as a mean ``mu``, a frame matrix ``M`` (3x3, invertible, not necessarily
-orthogonal: it is ``F R_i`` of an impulse, MODEL.md s2), axis scales ``s = (sx, sy, sz)``
+orthogonal: it is ``F R_g`` of an impulse, docs/MODEL.md s8), axis scales ``s = (sx, sy, sz)``
 of which at most one is 0 (always the last: a sheet, the grass-blade case) and a mass ``a``:
 
     x = mu + M diag(s) z,  z ~ N(0, I)          Sigma = M diag(s)^2 M^T
@@ -15,7 +15,7 @@ model, not an approximation of a renderer: a kernel has compact support, the cel
 neighbour rule is exact and every renderer can be exact. ``a`` stays the untruncated mass;
 the truncated Gaussian carries ``a * P(chi_3 < r_c)`` (0.971 at r_c = 3).
 
-The closed form of the line integral (MODEL.md s5) is written with ``sz`` multiplied into the
+The closed form of the line integral (docs/MODEL.md s3) is written with ``sz`` multiplied into the
 terms by hand, so that a sheet (``sz = 0``) and grazing rays come out of the same code without
 ever forming ``1/sz``; optical depths are capped at ``TAU_MAX`` so that a ray lying inside a
 sheet gives opacity 1, never inf - inf.
@@ -139,7 +139,7 @@ def n_a(gs: GaussianSet, x) -> np.ndarray:
 
 
 def n_rgb(gs: GaussianSet, x) -> np.ndarray:
-    """Extinction-weighted mean colour at points (MODEL.md s2); 0 where n_a = 0."""
+    """Extinction-weighted mean colour at points (docs/MODEL.md s2); 0 where n_a = 0."""
     g = density(gs, x)
     tot = g.sum(-1, keepdims=True)
     return np.where(tot > 0, (g @ gs.colour) / np.where(tot > 0, tot, 1.0), 0.0)
@@ -195,7 +195,7 @@ def erf_diff(u0, u1):
 
 
 def along_ray(gs: GaussianSet, o, d) -> RayGaussians:
-    """The closed form of MODEL.md s5 for one ray, stable for sheets and grazing rays."""
+    """The closed form of docs/MODEL.md s3 for one ray, stable for sheets and grazing rays."""
     o = np.asarray(o, np.float64)
     d = np.asarray(d, np.float64)
     d = d / np.linalg.norm(d)

@@ -1,4 +1,4 @@
-"""The 32-bit integer hash that seeds every impulse (MODEL.md section 3).
+"""The 32-bit integer hash that seeds every impulse (docs/MODEL.md s5).
 
 This is the one definition that the Dr.Jit and GLSL ports reproduce bit for bit; the
 golden values in ``GOLDEN`` (also in docs/HASH.md) pin all three.
@@ -61,7 +61,7 @@ def rand01(x) -> np.ndarray:
 
 
 # Golden values: inputs and outputs every port must reproduce exactly (computed with the
-# pure-Python reference in tests/test_hashing.py, which shares no code with this module).
+# pure-Python reference in tests/test_model_hashing.py, which shares no code with this module).
 GOLDEN_PCG = {0: 129708002, 1: 2831084092, 0xFFFFFFFF: 3861530882, 123456789: 4272394698}
 GOLDEN_CELL_KEY = {  # (i, j, k, seed) -> key
     (0, 0, 0, 0): 2368882721,

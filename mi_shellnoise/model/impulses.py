@@ -1,4 +1,4 @@
-"""Deterministic on-the-fly impulses over shell cells (paper Sec. 3.1, MODEL.md sections 2-3).
+"""Deterministic on-the-fly impulses over shell cells (paper Sec. 3.1, docs/MODEL.md s8).
 
 This docstring is the specification the Dr.Jit and GLSL ports follow step for step; the
 numbers in brackets are the stream counters of ``hashing.rand_u32``.

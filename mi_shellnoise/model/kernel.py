@@ -1,4 +1,4 @@
-"""Kernels: sums of 1 to 8 anisotropic Gaussians in kernel space (paper Eq. 1/3, MODEL.md s1).
+"""Kernels: sums of 1 to 8 anisotropic Gaussians in kernel space (paper Eq. 1/3, docs/MODEL.md s1).
 
 Gaussian g: offset m_g, rotation R_g (from Euler angles in degrees, R = Rz Ry Rx, i.e. rotate
 about x first), scales s_g = (sx, sy, sz) >= 0 with at most one 0 (a sheet: the grass blade),
@@ -73,6 +73,8 @@ class Kernel:
         """From a list of dicts with keys offset, rotation (Euler XYZ degrees), scales, mass,
         colour (the scene format's ``[[shell.kernel]]`` tables)."""
         gs = list(gaussians)
+        if not gs:
+            raise ValueError(f"a kernel has 1 to {MAX_GAUSSIANS} Gaussians, got 0")
         return Kernel([g.get("offset", (0, 0, 0)) for g in gs],
                       euler_xyz_deg([g.get("rotation", (0, 0, 0)) for g in gs]),
                       [g["scales"] for g in gs], [g.get("mass", 1.0) for g in gs],

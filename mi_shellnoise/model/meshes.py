@@ -2,7 +2,8 @@
 
 A mesh is cleaned once on load (duplicated vertices merged so that normals are smooth across
 seams, degenerate triangles dropped); an empty or unreadable mesh raises ``MeshError`` naming
-the file. Normals are area-weighted vertex normals of the merged mesh.
+the file. Normals are trimesh's vertex normals (angle-weighted means of the face normals) of
+the merged mesh.
 """
 from __future__ import annotations
 

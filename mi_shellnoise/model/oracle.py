@@ -1,4 +1,4 @@
-"""The float64 oracle: emission-absorption radiance of a ray (paper Eq. 5-6, MODEL.md s4).
+"""The float64 oracle: emission-absorption radiance of a ray (paper Eq. 5-6, docs/MODEL.md s10).
 
     L = integral_t0^t1 sum_i c_i g_i(x(s)) exp(-A(s)) ds + L_bg exp(-A(t1)),
     A(s) = sum_i tau_i(t0, s)                   (closed form, gaussian.RayGaussians)

@@ -115,7 +115,7 @@ class ShellNoise:
 
 
 def check_cell_size(params, kernel: Kernel, max_scale: float):
-    """The kernel must stay within its cell's neighbours (MODEL.md s3): its reach <= h."""
+    """The kernel must stay within its cell's neighbours (docs/MODEL.md s9): its reach <= h."""
     reach = max_scale * (1 + params.scale_jitter) * kernel.extent(params.truncation)
     if reach > params.cell_size * (1 + 1e-12):
         raise CellSizeError(

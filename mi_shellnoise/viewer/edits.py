@@ -7,7 +7,7 @@ file-vertex order, kept in memory until saved). Every edit
   1. snapshots the state (TOML text + painted arrays) onto the undo stack,
   2. applies the change to the tomlkit document,
   3. validates the result the way every other command reads it (``scene.from_dict``, the
-     kernel, and the cell-size rule of MODEL.md s3 when the scale field is constant),
+     kernel, and the cell-size rule of docs/MODEL.md s9 when the scale field is constant),
   4. rolls back and raises ``SceneError`` when it is invalid: the document never holds a scene
      the other commands would refuse.
 

@@ -1,5 +1,5 @@
 // Shared GLSL: the Gaussian record, the camera convention and the per-kernel ray integral.
-// GLSL twin of mi_shellnoise/model/gaussian.py (closed form, MODEL.md s5) and camera.py.
+// GLSL twin of mi_shellnoise/model/gaussian.py (closed form, docs/MODEL.md s3) and camera.py.
 
 // One world-space Gaussian, frame made orthonormal at upload (x = mean + R diag(s) z):
 // mean_mass = (mean, mass a), c_i = (column i of R, scale s_i), colour = (rgb, flat flag).
@@ -14,7 +14,7 @@ uniform float cam_tan;     // tan(fov_y / 2)
 uniform vec2 viewport;     // (W, H) pixels
 uniform int group;         // Gaussians per kernel (consecutive in gs[])
 uniform float rc;          // truncation radius r_c (Mahalanobis)
-uniform float lowpass;     // EWA pixel-filter variance in px^2 (MODEL.md Eq. 4); 0: off
+uniform float lowpass;     // EWA pixel-filter variance in px^2 (Eq. 4, docs/MODEL.md s10); 0: off
 uniform int ns;            // samples per kernel ray (Eq. 10); 0: analytic optical depth
 
 const float PI = 3.14159265358979;
@@ -46,7 +46,8 @@ vec3 dilated_scale(Gauss g) {
     return max(s, vec3(1e-7 * max(s.x, max(s.y, s.z))));   // sheet with lowpass off: 1e-7 thin
 }
 
-// erf / erfc (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7), erfc kept relative in the tail.
+// erf / erfc (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7); erfc without 1 - erf cancellation in
+// the tail (relative error 5e-5 at u = 3/sqrt2, 4e-3 at 6/sqrt2: tests/test_realtime_glsl_probe.py).
 float erfc_pos(float x) {   // x >= 0
     float t = 1.0 / (1.0 + 0.3275911 * x);
     float p = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027
@@ -61,7 +62,7 @@ float erf_diff(float u0, float u1) {      // erf(u1) - erf(u0), u0 <= u1, no tai
 }
 float opacity(float tau) { return tau < 1e-4 ? tau * (1.0 - 0.5 * tau) : 1.0 - exp(-tau); }
 
-// One truncated Gaussian along o + t d (|d| = 1), t >= 0: the closed form of MODEL.md s5 in
+// One truncated Gaussian along o + t d (|d| = 1), t >= 0: the closed form of docs/MODEL.md s3 in
 // the Gaussian's whitened frame, exponent by Lagrange's identity |o' x d'|^2 / |d'|^2.
 struct Seg { float tc; float sig; float half_len; float line; };  // centre, width, support, mass
 // From the whitened ray: qo = S'^-1 R^T (o - mean), qd = S'^-1 R^T d (|d| = 1), the mass a and

@@ -1,0 +1,24 @@
+#version 430
+// Test probe: common.glsl's erf and closed-form optical depth on given inputs
+// (tests/test_realtime_glsl_probe.py), like hash_probe.comp for the hash.
+#include "common.glsl"
+layout(local_size_x = 1) in;
+// mode 0: per item (x, u0, u1, -): out = (erf_s(x), erfc_pos(|x|), erf_diff(u0, u1), 0)
+// mode 1: per item a ray (o, t0 | d, t1) against Gaussian gs[i]: out = (tau(t0, t1), t_c,
+//         half-width of support, line mass) of gauss_seg + seg_tau
+layout(std430, binding = 1) readonly buffer In { vec4 args[]; };
+layout(std430, binding = 2) writeonly buffer Out { vec4 res[]; };
+uniform int mode;
+uniform int n_items;
+void main() {
+    int i = int(gl_GlobalInvocationID.x);
+    if (i >= n_items) return;
+    if (mode == 0) {
+        vec4 a = args[i];
+        res[i] = vec4(erf_s(a.x), erfc_pos(abs(a.x)), erf_diff(a.y, a.z), 0.0);
+    } else {
+        vec4 a = args[2 * i], b = args[2 * i + 1];
+        Seg s = gauss_seg(gs[i], a.xyz, b.xyz);
+        res[i] = vec4(seg_tau(s, a.w, b.w), s.tc, s.half_len, s.line);
+    }
+}
