@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from . import gaussian_file
 from .camera import Camera
 from .model import impulses as imp_mod
 from .model import meshes, profile as profile_mod
@@ -228,7 +229,12 @@ class Scene:
         """World Gaussians of [[impulse]] entries (through the model's ``to_gaussians``) and of
         an [impulses] file."""
         sets = []
-        trunc = self.params().truncation
+        # the scene's truncation; else the file's; else the default
+        given = float(self.shell["truncation"]) if "truncation" in self.shell else None
+        from_file = None if not self.impulse_file else load_gaussians_npz(
+            os.path.join(self.base_dir, self.impulse_file), given, self.path)
+        trunc = given if given is not None else (from_file.truncation if from_file else
+                                                 self.params().truncation)
         kernels = {}                      # each named kernel is built once
         for i, e in enumerate(self.impulse_list):
             key = f"impulse[{i}]"
@@ -271,9 +277,8 @@ class Scene:
             imp = imp_mod.Impulses(np.array([-1]), np.array([i]), pos[None], frame[None],
                                    sc[None].copy(), np.array([w]), tint[None].copy())
             sets.append(imp_mod.to_gaussians(imp, kern, trunc))
-        if self.impulse_file:
-            sets.append(load_gaussians_npz(os.path.join(self.base_dir, self.impulse_file),
-                                           trunc, self.path))
+        if from_file is not None:
+            sets.append(from_file)
         if not sets:
             raise SceneError(f"{self.path}: no mesh and no impulses: expected a [mesh] table, "
                              "[[impulse]] entries or [impulses] file = \"....npz\"")
@@ -322,32 +327,15 @@ def _referenced_files(raw):
     return out
 
 
-def load_gaussians_npz(path: str, truncation: float = 3.0, scene_path: str = "") -> GaussianSet:
-    """World Gaussians from an .npz of means (N,3), covariances (N,3,3), masses (N,),
-    colours (N,3) (the format ``shellnoise impulses`` writes)."""
+def load_gaussians_npz(path: str, truncation: float | None = None,
+                       scene_path: str = "") -> GaussianSet:
+    """World Gaussians of an .npz (``gaussian_file``, the format ``shellnoise impulses``
+    writes), errors as ``SceneError`` naming the scene's key."""
     where = f"{scene_path}: impulses.file: {path}" if scene_path else path
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrs = {k: np.asarray(z[k], np.float64) for k in ("means", "covariances", "masses",
-                                                                "colours")}
-    except FileNotFoundError:
-        raise SceneError(f"{where}: not found") from None
-    except KeyError as e:
-        raise SceneError(f"{where}: missing array {e}; expected means, covariances, masses, "
-                         "colours") from None
-    except (ValueError, OSError) as e:
-        raise SceneError(f"{where}: cannot read as a numeric .npz ({e})") from None
-    n = len(arrs["means"])
-    shapes = {"means": (n, 3), "covariances": (n, 3, 3), "masses": (n,), "colours": (n, 3)}
-    for k, s in shapes.items():
-        if arrs[k].shape != s:
-            raise SceneError(f"{where}: {k} has shape {arrs[k].shape}, expected {s}")
-        if not np.all(np.isfinite(arrs[k])):
-            raise SceneError(f"{where}: {k} has non-finite values")
-    if np.any(arrs["masses"] < 0):
-        raise SceneError(f"{where}: masses must be >= 0")
-    return GaussianSet.from_covariance(arrs["means"], arrs["covariances"], arrs["masses"],
-                                       arrs["colours"], truncation)
+        return gaussian_file.read(path, truncation, where)
+    except gaussian_file.GaussianFileError as e:
+        raise SceneError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- parsing

@@ -1,4 +1,4 @@
-"""The shellnoise command: --help everywhere, impulses export, demo on a small scene."""
+"""The shellnoise command: --help of every subcommand, impulses export, demo on a small scene."""
 import subprocess
 import sys
 
@@ -14,12 +14,27 @@ def sh(*args):
                           capture_output=True, text=True, timeout=300)
 
 
-def test_help_on_every_subcommand():
-    r = sh("--help")
-    assert r.returncode == 0 and all(name in r.stdout for name in cli.SUBCOMMANDS)
-    for name in ("demo", "impulses", "bench"):
-        r = sh(name, "--help")
-        assert r.returncode == 0 and "usage: shellnoise " + name in r.stdout, r.stderr
+@pytest.mark.parametrize("name", list(cli.SUBCOMMANDS))
+def test_help_on_every_subcommand(name, capsys, monkeypatch):
+    """Each of cli.SUBCOMMANDS prints its usage with the options its module configures."""
+    monkeypatch.setattr(sys, "argv", list(sys.argv))          # cli.main rewrites it
+    with pytest.raises(SystemExit) as e:
+        cli.main([name, "--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and f"usage: shellnoise {name}" in out
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices[name]
+    own = [a for a in sub._actions if a.dest not in ("help",)]
+    assert own, f"{name}: configure() added no arguments"
+    assert all(o in out for a in own for o in a.option_strings[:1])
+
+
+def test_top_level_help_lists_every_subcommand(capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    assert all(name in out for name in cli.SUBCOMMANDS)
 
 
 def test_impulses_export_round_trip(tmp_path):
@@ -27,17 +42,15 @@ def test_impulses_export_round_trip(tmp_path):
     r = sh("impulses", example_scene("explicit"), "-o", str(out))
     assert r.returncode == 0, r.stderr
     assert "memory: definition" in r.stdout
-    z = np.load(out, allow_pickle=False)
     sc = load(example_scene("explicit"))
     gs = sc.noise().gaussians()
-    assert z["means"].shape == (len(gs), 3) and z["covariances"].shape == (len(gs), 3, 3)
-    assert np.allclose(z["covariances"], gs.covariance())
-    assert tuple(z["resolution"]) == sc.camera.resolution
-    assert np.allclose(z["camera_origin"], sc.camera.origin)
-    # the import path reads it back into the same Gaussians
-    from mi_shellnoise.scene import load_gaussians_npz
-    back = load_gaussians_npz(str(out))
+    # the import path reads it back into the same Gaussians, kernels and camera
+    from mi_shellnoise import gaussian_file
+    back = gaussian_file.read(str(out))
     assert np.allclose(back.covariance(), gs.covariance(), atol=1e-12)
+    assert np.array_equal(back.impulse, gs.impulse) and back.truncation == gs.truncation
+    cam, bg = gaussian_file.read_camera(str(out))
+    assert cam == sc.camera and bg == tuple(sc.background)
 
 
 def test_bad_scene_is_one_clear_line(tmp_path):

@@ -1,18 +1,13 @@
-"""``shellnoise impulses SCENE -o FILE.npz``: the generated Gaussians with the scene's camera.
-
-Arrays (world space, float64, one row per Gaussian): ``means`` (N,3), ``covariances`` (N,3,3),
-``masses`` (N,), ``colours`` (N,3), ``impulse`` (N,) (the impulse a Gaussian belongs to),
-``flat`` (N,) (sheets), ``truncation``; and ``camera_origin``, ``camera_target``, ``camera_up``,
-``camera_fov_y_deg``, ``resolution`` (width, height), ``background`` (rgb). The camera
-convention is the README's. Masses are the untruncated integrals (gaussian.py).
-"""
+"""``shellnoise impulses SCENE -o FILE.npz``: the generated Gaussians with the scene's camera
+and background, in the format of ``mi_shellnoise.gaussian_file`` (its docstring lists the
+arrays; the camera convention is the README's)."""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
-from .. import imageio
+from .. import gaussian_file
 from ..model.shell import explicit_bytes
 from ..scene import load
 
@@ -29,16 +24,7 @@ def export(sc, path: str) -> tuple[dict, object]:
     t1 = time.perf_counter()
     gs = sn.gaussians()
     t2 = time.perf_counter()
-    cam = sc.camera
-    imageio.save_npz(path, means=gs.mean, covariances=gs.covariance(), masses=gs.mass,
-                     colours=gs.colour, impulse=gs.impulse, flat=gs.flat,
-                     truncation=np.float64(gs.truncation),
-                     camera_origin=np.asarray(cam.origin, float),
-                     camera_target=np.asarray(cam.target, float),
-                     camera_up=np.asarray(cam.up, float),
-                     camera_fov_y_deg=np.float64(cam.fov_y_deg),
-                     resolution=np.asarray(cam.resolution, np.int64),
-                     background=np.asarray(sc.background, float))
+    gaussian_file.write(path, gs, sc.camera, sc.background)
     n_imp = len(np.unique(gs.impulse)) if len(gs) else 0
     return {"cells": len(sn), "impulses": n_imp, "gaussians": len(gs),
             "definition_bytes": sn.definition_bytes(), "explicit_bytes": explicit_bytes(len(gs)),

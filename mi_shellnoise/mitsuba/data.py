@@ -12,10 +12,10 @@ from .tracer import Tracer
 
 def load_gaussians(path: str) -> GaussianSet:
     """World Gaussians of a scene file (.toml, through ``ShellNoise.gaussians()``) or of an
-    .npz in the format of ``shellnoise impulses`` (means, covariances, masses, colours)."""
-    from .. import scene as scene_mod
+    .npz of ``gaussian_file`` (what ``shellnoise impulses`` writes)."""
+    from .. import gaussian_file, scene as scene_mod
     if os.path.splitext(path)[1].lower() == ".npz":
-        return scene_mod.load_gaussians_npz(path)
+        return gaussian_file.read(path)
     return scene_mod.load(path).noise().gaussians()
 
 

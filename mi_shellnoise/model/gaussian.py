@@ -80,6 +80,9 @@ class GaussianSet:
     @staticmethod
     def concat(sets) -> "GaussianSet":
         sets = list(sets)
+        if len({float(s.truncation) for s in sets}) > 1:
+            raise ValueError("cannot join Gaussian sets truncated at different radii: "
+                             f"{sorted({float(s.truncation) for s in sets})}")
         imp, base = [], 0          # impulse ids stay distinct across the sets
         for s in sets:
             imp.append(np.asarray(s.impulse, np.int64) + base)
@@ -90,15 +93,28 @@ class GaussianSet:
                            np.concatenate(imp) if imp else None)
 
     @staticmethod
-    def from_covariance(mean, cov, mass, colour, truncation=3.0) -> "GaussianSet":
-        """Explicit Gaussians from covariances (import path): eigen-decompose in float64."""
+    def from_covariance(mean, cov, mass, colour, truncation=3.0, impulse=None,
+                        flat=None) -> "GaussianSet":
+        """Explicit Gaussians from covariances (import path): eigen-decompose in float64.
+
+        ``flat`` (N,) bool marks sheets (their smallest eigenvalue becomes exactly 0; it must
+        be a rounding error, below 1e-10 of the largest); without it, an eigenvalue within
+        1e-14 (relative) of 0 makes a sheet."""
         cov = np.asarray(cov, np.float64)
         w, v = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
         w, v = w[:, ::-1], v[:, :, ::-1]                    # largest first, flat axis last
+        big = np.maximum(w[:, :1], 1e-300)
+        if np.any(w[:, 2] < -1e-10 * big[:, 0]):
+            raise ValueError("covariances must be positive semi-definite")
+        if flat is not None:
+            flat = np.asarray(flat, bool).reshape(len(w))
+            if np.any(flat & (np.abs(w[:, 2]) > 1e-10 * big[:, 0])):
+                raise ValueError("flat: a Gaussian marked flat has a covariance of full rank")
+            w[flat, 2] = 0.0
         # numerically flat -> exact sheet: an eigenvalue within rounding (1e-14 relative) of 0
-        w = np.where(w <= 1e-14 * np.maximum(w[:, :1], 1e-300), 0.0, w)
+        w = np.where(w <= 1e-14 * big, 0.0, w)
         s = np.sqrt(np.clip(w, 0, None))
-        return GaussianSet(mean, v, s, mass, colour, truncation)
+        return GaussianSet(mean, v, s, mass, colour, truncation, impulse)
 
 
 def canonical_scales(scale, frame):
