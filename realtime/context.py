@@ -40,12 +40,16 @@ def device_name(ctx) -> str:
 
 
 def source(name: str, defines: dict | None = None) -> str:
-    """Shader text of ``shaders/name`` with includes expanded and ``#define``s after #version."""
+    """Shader text of ``shaders/name`` with includes expanded and ``#define``s after #version:
+    the constants shared with the model (``mi_shellnoise.layout.glsl_defines``), then
+    ``defines``."""
+    from mi_shellnoise import layout
     text = (SHADERS / name).read_text()
     text = _INCLUDE.sub(lambda m: (SHADERS / m.group(1)).read_text(), text)
     head, _, rest = text.partition("\n")
-    defs = "".join(f"#define {k} {v}\n" for k, v in (defines or {}).items())
-    return f"{head}\n{defs}#line 2\n{rest}" if defs else text
+    defs = "".join(f"#define {k} {v}\n" for k, v in {**layout.glsl_defines(),
+                                                       **(defines or {})}.items())
+    return f"{head}\n{defs}#line 2\n{rest}"
 
 
 def program(ctx, vert: str, frag: str, defines=None):

@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from mi_shellnoise import layout
+
 from . import context
 
 IMP_RECORD = 24          # 6 vec4: pos+w, 3 frame columns + scale, tint, (cell, candidate)
-CELL_RECORD = 28         # 7 vec4
 _SHADERS: dict = {}      # context -> (impulses, expand) compute shaders
 
 
@@ -28,7 +29,7 @@ class Generator:
         key = id(ctx)
         if key not in _SHADERS:
             _SHADERS[key] = (context.compute(ctx, "impulses.comp"),
-                             context.compute(ctx, "expand.comp", {"KG": 8}))
+                             context.compute(ctx, "expand.comp", {"KG": layout.MAX_GAUSSIANS}))
         self.cs_imp, self.cs_exp = _SHADERS[key]
         self.bufs: dict = {}
         self.truncation = float(noise.params.truncation)
@@ -49,21 +50,11 @@ class Generator:
 
     def upload_cells(self, noise):
         """Per-cell arrays and shell parameters (what a field edit changes)."""
-        p, f = noise.params, noise.fields
+        p = noise.params
         C = len(noise.ijk)
-        rec = np.zeros((C, CELL_RECORD), np.float32)
-        rec[:, 0:3] = np.asarray(noise.ijk, np.int64).astype(np.int32).view(np.float32)
-        rec[:, 4:7] = noise.P_local
-        rec[:, 8:11] = noise.N
-        rec[:, 12:15] = noise.T
-        rec[:, 16] = f["density"]
-        rec[:, 17] = f["bend"]
-        rec[:, 18] = f["spin"]
-        rec[:, 20:23] = f["scale"]
-        rec[:, 24:27] = f["tint"]
-        if getattr(noise, "cut", None) is not None:  # open-boundary cut in the spare w slots
-            rec[:, [7, 11, 15, 19]] = noise.cut
-        self._buf("cells", rec.tobytes() if C else np.zeros(CELL_RECORD, np.float32).tobytes())
+        rec = layout.pack_cells(noise)                # struct Cell of impulses.comp
+        self._buf("cells", rec.tobytes() if C else
+                  np.zeros(layout.CELL_RECORD, np.float32).tobytes())
         prof = np.asarray(noise.profile, np.float32)
         self._buf("profile", np.ascontiguousarray(prof).tobytes())
         self.n_cells = C
@@ -85,7 +76,7 @@ class Generator:
         """The kernel's Gaussians as uniforms of expand.comp (what a kernel edit changes)."""
         G = len(kernel)
         axes = kernel.rotation * kernel.scale[:, None, :]            # R_g diag(s_g)
-        pad = lambda a, shape: np.concatenate([a, np.zeros((8 - G,) + shape)]).astype(np.float32)
+        pad = lambda a, shape: np.concatenate([a, np.zeros((layout.MAX_GAUSSIANS - G,) + shape)]).astype(np.float32)  # noqa: E731
         # mat3 uniforms are column-major: each matrix written transposed
         self._exp_u = {"k_offset": pad(kernel.offset, (3,)).tobytes(),
                        "k_axes": pad(np.swapaxes(axes, 1, 2), (3, 3)).tobytes(),

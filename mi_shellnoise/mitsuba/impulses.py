@@ -13,6 +13,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .. import layout
 from ..model import hashing as np_hash
 from ..model import impulses as np_imp
 from . import hashing
@@ -76,8 +77,8 @@ class DeviceShell:
     @property
     def nbytes(self) -> int:
         """Device bytes of the definition: cell records + hash table + tables."""
-        return (self.C * (3 + 17) * 4 + self.size * 4 + len(self.table_np) * 4
-                + int(np.prod(self.prof_hw)) * 4 + self.G * 19 * 4)
+        return (self.C * layout.CELL_VALUES * 4 + self.size * 4 + len(self.table_np) * 4
+                + int(np.prod(self.prof_hw)) * 4 + self.G * layout.KERNEL_GAUSSIAN_FLOATS * 4)
 
     # ------------------------------------------------------------------ traced
     def lookup(self, i, j, k, active=True):
@@ -103,11 +104,12 @@ class DeviceShell:
         """Candidate count #{k : table[k] <= rand_u32(key, 0)} (step 1), binary search."""
         u = hashing.rand_u32(key, 0)
         pos = mi.UInt32(0)
-        for step in (32, 16, 8, 4, 2, 1):
+        n = layout.MAX_CANDIDATES                    # a power of two: halving steps
+        for step in (n >> k for k in range(1, n.bit_length()) if n >> k):
             pos = dr.select(dr.gather(mi.UInt32, self.count_table, pos + step - 1) <= u,
                             pos + step, pos)
-        last = dr.gather(mi.UInt32, self.count_table, dr.minimum(pos, 63))
-        return dr.select((pos == 63) & (last <= u), 64, pos)
+        last = dr.gather(mi.UInt32, self.count_table, dr.minimum(pos, n - 1))
+        return dr.select((pos == n - 1) & (last <= u), n, pos)
 
     def candidate(self, c, jj, key, active=True):
         """Candidate ``jj`` of cell ``c`` (step 2): (kept, cell-local position, world

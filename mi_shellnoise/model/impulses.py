@@ -54,10 +54,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import poisson
 
+from .. import layout
 from . import hashing
 from .gaussian import GaussianSet
 
-MAX_CANDIDATES = 64
+MAX_CANDIDATES = layout.MAX_CANDIDATES     # 64: the count table's length
 MAX_LAMBDA = 32.0 / 3.0          # mean kept impulses per cell: 3 lam <= 32 candidates
 MAX_IMPULSES = 1 << 24           # the cap of one generation (16.7 M impulses)
 SQRT3 = np.sqrt(3.0)

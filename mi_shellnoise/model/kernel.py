@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MAX_GAUSSIANS = 8
+from ..layout import MAX_GAUSSIANS
 
 
 def euler_xyz_deg(angles) -> np.ndarray:

@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import layout
 from . import cells as cells_mod
 from . import impulses as imp_mod
 from .fields import KINDS, Field, FieldError
 from .gaussian import GaussianSet
 from .kernel import Kernel
 
-CELL_RECORD_BYTES = 3 * 4 + 17 * 4     # ijk int32 x3 + P_local, N, T, density, bend, spin,
-                                       # scale x3, tint x3 as float32 (what the ports upload)
 
 
 class CellSizeError(ValueError):
@@ -83,8 +82,7 @@ class ShellNoise:
         """Memory of the procedural definition as the ports hold it (cells + tables)."""
         if self.cells is None:
             return explicit_bytes(len(self.explicit))
-        return (len(self) * CELL_RECORD_BYTES + self.profile.size * 4
-                + imp_mod.MAX_CANDIDATES * 4 + len(self.kernel) * 19 * 4)
+        return layout.definition_bytes(len(self), self.profile.size, len(self.kernel))
 
     def bake(self, time: float | None = None):
         """(Re)evaluate the fields at every cell's surface point, e.g. a wind field at ``time``."""

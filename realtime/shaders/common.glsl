@@ -99,7 +99,7 @@ float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (cl
 // smallest squared Mahalanobis distance of the ray to a Gaussian centre, and that Gaussian's
 // depth (instancing's opaque shape). Programs are compiled per kernel size: KG = group.
 #ifndef KG
-#define KG 8
+#define KG MAX_GAUSSIANS
 #endif
 struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; vec3 ce; };  // ce: colour at e2
 

@@ -7,6 +7,7 @@
 #include "hashing.glsl"
 layout(local_size_x = 64) in;
 
+// The cell record of mi_shellnoise/layout.py (CELL_SLOTS; CELL_RECORD_VEC4 vec4):
 // f: d, bend, spin, cut.w; (P.w, N.w, T.w): cut.xyz (the open-boundary cut, zeros: none)
 struct Cell { ivec4 ijk; vec4 P; vec4 N; vec4 T; vec4 f; vec4 scale; vec4 tint; };
 struct Imp { vec4 pos_w; vec4 c0; vec4 c1; vec4 c2; vec4 tint; uvec4 id; };   // c_i: frame col, s_i
@@ -23,7 +24,7 @@ uniform uint seed;
 uniform vec2 height_rng, weight_rng;
 uniform float spin_jitter, bend_jitter, scale_jitter, tiles;
 uniform ivec2 prof_size;            // (W, H)
-uniform uint count_table[64];       // impulses.count_table: count = #{k: table[k] <= u}
+uniform uint count_table[MAX_CANDIDATES];   // impulses.count_table: count = #{k: table[k] <= u}
 
 float u_(uint key, uint j, uint slot) { return rand01(rand_u32(key, 1u + 16u * j + slot)); }
 
@@ -34,7 +35,7 @@ void main() {
     uint key = cell_key(cl.ijk.xyz, seed);
     uint u0 = rand_u32(key, 0u);
     uint n = 0u;
-    for (int k = 0; k < 64; ++k) n += count_table[k] <= u0 ? 1u : 0u;
+    for (int k = 0; k < MAX_CANDIDATES; ++k) n += count_table[k] <= u0 ? 1u : 0u;
     vec3 N = cl.N.xyz, T = cl.T.xyz, B = cross(N, T);
     vec3 centre = vec3(0.5 * h);
     vec3 c0 = centre - dot(centre - cl.P.xyz, N) * N;
