@@ -20,6 +20,8 @@ for a misspelt one. The format (README "Scene format" has a full example):
     [render]    background = [r, g, b], spp, max_depth, time
     [[light]]   type = "directional"|"point"|"spot"|"area" (``shot``)
     [material]  albedo = [r, g, b], phase = "isotropic" | {type = "hg", g} | {type = "fibre", ...}
+                | "hair" | {type = "hair", eumelanin, pheomelanin (or melanin, redness),
+                longitudinal_roughness, azimuthal_roughness, scale_tilt, eta} (model.fibre)
     [body], [[object]], [environment]: the rest of the shot (``shot``: body under the shell,
                 props, environment light)
 """
@@ -37,6 +39,7 @@ import numpy as np
 
 from . import gaussian_file
 from .camera import Camera
+from .model import fibre
 from .model import impulses as imp_mod
 from .model import meshes, profile as profile_mod
 from .model.fields import FieldError
@@ -524,12 +527,19 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
     if min(alb) < 0 or max(alb) > 1:
         raise SceneError(f"{path}: material.albedo: expected numbers in [0, 1], got {list(alb)}")
     phase = mat.get("phase", "isotropic")
-    if not (phase in ("isotropic", "fibre") or (isinstance(phase, dict) and
-                                               phase.get("type") in ("isotropic", "hg", "fibre"))):
+    if not (phase in ("isotropic", "fibre", "hair") or (isinstance(phase, dict) and phase.get(
+            "type") in ("isotropic", "hg", "fibre", "hair"))):
         raise SceneError(f"{path}: material.phase: expected \"isotropic\", \"fibre\", "
-                         f"{{type = \"hg\", g = ...}} or {{type = \"fibre\", ...}}, got {phase!r}")
+                         f"\"hair\", {{type = \"hg\", g = ...}}, {{type = \"fibre\", ...}} or "
+                         f"{{type = \"hair\", eumelanin = ..., ...}}, got {phase!r}")
     if isinstance(phase, dict) and phase.get("type") == "hg":
         _num(path, "material.phase.g", phase.get("g", 0.0), -0.99, 0.99)
+    if isinstance(phase, dict) and phase.get("type") == "hair":
+        _check_keys(path, "material.phase", phase, ("type",) + fibre.KEYS + fibre.MELANIN_KEYS)
+        try:         # fibre lobes (model.fibre): the message starts with the key
+            fibre.HairParams.from_dict({k: v for k, v in phase.items() if k != "type"})
+        except ValueError as e:
+            raise SceneError(f"{path}: material.phase.{e}") from None
     sc.material = Material(alb, phase)
     return sc
 

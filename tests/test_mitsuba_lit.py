@@ -94,7 +94,8 @@ def test_phase_normalized_and_sampled_as_evaluated(phase):
     integral = np.mean(np.array(phase.eval(d, w, t))) * 4 * np.pi
     assert abs(integral - 1) < 0.02, integral
     # sampling: E_sample[g(w)] equals the integral of g p for g(w) = w.t and w.d
-    ws = phase.sample(d, mi.Float(u[2]), mi.Float(u[3]), t)
+    ws, wgt = phase.sample(d, mi.Float(u[2]), mi.Float(u[3]), t)
+    assert np.all(np.array(wgt) == 1.0)
     pw = np.array(phase.eval(d, w, t)) * 4 * np.pi
     for ax in (t, d):
         lhs = np.mean(np.array(dr.dot(ws, ax)))

@@ -14,8 +14,13 @@
      in the scene, 0 with)
  * - phase, g, beta
    - |string|, |float|
-   - ``isotropic``, ``hg`` (asymmetry ``g``) or ``fibre`` (lobe width ``beta``, aligned with
-     each Gaussian's long axis; see ``phase``). (Default: isotropic)
+   - ``isotropic``, ``hg`` (asymmetry ``g``), ``fibre`` (lobe width ``beta``, aligned with
+     each Gaussian's long axis) or ``hair`` (see ``phase``). (Default: isotropic)
+ * - eumelanin, pheomelanin, longitudinal_roughness, azimuthal_roughness, scale_tilt, eta
+   - |float|
+   - ``phase = 'hair'``: the fibre lobes of Chiang et al. 2016 about each Gaussian's long
+     axis, with Mitsuba ``hair``'s names and defaults (or ``melanin`` + ``redness``); the
+     event's offset across the strand is drawn uniformly per event.
  * - max_depth
    - |int|
    - 1: emission only; 2: + single scattering (one shadow ray per event); > 2: + multiple
@@ -63,8 +68,7 @@ class ShellNoiseLit(ShellNoiseEA):
     def __init__(self, props=mi.Properties()):
         self.albedo = _rgb(props, "albedo")
         self.emission = float(props.get("emission", -1.0))
-        self.phase = Phase(str(props.get("phase", "isotropic")), float(props.get("g", 0.0)),
-                           float(props.get("beta", 0.3)))
+        self.phase = Phase.from_props(props)
         self.max_depth = int(props.get("max_depth", 2))
         super().__init__(props)
 
@@ -118,7 +122,11 @@ class ShellNoiseLit(ShellNoiseEA):
         f = dr.select(front, f_front, f_back)
         return dr.select(sheet & (tc > 0), dr.clip(f, 0.0, 1.0), 1.0)
 
-    def _direct(self, scene, x, d, gid, key, n, active, o=None):
+    def _offset(self, key, n):
+        """The event's offset h across the strand (hair phase only), uniform in [-1, 1)."""
+        return 2.0 * uniform(key, n) - 1.0 if self.phase.needs_offset else None
+
+    def _direct(self, scene, x, d, gid, key, n, active, o=None, h=None):
         """Light scattered at event x towards the viewer (the ray came along d from o):
         phase(light -> -d) * L_light * T_noise * visibility (* sheet factor), one sample."""
         it = dr.zeros(mi.Interaction3f)
@@ -135,7 +143,7 @@ class ShellNoiseLit(ShellNoiseEA):
         if o is not None:
             T *= self._sheet_factor(gid, o, d, x, ds.d, ok)
         # light travels along -ds.d into the event and leaves along -d (towards the viewer)
-        ph = self.phase.eval(-ds.d, -d, self._axis(gid, ok))
+        ph = self.phase.eval(-ds.d, -d, self._axis(gid, ok), h)
         return dr.select(ok & vis, w_em * T * ph, 0.0)
 
     @staticmethod
@@ -158,20 +166,26 @@ class ShellNoiseLit(ShellNoiseEA):
         if scatter:
             x = ray.o + t * ray.d
             beta = dr.select(ev, w * albedo * col, 0.0)
-            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev, ray.o)
+            h = self._offset(key, 1 << 23)
+            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev, ray.o, h)
             if self.max_depth > 2:
                 L = self._bounces(scene, x, mi.Vector3f(ray.d), gid, beta, L, key, ev,
-                                  albedo, emission)
+                                  albedo, emission, h)
         return dr.select(active, L, 0.0), active, []
 
-    def _bounces(self, scene, x, d, gid, beta, L, key, active, albedo, emission):
-        """Multiple scattering: events 2 .. max_depth - 1 (phase sampled exactly)."""
+    def _bounces(self, scene, x, d, gid, beta, L, key, active, albedo, emission, h=None):
+        """Multiple scattering: events 2 .. max_depth - 1 (phase sampled exactly; a hair
+        event's offset h is carried from its light sample to its scattered direction)."""
         tr = self.tracer
+        h = mi.Float(0.0) if h is None else h
 
-        def body(depth, x, d, gid, beta, L, act):
+        def body(depth, x, d, gid, beta, L, act, h):
             k = hashing.pcg(key + depth * 0x9E3779B9)
             t_axis = self._axis(gid, act)
-            wo = self.phase.sample(d, uniform(k, 1 << 22), uniform(k, (1 << 22) + 1), t_axis)
+            n = 1 << 22
+            wo, wgt = self.phase.sample(d, uniform(k, n), uniform(k, n + 1), t_axis,
+                                        uniform(k, n + 2), uniform(k, n + 3), h)
+            beta = beta * wgt
             A, ev, t, col, g2 = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
                                                self._skip(gid, act))
             ev &= act
@@ -180,11 +194,12 @@ class ShellNoiseLit(ShellNoiseEA):
             beta = dr.select(ev, beta * w * albedo * col, 0.0)
             x_prev = x
             x = dr.select(ev, x + t * wo, x)
-            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev, x_prev)
+            h2 = self._offset(k, 1 << 23)
+            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev, x_prev, h2)
             act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1)
-            return depth + 1, x, wo, g2, beta, L, act
-        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active)),
-                              lambda depth, x, d, gid, beta, L, act: act, body,
+            return depth + 1, x, wo, g2, beta, L, act, (h if h2 is None else h2)
+        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active), h),
+                              lambda depth, x, d, gid, beta, L, act, h: act, body,
                               label="bounces")
         return state[5]
 
@@ -197,8 +212,8 @@ def lit_props(scene) -> dict:
     """``shellnoise_lit`` properties from a scene's [material] and [render] tables."""
     m = scene.material
     ph = Phase.from_scene(m.phase)
-    return {"albedo": mi.ScalarColor3f([float(v) for v in m.albedo]), "phase": ph.kind,
-            "g": ph.g, "beta": ph.beta, "max_depth": int(scene.render.get("max_depth", 2))}
+    return {"albedo": mi.ScalarColor3f([float(v) for v in m.albedo]), **ph.props(),
+            "max_depth": int(scene.render.get("max_depth", 2))}
 
 
 def scene_lights(scene, shift=(0.0, 0.0, 0.0)) -> dict:

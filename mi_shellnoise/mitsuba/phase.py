@@ -12,6 +12,19 @@ before the event, ``w`` the direction after it; each function returns values per
   since d(omega) = dx dphi, p = f(x) / (2 pi), normalized and sampled exactly (erf / erf^-1).
   Not reciprocal where the truncation matters (|d . t| near 1); ``t`` is each Gaussian's long
   axis (``gaussian.long_axis``), so fur and grass blades scatter along their length.
+* hair (``model.fibre.HairParams``: eumelanin, pheomelanin, longitudinal / azimuthal
+  roughness, scale tilt, eta): the R, TT, TRT lobes of Chiang et al. 2016 about the strand
+  axis t (``fibre.HairLobes``, the twin of ``model.fibre``, whose docstring states the model and
+  its normalisation). It needs the event's offset ``h`` in [-1, 1] across the strand, drawn
+  uniformly once per event and used for both the light it receives (``eval``) and the
+  direction it scatters to (``sample``): averaged over h it is the far-field fibre phase.
+  ``eval`` returns the rgb value S = a p (the fibre's pigment absorption a <= 1 times a
+  normalised phase p; a = 1 without pigment), so it integrates to a, not 1.
+
+API, every kind: ``eval(d, w, t, h)`` (Float, or Color3f for hair), ``pdf(d, w, t, h)``,
+``sample(d, u1, u2, t, u3, u4, h) -> (w, weight)`` with weight = eval / pdf (1 for the
+exactly sampled isotropic, hg and fibre kinds); ``dims`` uniforms are used (2, hair 4);
+``needs_axis`` / ``needs_offset`` say whether t / h must be supplied.
 """
 from __future__ import annotations
 
@@ -19,31 +32,74 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..model.fibre import KEYS as HAIR_KEYS, MELANIN_KEYS, HairParams
+from .fibre import HairLobes
+
 INV_4PI = float(1.0 / (4.0 * np.pi))
 INV_2PI = float(1.0 / (2.0 * np.pi))
 SQRT2 = float(np.sqrt(2.0))
 
 
-class Phase:
-    """``kind`` in {'isotropic', 'hg', 'fibre'}; ``g`` (hg) or ``beta`` (fibre)."""
+KINDS = ("isotropic", "hg", "fibre", "hair")
 
-    def __init__(self, kind: str = "isotropic", g: float = 0.0, beta: float = 0.3):
-        if kind not in ("isotropic", "hg", "fibre"):
-            raise ValueError(f"phase: expected isotropic, hg or fibre, got {kind!r}")
+
+class Phase:
+    """``kind`` in {'isotropic', 'hg', 'fibre', 'hair'}; ``g`` (hg), ``beta`` (fibre) or
+    ``hair`` (a ``model.fibre.HairParams``)."""
+
+    def __init__(self, kind: str = "isotropic", g: float = 0.0, beta: float = 0.3,
+                 hair: HairParams | None = None):
+        if kind not in KINDS:
+            raise ValueError(f"phase: expected isotropic, hg, fibre or hair, got {kind!r}")
         self.kind, self.g, self.beta = kind, float(g), float(beta)
         if self.kind == "hg" and abs(self.g) < 1e-4:
             self.kind = "isotropic"
+        self.hair = (hair or HairParams()) if kind == "hair" else None
+        self.lobes = HairLobes(self.hair) if kind == "hair" else None
 
     @staticmethod
     def from_scene(spec) -> "Phase":
         if isinstance(spec, dict):
-            return Phase(spec.get("type", "isotropic"), spec.get("g", 0.0),
-                         spec.get("beta", spec.get("width", 0.3)))
+            kind = spec.get("type", "isotropic")
+            return Phase(kind, spec.get("g", 0.0), spec.get("beta", spec.get("width", 0.3)),
+                         HairParams.from_dict({k: v for k, v in spec.items() if k != "type"})
+                         if kind == "hair" else None)
         return Phase(str(spec))
+
+    @staticmethod
+    def from_props(props) -> "Phase":
+        """From Mitsuba plugin properties: ``phase``, ``g``, ``beta`` and the ``HAIR_KEYS``
+        (or ``melanin``, ``redness``) for ``phase = 'hair'``."""
+        kind = str(props.get("phase", "isotropic"))
+        hair = None
+        if kind == "hair":
+            hair = HairParams.from_dict({k: props.get(k) for k in HAIR_KEYS + MELANIN_KEYS
+                                         if k in props})
+        return Phase(kind, float(props.get("g", 0.0)), float(props.get("beta", 0.3)), hair)
+
+    def props(self) -> dict:
+        """The plugin properties that ``from_props`` reads back."""
+        out = {"phase": self.kind, "g": self.g, "beta": self.beta}
+        if self.hair is not None:
+            out.update({k: float(getattr(self.hair, k)) for k in HAIR_KEYS})
+        return out
+
+    def set_hair(self, hair: HairParams):
+        """Change the fibre parameters without recompiling (opaque device scalars)."""
+        self.hair = hair
+        self.lobes.set(hair)
 
     @property
     def needs_axis(self) -> bool:
-        return self.kind == "fibre"
+        return self.kind in ("fibre", "hair")
+
+    @property
+    def needs_offset(self) -> bool:
+        return self.kind == "hair"
+
+    @property
+    def dims(self) -> int:
+        return 4 if self.kind == "hair" else 2
 
     # -------------------------------------------------------------- traced
     def _fibre_terms(self, d, t):
@@ -52,7 +108,10 @@ class Phase:
         ea, eb = dr.erf((-1.0 - mu) / s), dr.erf((1.0 - mu) / s)
         return mu, s, ea, eb
 
-    def eval(self, d, w, t=None):
+    def eval(self, d, w, t=None, h=None):
+        """Value per steradian of scattering d -> w (Float; Color3f for hair)."""
+        if self.kind == "hair":
+            return self.lobes.eval(d, w, t, h)
         if self.kind == "isotropic":
             return mi.Float(INV_4PI)
         if self.kind == "hg":
@@ -65,8 +124,20 @@ class Phase:
                                                 * dr.maximum(0.5 * (eb - ea), 1e-12))
         return f * INV_2PI
 
-    def sample(self, d, u1, u2, t=None):
-        """(w, weight = p(w) / pdf(w) = 1): exact importance sampling."""
+    def pdf(self, d, w, t=None, h=None):
+        """Density of ``sample``'s directions per steradian (= eval except for hair)."""
+        if self.kind == "hair":
+            return self.lobes.pdf(d, w, t, h)
+        return self.eval(d, w, t)
+
+    def sample(self, d, u1, u2, t=None, u3=None, u4=None, h=None):
+        """(w, weight = eval(w) / pdf(w)): exact importance sampling (weight 1 except hair)."""
+        if self.kind == "hair":
+            w, weight, _ = self.lobes.sample(d, t, h, u1, u2, u3, u4)
+            return w, weight
+        return self._sample_dir(d, u1, u2, t), mi.Float(1.0)
+
+    def _sample_dir(self, d, u1, u2, t):
         if self.kind == "isotropic":
             return mi.warp.square_to_uniform_sphere(mi.Point2f(u1, u2))
         if self.kind == "hg":
