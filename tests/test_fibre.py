@@ -7,12 +7,12 @@ from scipy import stats
 
 from mi_shellnoise.model import fibre as F
 
-import mi_shellnoise  # noqa: F401  (libLLVM before the LLVM backend starts)
+import mi_shellnoise.mitsuba  # (libLLVM before the LLVM backend starts)
 import drjit as dr
 import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")
-mi_shellnoise.register()
+mi_shellnoise.mitsuba.register()
 
 from mi_shellnoise.mitsuba.fibre import HairLobes  # noqa: E402
 from mi_shellnoise.mitsuba.phase import Phase  # noqa: E402
