@@ -14,6 +14,7 @@ import sys
 SUBCOMMANDS = {
     "demo": ("mi_shellnoise.commands.demo", "run the main job on the embedded default scene"),
     "impulses": ("mi_shellnoise.commands.impulses", "write a scene's generated Gaussians to .npz"),
+    "export": ("mi_shellnoise.commands.export", "export curves: strands as Mitsuba curve files"),
     "reference": ("mi_shellnoise.commands.reference", "converged Mitsuba reference render (EXR)"),
     "realtime": ("realtime.cli", "render one frame with a realtime method (headless)"),
     "bench": ("mi_shellnoise.commands.bench", "print timings: bench realtime | bench reference"),
