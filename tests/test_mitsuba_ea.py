@@ -67,7 +67,10 @@ def test_unbiased_and_exact_transmittance(kind):
     zp = (est - Lr) / np.sqrt(v)
     z = (est - Lr) / np.sqrt(np.maximum(sd ** 2, 0.09 * v))
     assert np.mean(zp ** 2) < 1.6 and np.abs(z).max() < 6, (np.mean(zp ** 2), np.abs(z).max())
-    assert np.mean(np.abs(T[:, 0] - Tr) < 1) == 1.0
+    # each sample is (1 - T) times a mean of the Gaussians' colours (no background here)
+    lo, hi = gs.colour.min(0), gs.colour.max(0)
+    a = 1 - T[..., None]
+    assert np.all(L >= a * lo - 1e-5) and np.all(L <= a * hi + 1e-5)
     assert (Tr < 0.9).mean() > 0.2          # the rays do see the noise
 
 

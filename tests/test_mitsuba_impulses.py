@@ -80,7 +80,13 @@ def test_impulses_bit_identical(fuzz):
     assert np.abs(out["scale"][keep] - imp.scale[idx]).max() < 1e-5
     assert np.abs(out["weight"][keep] - imp.weight[idx]).max() < 1e-6
     assert np.abs(out["tint"][keep] - imp.tint[idx]).max() < 1e-6
-    assert h > 0
+    # every Dr.Jit impulse lies in its own cell (the cell test, in float32)
+    local = out["position"] - sn.ijk[out["cell"]] * h
+    assert np.all((local >= -1e-5 * h) & (local < h * (1 + 1e-5)))
+    # its device memory is the layout's (cells without padding + hash table + tables)
+    from mi_shellnoise import layout
+    assert ds.nbytes == (len(sn) * layout.CELL_VALUES * 4 + ds.size * 4 + layout.MAX_CANDIDATES * 4
+                         + sn.profile.size * 4 + len(sn.kernel) * layout.KERNEL_GAUSSIAN_FLOATS * 4)
 
 
 def test_noise_at_points_matches_numpy(fuzz):

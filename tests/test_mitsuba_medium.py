@@ -70,3 +70,53 @@ def test_flat_kernels_refused():
     med = mi.load_dict({"type": "shellnoise"})
     with pytest.raises(FlatKernelError, match="flat kernels: 1 of 25"):
         med.set_gaussians(gs)
+
+
+def test_on_the_fly_impulses_lookup_renders_like_the_grid(tmp_path):
+    """lookup = "impulses" (DeviceShell: impulses generated per lookup) and the default grid
+    lookup give the same medium: the same sigma_t at points and, with the same seed, the same
+    volpath image up to float32 rounding."""
+    from mi_shellnoise import scene as S
+    text = """
+[mesh]
+shape = "sphere"
+radius = 0.3
+subdivisions = 2
+[shell]
+cell_size = 0.08
+impulses_per_cell = 2.0
+seed = 3
+[[shell.kernel]]
+offset = [0.0, 0.0, 0.02]
+scales = [0.008, 0.008, 0.016]
+mass = 0.002
+colour = [0.8, 0.5, 0.3]
+[camera]
+origin = [0.0, 0.0, 1.4]
+fov_y = 40.0
+resolution = [16, 16]
+"""
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    sn = S.load(str(path)).noise()
+    gs = sn.gaussians()
+    grid = mi.load_dict({"type": "shellnoise", "filename": str(path)})
+    fly = mi.load_dict({"type": "shellnoise", "filename": str(path), "lookup": "impulses"})
+    assert fly.shell is not None and fly.tracer is None and "cells=" in fly.to_string()
+    assert fly.majorant == grid.majorant and fly.bbox_lo == grid.bbox_lo
+    rng = np.random.default_rng(1)
+    x = gs.mean[rng.integers(0, len(gs), 300)] + rng.normal(0, 0.01, (300, 3))
+    p = mi.Point3f(*x.T.astype(np.float32))
+    a, b = np.array(grid.tracer.noise_at(p)[0]), np.array(fly.shell.noise_at(p)[0])
+    ref = gaussian.n_a(gs, x)
+    assert (ref > 0).mean() > 0.5 and np.abs(a - b).max() < 1e-4 * ref.max()
+    cam = S.load(str(path)).camera
+    imgs = []
+    for med in (grid, fly):
+        vp = mi.load_dict({"type": "volpath", "max_depth": 2})
+        imgs.append(render(vp, cam, spp=8, extra=dict(SUN, box=medium_box(med, med.bbox_lo,
+                                                                          med.bbox_hi))))
+    assert imgs[0].mean() > 1e-3 and np.all(np.isfinite(imgs[1]))
+    assert np.abs(imgs[0] - imgs[1]).mean() < 1e-3 * imgs[0].mean() + 1e-6
+    with pytest.raises((ValueError, RuntimeError), match="lookup must be"):   # Mitsuba wraps it
+        mi.load_dict({"type": "shellnoise", "lookup": "voxels"})

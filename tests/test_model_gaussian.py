@@ -84,10 +84,23 @@ def test_grazing_rays_finite(angle):
                            [[1, 1, 1]])
         tau = G.optical_depth(gs, o, d, 0.0, 5.0)[0]
         assert np.isfinite(tau) and tau >= 0
-        assert 1 - np.exp(-tau) <= 1.0
         if sz > 0:
             ref = quad_depth(gs, 0, o, d, 0.0, 5.0)
             assert tau == pytest.approx(ref, rel=1e-9)
+        elif angle > 0:   # the ray crosses the sheet's plane at x = -2 + 1e-3: off the disc
+            assert tau == 0.0
+        else:             # in the plane, through the disc: opaque (capped, not inf)
+            assert tau > 0.99 * G.TAU_MAX and np.exp(-tau) == 0.0
+    # through the sheet's centre region at the same angle: the sheet depth a N2D / (sx sy |d.n|),
+    # finite and growing as 1 / angle (capped at TAU_MAX, never inf)
+    if angle > 0:
+        sheet = G.GaussianSet(np.zeros((1, 3)), np.eye(3)[None], [[0.3, 0.2, 0.0]], [1.0],
+                              [[1, 1, 1]])
+        hit = np.array([0.1, 0.05, 0.0])
+        r2 = (0.1 / 0.3) ** 2 + (0.05 / 0.2) ** 2
+        expect = np.exp(-0.5 * r2) * erf(np.sqrt((9 - r2) / 2)) / (2 * np.pi * 0.3 * 0.2 * np.sin(angle))
+        tau = G.optical_depth(sheet, hit - 2.0 * d, d, 0.0, 5.0)[0]
+        assert np.isfinite(tau) and tau == pytest.approx(min(expect, G.TAU_MAX), rel=1e-9)
 
 
 def test_ray_in_sheet_plane_saturates_or_misses():

@@ -96,7 +96,22 @@ def test_far_from_origin_same_statistics_and_exact_local_positions():
     local = imp.position - ijk[imp.cell] * h
     assert np.all((local >= -1e-9) & (local < h + 1e-9))
     assert np.all(np.isfinite(imp.position))
-    assert np.max(np.abs(Pl)) < 2 * h          # the ports get small, float32-exact numbers
+
+
+def test_cells_far_from_origin_store_small_exact_local_points():
+    """cells.shell_cells at 1e5 units: P_local lies in its cell (small numbers, exact in
+    float32 ports) and ijk h + P_local is the closest surface point to float64 rounding."""
+    from mi_shellnoise.model import cells, meshes
+    m = meshes.plane((1.0, 1.0), 2)
+    far = np.array([1e5, -1e5, 1e5])
+    m.vertices = m.vertices + far
+    cl = cells.shell_cells(m, 0.1)
+    assert np.all((cl.P_local >= 0) & (cl.P_local <= 0.1))
+    P = cl.ijk * 0.1 + cl.P_local
+    assert np.abs(P[:, 1] - far[1]).max() < 1e-10           # on the plane y = -1e5
+    centres = cl.centres()
+    assert np.allclose(P[:, [0, 2]], np.clip(centres[:, [0, 2]], far[[0, 2]] - 0.5,
+                                             far[[0, 2]] + 0.5), rtol=0, atol=1e-10)
 
 
 def test_frames_are_rotations_and_bend_tilts_towards_tangent():

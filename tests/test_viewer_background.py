@@ -25,8 +25,13 @@ STAND_IN = textwrap.dedent("""
     if sc.shell.get("seed") == 666:
         print("boom: bad scene", file=sys.stderr); sys.exit(1)
     w, h = sc.camera.resolution
+    gate = a[a.index("--gate") + 1] if "--gate" in a else None
     for done in range(step, spp + 1, step):
-        time.sleep(0.15)
+        if gate and done > step:      # the test lets each later pass go by creating a file
+            import os
+            while not os.path.exists(f"{gate}{done}"):
+                time.sleep(0.01)
+        time.sleep(0.05)
         img = np.full((h, w, 3), 0.25, np.float32)
         imageio.write_exr(out, img, {"spp": done})
         print(f"{out}: {done}/{spp} spp", file=sys.stderr, end="\\r", flush=True)
@@ -48,19 +53,29 @@ def stand_in(tmp_path):
     return [sys.executable, str(f)]
 
 
+def _poll_until(job, cond, timeout=30.0):
+    t0 = time.monotonic()
+    while not cond():
+        job.poll()
+        assert time.monotonic() - t0 < timeout, f"timed out at {job.spp_done} spp ({job.state})"
+        time.sleep(0.01)
+
+
 def test_job_progress_without_blocking(doc, tmp_path):
+    """The child renders pass 2 and then waits for the test to let it go on: the viewer sees
+    each intermediate pass while the child is still running, so poll() cannot be blocking."""
+    gate = str(tmp_path / "go")
     job = ReferenceJob(stand_in(tmp_path))
     cam = doc.scene.camera
-    job.start(doc, cam, spp=8, pass_spp=2)
+    job.start(doc, cam, spp=8, pass_spp=2, extra=["--gate", gate])
     assert job.running and job.proc.poll() is None      # returned before the child finished
-    seen, polls = set(), 0
-    while job.running:
-        job.poll()                                      # returns while the child runs
-        seen.add(job.spp_done)
-        polls += 1
-        time.sleep(0.02)
+    for done in (2, 4, 6):
+        _poll_until(job, lambda: job.spp_done >= done and job.progress >= done / 8)
+        assert job.spp_done == done and job.running and job.proc.poll() is None
+        assert job.progress == pytest.approx(done / 8)
+        open(f"{gate}{done + 2}", "w").close()
+    _poll_until(job, lambda: not job.running)
     assert job.state == "done" and job.progress == 1.0 and job.spp_done == 8
-    assert len(seen - {0}) >= 2 and polls > 10      # intermediate passes were shown
     assert job.image.shape == (32, 40, 3) and np.all(job.image == 0.25)
     # the temporary scene is the document's state with the view as camera
     tmp_scene = os.path.join(job._dir, "grass.toml")

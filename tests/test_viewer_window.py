@@ -116,11 +116,16 @@ SCRIPT = textwrap.dedent('''
         # the reference of this view in the background: frames go on while it renders
         viewer.expand_all = True
         viewer.start_reference(spp=4)
-        n = 0
-        while viewer.ref.running:
-            n += 1
+        import os, signal
+        os.kill(viewer.ref.proc.pid, signal.SIGSTOP)   # the reference cannot progress...
+        running = []
+        for _ in range(3):                             # ...and the window's frames go on
             yield
-        out["frames_during_reference"] = n
+            running.append(viewer.ref.running)
+        out["frames_while_reference_stopped"] = running
+        os.kill(viewer.ref.proc.pid, signal.SIGCONT)
+        while viewer.ref.running:
+            yield
         out["reference_state"] = viewer.ref.state
         yield
         yield
@@ -164,7 +169,8 @@ def test_scripted_window_run(tmp_path):
     assert res["dirty"] is False
     # the Mitsuba reference ran beside the window without blocking it, and is shown with
     # its error map and FLIP
-    assert res["reference_state"] == "done" and res["frames_during_reference"] >= 3
+    assert res["reference_state"] == "done"
+    assert res["frames_while_reference_stopped"] == [True, True, True]
     assert res["final_layout"] == ["frame", "reference", "error"]
     assert 0 < res["flip"] < 1
     # the saved file: comments kept, every edit there, painted fields beside it

@@ -9,12 +9,18 @@
  * - albedo
    - |rgb|
    - Scattering albedo; sigma_s = albedo * n_rgb(x) * n_a(x). (Default: 0.8)
+ * - lookup
+   - |string|
+   - ``grid`` (default): n_a from the candidate grid of the Gaussians (``Tracer.noise_at``);
+     ``impulses``: from the procedural definition of a scene TOML, the impulses of the 27
+     neighbour cells generated at every lookup (``impulses.DeviceShell``, the Dr.Jit twin of
+     the model's impulses): about 10x less device memory, several times slower per lookup
+     (``shellnoise bench reference --lookup-only``). Or ``set_noise``.
  * - (Nested plugin)
    - |phase|
    - Mitsuba phase function. (Default: isotropic)
 
-sigma_t(x) = n_a(x) (paper Eq. 2) evaluated from the candidate grid of ``Tracer.noise_at``;
-the majorant is one global constant (a Mitsuba 3.9 Python medium cannot supply more: its
+sigma_t(x) = n_a(x) (paper Eq. 2) evaluated by the chosen lookup; the majorant is one global constant (a Mitsuba 3.9 Python medium cannot supply more: its
 ``sample_interaction`` and ``transmittance_eval_pdf`` are fixed C++ code), the exact bound
 max over cells of the sum of the candidates' peak densities, so delta tracking stays
 unbiased but pays null collisions where the shell is empty. Media have no emission in
@@ -68,25 +74,47 @@ class ShellNoiseMedium(mi.Medium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.albedo = _rgb(props, "albedo", 0.8)
-        self.tracer = None
+        self.tracer = self.shell = None
+        lookup = props.get("lookup", "grid")
+        if lookup not in ("grid", "impulses"):
+            raise ValueError(f"shellnoise medium: lookup must be \"grid\" or \"impulses\", "
+                             f"got {lookup!r}")
         path = props.get("filename", "")
-        if path:
+        if path and lookup == "impulses":
+            from .. import scene as scene_mod
+            self.set_noise(scene_mod.load(str(path)).noise())
+        elif path:
             self.set_gaussians(load_gaussians(str(path)))
 
     def set_gaussians(self, gs, cell_factor=None):
+        """Evaluate n_a from the candidate grid of the Gaussians ``gs``."""
         check_volumetric(gs)
-        self.tracer = build_tracer(gs, cell_factor)
-        self.majorant = majorant_bound(self.tracer)
-        g = self.tracer.grid
+        self.tracer, self.shell = build_tracer(gs, cell_factor), None
+        self._bounds(self.tracer)
+        return self
+
+    def set_noise(self, sn):
+        """Evaluate n_a from the procedural ``ShellNoise`` ``sn``, generating the impulses of
+        the 27 neighbour cells at each lookup. The majorant and the bounds are those of the
+        explicit Gaussians (a grid built once for them, then released)."""
+        from .impulses import DeviceShell
+        gs = sn.gaussians()
+        check_volumetric(gs)
+        self._bounds(build_tracer(gs))
+        self.tracer, self.shell = None, DeviceShell(sn)
+        return self
+
+    def _bounds(self, tracer):
+        self.majorant = majorant_bound(tracer)
+        g = tracer.grid
         lo = np.asarray(g.lo, float)
         self.bbox_lo, self.bbox_hi = lo.tolist(), (lo + g.res * g.cell).tolist()
-        return self
 
     def get_majorant(self, mei, active=True):
         return mi.UnpolarizedSpectrum(self.majorant)
 
     def get_scattering_coefficients(self, mei, active=True):
-        na, rgb = self.tracer.noise_at(mei.p, active)
+        na, rgb = (self.shell or self.tracer).noise_at(mei.p, active)
         sigma_t = mi.UnpolarizedSpectrum(na)
         sigma_s = mi.UnpolarizedSpectrum(mi.Color3f(self.albedo) * rgb * na)
         sigma_n = mi.UnpolarizedSpectrum(dr.maximum(self.majorant - na, 0.0))
@@ -99,7 +127,8 @@ class ShellNoiseMedium(mi.Medium):
 
     def to_string(self):
         n = self.tracer.rec.count if self.tracer else 0
-        return f"ShellNoiseMedium[gaussians={n}, majorant={getattr(self, 'majorant', 0):.4g}]"
+        src = f"cells={self.shell.C}" if self.shell else f"gaussians={n}"
+        return f"ShellNoiseMedium[{src}, majorant={getattr(self, 'majorant', 0):.4g}]"
 
 
 def medium_scene(gs, background, scene):

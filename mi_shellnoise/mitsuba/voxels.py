@@ -4,9 +4,10 @@ Mitsuba user who bakes the noise into a ``gridvolume``).
 Volumetric Gaussians: n_a and n_rgb sampled at the voxel centres (``Tracer.noise_at``, on the
 device), which is what ``gridvolume``'s trilinear lookup interpolates. Sheets have no point
 value: each sheet's truncated mass is splatted into the voxels by Monte Carlo, with samples
-drawn on its plane from the sheet itself, about 4 per voxel face (two largest voxel sides)
-of its support (8 to 1024), so a
-voxel holds the sheet's mass inside it over its volume. Memory: res^3 x (1 + 3) float32.
+drawn on its plane from the sheet itself (the flat limit of the truncated Gaussian,
+docs/MODEL.md s2: a 3D normal sample inside radius r_c, projected on the plane), about 4 per
+voxel face (two largest voxel sides) of its support (8 to 1024), so a voxel holds the sheet's
+mass inside it over its volume. Memory: res^3 x (1 + 3) float32.
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ def _splat_sheets(gs, lo, vox, res, sigma, csum, seed, budget=1 << 22):
         gs.frame[:, :, 0], axis=1) * np.linalg.norm(gs.frame[:, :, 1], axis=1)
     v = np.sort(vox)
     K = np.clip(np.ceil(4 * area / (v[1] * v[2])), 8, 1024).astype(np.int64)
-    keep = chi.cdf(rc, 2)
+    keep = chi.cdf(rc, 3)            # the truncated Gaussian's share of the mass
     order = np.argsort(K)
     start = 0
     while start < len(order):                             # chunks of ~budget samples
@@ -68,12 +69,13 @@ def _splat_sheets(gs, lo, vox, res, sigma, csum, seed, budget=1 << 22):
         idx = order[start:stop]
         start = stop
         g = np.repeat(idx, K[idx])
-        z = rng.normal(size=(len(g), 2))
-        for _ in range(30):                               # truncate at r_c (2D: on the sheet)
+        z = rng.normal(size=(len(g), 3))
+        for _ in range(30):                               # truncate at r_c in 3D, then flatten
             bad = np.sum(z * z, -1) >= rc ** 2
             if not bad.any():
                 break
-            z[bad] = rng.normal(size=(int(bad.sum()), 2))
+            z[bad] = rng.normal(size=(int(bad.sum()), 3))
+        z = z[:, :2]
         ms = gs.frame[g][:, :, :2] * gs.scale[g][:, None, :2]
         x = gs.mean[g] + np.einsum("nij,nj->ni", ms, z)
         ijk = np.clip(((x - lo) / vox).astype(np.int64), 0, res - 1)
