@@ -312,6 +312,21 @@ class Scene:
         return s
 
 
+    def with_time(self, t: float) -> "Scene":
+        """A copy at scene time ``t`` (``render.time``: the ``t`` of formulas and of the wind
+        field); its ``noise()`` and ``content_hash()`` are those of that time."""
+        import copy
+        t = float(t)
+        if not math.isfinite(t):
+            raise SceneError(f"{self.path}: render.time: expected a finite number, got {t}")
+        s = copy.copy(self)
+        s.render = dict(self.render, time=t)
+        s.raw = json.loads(json.dumps(self.raw, default=list))
+        s.raw.setdefault("render", {})["time"] = t
+        s._noise = None
+        return s
+
+
 def _unit_kernel() -> Kernel:
     return Kernel.from_params([{"scales": (1, 1, 1)}])
 

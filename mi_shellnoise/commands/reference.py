@@ -22,7 +22,8 @@ def configure(p):
     p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant")
     p.add_argument("--png", default=None, help="also write a PNG for viewing")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-
+    from .. import farm
+    farm.add_arguments(p, "passes")
 
 
 def run(args) -> int:
@@ -34,6 +35,8 @@ def run(args) -> int:
     seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
     if spp < 1 or args.pass_spp < 1:
         raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")
+    if args.farm is not None:
+        return run_farm(args, sc, spp, seed)
     t = time.perf_counter()
     from ..mitsuba import FlatKernelError
     try:
@@ -48,4 +51,26 @@ def run(args) -> int:
     per = res["seconds"] / max(res["spp"], 1)
     print(f"{args.output}: {res['spp']} spp, method {r.method}, {len(r.gaussians)} Gaussians, "
           f"setup {prep:.2f} s, {per * 1e3:.1f} ms/spp")
+    return 0
+
+
+def run_farm(args, sc, spp: int, seed: int) -> int:
+    """The passes as tasks on a Ray cluster (``mi_shellnoise.mitsuba.reference_farm``)."""
+    from .. import farm
+    from ..mitsuba.reference import choose_method
+    from ..mitsuba.reference_farm import run_farm_passes
+    farm.ray_module()                      # the one-line error before any work without Ray
+    method = choose_method(sc, args.method)
+    hdr = header_of(sc, method, seed, args.pass_spp, sc.camera)
+    t = time.perf_counter()
+    with farm.session(args.farm, args.farm_workers, args.task_cpus) as f:
+        res = run_farm_passes(f, sc, method, args.variant, args.output, spp, args.pass_spp,
+                              seed, hdr, args.resume, args.quiet, png=args.png)
+        summary = f.summary()
+    wall = time.perf_counter() - t
+    print(f"{args.output}: {res['spp']} spp in {res['passes']} passes, method {method}: "
+          f"{res['rendered']} rendered, {res['reused_passes']} kept from before; "
+          f"{res['builds']} tracer builds; {wall:.2f} s wall, "
+          f"{res['seconds'] / max(res['spp'], 1) * 1e3:.1f} ms/spp of pass time")
+    print(summary)
     return 0

@@ -121,6 +121,39 @@ def header_of(scene, method, seed, pass_spp, cam) -> dict:
             "shellnoise_reference": VERSION}
 
 
+def merge_pass(mean, done: int, img, n: int) -> np.ndarray:
+    """The running mean after one more pass of ``n`` spp (``img``) on ``done`` spp (``mean``),
+    rounded to float32: every path (one process, --resume, the farm) merges through this, in
+    pass order, which is why they agree bit for bit."""
+    prev = np.zeros_like(img, np.float64) if mean is None else mean.astype(np.float64)
+    return ((prev * done + img.astype(np.float64) * n) / (done + n)).astype(np.float32)
+
+
+def read_resume(out: str, header: dict):
+    """(mean, spp done, passes done, seconds) of a render to continue in ``out`` (nothing
+    there: (None, 0, 0, 0.0)); stops if ``out`` was rendered with other settings."""
+    if not os.path.exists(out):
+        return None, 0, 0, 0.0
+    img, hdr = imageio.read_exr(out)
+    for key, val in header.items():
+        if hdr.get(key) != val:
+            raise SystemExit(f"error: --resume: {out} was rendered with {key}="
+                             f"{hdr.get(key)!r}, this command has {val!r}")
+    return (img.astype(np.float32), int(hdr["spp"]), int(hdr["passes"]),
+            float(hdr.get("seconds", 0.0)))
+
+
+def plan_passes(spp: int, pass_spp: int, done: int = 0, k: int = 0) -> list[tuple[int, int]]:
+    """(pass index, spp of the pass) of the passes still to render from ``done`` spp in ``k``
+    passes: what ``run_passes`` renders one by one and the farm renders as tasks."""
+    out = []
+    while done < spp:
+        n = min(pass_spp, spp - done)
+        out.append((k, n))
+        done, k = done + n, k + 1
+    return out
+
+
 def run_passes(renderer, out: str, spp: int, pass_spp: int, seed: int, header: dict,
                resume: bool = False, quiet: bool = False, stop_after: int | None = None,
                png: str | None = None) -> dict:
@@ -128,14 +161,8 @@ def run_passes(renderer, out: str, spp: int, pass_spp: int, seed: int, header: d
     ``stop_after``: stop after that many new passes (tests simulate an interruption)."""
     from tqdm import tqdm
     mean, done, k, seconds = None, 0, 0, 0.0
-    if resume and os.path.exists(out):
-        img, hdr = imageio.read_exr(out)
-        for key, val in header.items():
-            if hdr.get(key) != val:
-                raise SystemExit(f"error: --resume: {out} was rendered with {key}="
-                                 f"{hdr.get(key)!r}, this command has {val!r}")
-        mean, done, k = img.astype(np.float32), int(hdr["spp"]), int(hdr["passes"])
-        seconds = float(hdr.get("seconds", 0.0))
+    if resume:
+        mean, done, k, seconds = read_resume(out, header)
     bar = tqdm(total=spp, initial=min(done, spp), unit="spp", disable=quiet, file=sys.stderr,
                desc=os.path.basename(out))
     new = 0
@@ -146,8 +173,7 @@ def run_passes(renderer, out: str, spp: int, pass_spp: int, seed: int, header: d
         seconds += time.perf_counter() - t
         if not np.all(np.isfinite(img)):
             raise RuntimeError(f"pass {k}: non-finite pixels (a bug: please report)")
-        prev = np.zeros_like(img, np.float64) if mean is None else mean.astype(np.float64)
-        mean = ((prev * done + img.astype(np.float64) * n) / (done + n)).astype(np.float32)
+        mean = merge_pass(mean, done, img, n)
         done, k, new = done + n, k + 1, new + 1
         imageio.write_exr(out, mean, dict(header, spp=done, passes=k, seconds=f"{seconds:.3f}"))
         bar.update(n)

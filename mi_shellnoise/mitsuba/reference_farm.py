@@ -1,0 +1,149 @@
+"""The progressive reference on a Ray cluster (``shellnoise reference ... --farm``): its passes
+are tasks, merged by the driver in pass order, so the image is bit for bit the one a single
+process renders with the same spp, pass_spp and seed (``reference.run_passes``).
+
+- Pass k renders ``n_k`` spp with the seed ``pass_seed(seed, k)``, whatever ran before, so
+  passes are independent tasks; ``reference.merge_pass`` folds them into the float32 running
+  mean in order of k, as the single-process loop does.
+- The driver generates the Gaussians once and puts them (and the scene) in Ray's object store;
+  each worker process builds its Mitsuba tracer once (``farm.worker_cache``) and renders every
+  pass it is given with it.
+- The output EXR holds the merged prefix of passes (the same header as a single-process
+  render: ``--resume`` works across both). A pass that finishes ahead of the prefix is kept in
+  the sidecar folder ``OUTPUT.passes/`` (one EXR per pass, with the render's header), so a
+  driver killed and restarted with ``--resume`` redoes no finished pass; the folder is removed
+  when the render is complete.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+from .. import farm as farm_mod
+from .. import imageio
+from .reference import merge_pass, pass_seed, plan_passes, read_resume
+
+
+def sidecar_dir(out: str) -> str:
+    return os.fspath(out) + ".passes"
+
+
+def _pass_path(side: str, k: int) -> str:
+    return os.path.join(side, f"pass_{k:06d}.exr")
+
+
+def load_sidecar(side: str, header: dict, plan: dict) -> dict:
+    """{k: image} of the finished passes in ``side`` that belong to this render (same header,
+    a pass of the plan with its spp); anything else there is ignored."""
+    have = {}
+    if not os.path.isdir(side):
+        return have
+    for name in sorted(os.listdir(side)):
+        if not (name.startswith("pass_") and name.endswith(".exr")):
+            continue
+        try:
+            img, hdr = imageio.read_exr(os.path.join(side, name))
+            k, n = int(hdr["pass"]), int(hdr["pass_spp_rendered"])
+        except (OSError, KeyError, ValueError, RuntimeError):
+            continue                               # unreadable: rendered again
+        if plan.get(k) == n and all(hdr.get(key) == val for key, val in header.items()):
+            have[k] = (img.astype(np.float32), float(hdr.get("seconds", 0.0)))
+    return have
+
+
+def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int,
+                k: int, n: int, seed: int) -> dict:
+    """Task: pass k (n spp) on this worker's tracer, built on its first pass."""
+    farm_mod.set_threads(threads)
+
+    def build():
+        import ray
+        from .reference import Renderer
+        return Renderer(ray.get(scene_h[0]), method, variant, gaussians=ray.get(gs_h[0]))
+
+    t0 = time.perf_counter()
+    r, built = farm_mod.worker_cache(key, build)
+    t1 = time.perf_counter()
+    img = r.render(n, pass_seed(seed, k))
+    t2 = time.perf_counter()
+    if not np.all(np.isfinite(img)):
+        raise RuntimeError(f"pass {k}: non-finite pixels (a bug: please report)")
+    return {"k": k, "n": n, "image": img, "seconds": t2 - t1, "build_s": t1 - t0,
+            "built": built, "worker": farm_mod.worker_id()}
+
+
+def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, pass_spp: int,
+                    seed: int, header: dict, resume: bool = False, quiet: bool = False,
+                    png: str | None = None) -> dict:
+    """``run_passes`` on a farm (``method``: resolved, not ``auto``); see the module doc."""
+    import copy
+    from tqdm import tqdm
+    side = sidecar_dir(out)
+    mean, done, k0, seconds = read_resume(out, header) if resume else (None, 0, 0, 0.0)
+    if not resume and os.path.isdir(side):
+        shutil.rmtree(side)
+    plan = plan_passes(spp, pass_spp, done, k0)
+    spp_of = dict(plan)
+    have = load_sidecar(side, header, spp_of) if resume else {}
+    todo = [(k, n) for k, n in plan if k not in have]
+    reused = k0 + len(have)
+    total = k0 + len(plan)
+    stats = {"rendered": 0, "builds": 0, "build_s": 0.0, "reused_passes": reused}
+
+    def advance(next_k, mean, done, seconds):
+        """Merge the finished passes that continue the prefix; write the EXR if it grew."""
+        k = next_k
+        while k in have:
+            img, s = have.pop(k)
+            mean, done, seconds = merge_pass(mean, done, img, spp_of[k]), done + spp_of[k], \
+                seconds + s
+            k += 1
+        if k > next_k:
+            imageio.write_exr(out, mean, dict(header, spp=done, passes=k,
+                                                seconds=f"{seconds:.3f}"))
+            for j in range(next_k, k):
+                if os.path.exists(_pass_path(side, j)):
+                    os.unlink(_pass_path(side, j))
+        return k, mean, done, seconds
+
+    next_k, mean, done, seconds = advance(k0, mean, done, seconds)
+    if todo:
+        gs = scene.noise().gaussians()
+        bare = copy.copy(scene)
+        bare._noise = None                          # the Gaussians travel on their own
+        scene_h, gs_h = farm.put(bare), farm.put(gs)
+        key = f"{header['scene_hash']}/{method}/{variant}/{header['resolution']}"
+        args = [(key, scene_h, gs_h, method, variant, farm.task_cpus, k, n, seed)
+                for k, n in todo]
+        bar = tqdm(total=total, initial=total - len(todo), unit="pass", disable=quiet,
+                   file=sys.stderr, desc=os.path.basename(out))
+        try:
+            for _, res in farm.map(render_pass, args):
+                k = res["k"]
+                os.makedirs(side, exist_ok=True)
+                imageio.write_exr(_pass_path(side, k), res["image"],
+                                  dict(header, **{"pass": k, "pass_spp_rendered": res["n"],
+                                                  "seconds": f"{res['seconds']:.3f}"}))
+                have[k] = (res["image"], res["seconds"])
+                stats["rendered"] += 1
+                stats["builds"] += bool(res["built"])
+                stats["build_s"] += res["build_s"] if res["built"] else 0.0
+                next_k, mean, done, seconds = advance(next_k, mean, done, seconds)
+                bar.update(1)
+        except farm_mod.FarmError as e:
+            msg = str(e)
+            path = getattr(scene, "path", "")
+            raise farm_mod.FarmError(msg if not path or msg.startswith(path) else
+                                     f"{path}: {msg}") from None
+        finally:
+            bar.close()
+    if os.path.isdir(side) and next_k == total:
+        shutil.rmtree(side, ignore_errors=True)
+    if png and mean is not None:
+        imageio.write_png(png, mean)
+    return dict(stats, spp=done, passes=next_k, seconds=seconds, image=mean,
+                workers=len(farm.workers))

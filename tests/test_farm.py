@@ -1,0 +1,181 @@
+"""``--farm``: passes, frames and cases as Ray tasks on a local two-worker cluster (127.0.0.1):
+bit-identical to one process, a killed worker retried, a killed driver resumed without redoing
+finished passes, a failing task stopping the run with one line, Ray missing."""
+import glob
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+if os.environ.get("CI"):
+    import ray                                   # CI installs the [farm] extra: never skip there
+else:
+    ray = pytest.importorskip("ray")
+
+import mi_shellnoise.mitsuba  # noqa: E402,F401  (libLLVM before Mitsuba)
+from mi_shellnoise import imageio, scene as scene_mod  # noqa: E402
+from mi_shellnoise.commands import cli  # noqa: E402
+from mi_shellnoise.mitsuba import reference  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+GRASS = os.path.join(ROOT, "validation", "scenes", "grass.toml")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A local Ray cluster of 2 CPUs (2 worker processes) on 127.0.0.1; its GCS address."""
+    if ray.is_initialized():
+        ray.shutdown()
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             logging_level="ERROR", object_store_memory=100 * 2 ** 20,
+             _node_ip_address="127.0.0.1")
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()
+
+
+def local_reference(path, res, spp, pass_spp, seed, time_=None):
+    sc = scene_mod.load(path).with_camera(resolution=res)
+    if time_ is not None:
+        sc = sc.with_time(time_)
+    r = reference.Renderer(sc, "auto")
+    img = None
+    for k, n in reference.plan_passes(spp, pass_spp):
+        img = reference.merge_pass(img, k * pass_spp, r.render(n, reference.pass_seed(seed, k)), n)
+    return img
+
+
+def farm_argv(out, cluster, spp=8, pass_spp=2, res=(32, 32), extra=()):
+    return ["reference", GRASS, "-o", str(out), "--spp", str(spp), "--pass-spp", str(pass_spp),
+            "--resolution", str(res[0]), str(res[1]), "--seed", "5", "--quiet",
+            "--farm", cluster, *extra]
+
+
+def test_farm_reference_bit_identical(cluster, tmp_path, capsys):
+    out = tmp_path / "g.exr"
+    assert cli.main(farm_argv(out, cluster, spp=10, pass_spp=2)) == 0   # a short last pass
+    img, h = imageio.read_exr(str(out))
+    local = local_reference(GRASS, (32, 32), 10, 2, 5)
+    assert np.array_equal(img, local)
+    assert h["spp"] == "10" and h["passes"] == "5" and h["seed"] == "5"
+    assert not os.path.exists(str(out) + ".passes")      # the sidecar goes once complete
+    text = capsys.readouterr().out
+    # the tracer is built once per worker process, not once per pass
+    builds = int(text.split(" tracer builds")[0].rsplit(" ", 1)[-1])
+    assert 1 <= builds <= 2 < 5
+    assert "worker process(es) took part" in text
+    # the same render resumed on one process from a half done farm render: identical too
+    part = tmp_path / "p.exr"
+    assert cli.main(farm_argv(part, cluster, spp=4, pass_spp=2)) == 0
+    assert cli.main(farm_argv(part, cluster, spp=10, pass_spp=2)[:-2] + ["--resume"]) == 0
+    assert np.array_equal(imageio.read_exr(str(part))[0], local)
+
+
+def _worker_pids(title="ray::render_pass"):
+    out = []
+    for p in glob.glob("/proc/[0-9]*/cmdline"):
+        try:
+            with open(p, "rb") as f:
+                c = f.read().split(b"\0")[0].decode(errors="replace")
+        except OSError:
+            continue
+        if c.startswith(title):
+            out.append(int(p.split("/")[2]))
+    return out
+
+
+def test_farm_worker_killed_mid_task(cluster, tmp_path):
+    out = tmp_path / "k.exr"
+    rc = {}
+    th = threading.Thread(target=lambda: rc.setdefault(
+        "rc", cli.main(farm_argv(out, cluster, spp=12, pass_spp=2, res=(48, 48)))))
+    th.start()
+    killed = None
+    t0 = time.time()
+    while killed is None and th.is_alive() and time.time() - t0 < 60:
+        pids = _worker_pids()
+        if pids:
+            killed = pids[0]
+            os.kill(killed, signal.SIGKILL)
+        time.sleep(0.01)
+    th.join(120)
+    assert killed is not None, "no worker was caught running a pass"
+    assert rc.get("rc") == 0
+    img, h = imageio.read_exr(str(out))
+    assert h["spp"] == "12"
+    assert np.array_equal(img, local_reference(GRASS, (48, 48), 12, 2, 5))
+
+
+def test_farm_driver_killed_resumes(cluster, tmp_path):
+    out = tmp_path / "d.exr"
+    argv = farm_argv(out, cluster, spp=40, pass_spp=1, res=(64, 64))
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "mi_shellnoise", *argv], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    side = str(out) + ".passes"
+
+    def finished():
+        n = len(glob.glob(os.path.join(side, "pass_*.exr")))
+        if out.exists():
+            try:
+                n = max(n, int(imageio.read_exr(str(out))[1]["passes"]))
+            except Exception:
+                pass
+        return n
+
+    t0 = time.time()
+    while finished() < 3 and proc.poll() is None and time.time() - t0 < 90:
+        time.sleep(0.01)
+    assert proc.poll() is None, f"the driver ended before it was killed: {proc.communicate()}"
+    proc.kill()                                   # SIGKILL: no cleanup of any kind
+    proc.wait()
+    before = finished()
+    assert 3 <= before < 40
+    assert cli.main(argv + ["--resume"]) == 0
+    img, h = imageio.read_exr(str(out))
+    assert h["spp"] == "40" and h["passes"] == "40"
+    assert np.array_equal(img, local_reference(GRASS, (64, 64), 40, 1, 5))
+
+
+def test_farm_driver_restart_counts(cluster, tmp_path, capsys):
+    """The restarted driver renders only the passes that were not finished."""
+    out = tmp_path / "c.exr"
+    assert cli.main(farm_argv(out, cluster, spp=6, pass_spp=1)) == 0
+    full = imageio.read_exr(str(out))[0]
+    # simulate a driver that died with passes 0-1 merged and pass 4 finished ahead of them
+    assert cli.main(farm_argv(out, cluster, spp=2, pass_spp=1)) == 0
+    side = str(out) + ".passes"
+    hdr = imageio.read_exr(str(out))[1]
+    sc = scene_mod.load(GRASS).with_camera(resolution=(32, 32))
+    r = reference.Renderer(sc, "ea")
+    os.makedirs(side)
+    keep = {k: v for k, v in hdr.items() if k not in ("spp", "passes", "seconds")}
+    imageio.write_exr(os.path.join(side, "pass_000004.exr"), r.render(1, reference.pass_seed(5, 4)),
+                      dict(keep, **{"pass": 4, "pass_spp_rendered": 1, "seconds": "0.1"}))
+    capsys.readouterr()
+    assert cli.main(farm_argv(out, cluster, spp=6, pass_spp=1) + ["--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "3 rendered, 3 kept from before" in text
+    assert np.array_equal(imageio.read_exr(str(out))[0], full)
+
+
+def test_farm_failing_task_stops_with_one_line(cluster, tmp_path, capsys):
+    # grass has flat kernels, which the medium refuses: an error raised inside the workers
+    t = time.time()
+    rc = cli.main(farm_argv(tmp_path / "m.exr", cluster, extra=("--method", "medium")))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert err[-1].startswith("error: ") and "flat kernels" in err[-1] and GRASS in err[-1]
+    assert time.time() - t < 60                   # not retried without end
+
+
+def test_farm_without_ray(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)        # import ray -> ImportError
+    rc = cli.main(["reference", GRASS, "-o", str(tmp_path / "x.exr"), "--farm"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "pip install shellnoise[farm]" in err[0]
+    assert not (tmp_path / "x.exr").exists()
