@@ -89,7 +89,10 @@ def worker_cache(key, build):
 
 def set_threads(n: int) -> None:
     """Dr.Jit's thread count in this worker: the CPUs its task was given, so that the workers of
-    one machine do not oversubscribe it. (Images do not depend on it: tested.)"""
+    one machine do not oversubscribe it (0: left as it is, for ``Local``). Images do not depend
+    on it (tested)."""
+    if not n:
+        return
     import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM of this machine before Dr.Jit)
     import drjit as dr
     if dr.thread_count() != int(n):
@@ -160,6 +163,48 @@ def task_error(e: BaseException) -> str:
         return f"farm: {type(e).__name__}: {msg[0] if msg else ''}"
     return msg[-1] if msg and isinstance(e, (ValueError, RuntimeError, OSError)) else \
         f"{type(e).__name__}: {msg[-1] if msg else ''}"
+
+
+def get(handle):
+    """The object behind ``Farm.put`` / ``Local.put`` (in a task or in this process)."""
+    obj = handle[0]
+    if type(obj).__name__ == "ObjectRef":
+        import ray
+        return ray.get(obj)
+    return obj
+
+
+class Local:
+    """The same interface as ``Farm``, in this process, one item after the other (what a
+    command does without ``--farm``)."""
+
+    task_cpus = 0
+
+    def __init__(self):
+        self.workers: set = set()
+
+    def put(self, obj):
+        return [obj]
+
+    def map(self, fn, arg_lists, num_cpus=None):
+        for i, a in enumerate(arg_lists):
+            res = fn(*a)
+            if isinstance(res, dict) and "worker" in res:
+                self.workers.add(res["worker"])
+            yield i, res
+
+    def summary(self) -> str:
+        return "local: 1 process"
+
+
+@contextlib.contextmanager
+def maybe_session(args):
+    """``session(...)`` of a command's ``--farm`` options, or ``Local()`` without ``--farm``."""
+    if getattr(args, "farm", None) is None:
+        yield Local()
+        return
+    with session(args.farm, args.farm_workers, args.task_cpus) as f:
+        yield f
 
 
 @contextlib.contextmanager

@@ -179,3 +179,53 @@ def test_farm_without_ray(monkeypatch, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "pip install shellnoise[farm]" in err[0]
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_render_sequence_farm(cluster, tmp_path, capsys):
+    from PIL import Image
+    pattern = str(tmp_path / "frames" / "%03d.exr")
+    argv = ["render-sequence", GRASS, "--frames", "0:3", "--fps", "4", "-o", pattern,
+            "--spp", "4", "--pass-spp", "2", "--resolution", "16", "16", "--seed", "2",
+            "--quiet", "--farm", cluster]
+    assert cli.main(argv) == 0
+    assert "3 rendered, 0 already done" in capsys.readouterr().out
+    frames = [imageio.read_exr(pattern % i) for i in range(3)]
+    # frame i is the reference of the scene at t = i / fps, bit for bit
+    assert np.array_equal(frames[1][0], local_reference(GRASS, (16, 16), 4, 2, 2, time_=0.25))
+    assert frames[1][1]["time"] == "0.25" and frames[1][1]["frame"] == "1"
+    assert not np.array_equal(frames[0][0], frames[2][0])          # the wind moved the grass
+    with Image.open(tmp_path / "frames" / "preview.gif") as gif:
+        assert gif.n_frames == 3
+    assert Image.open(tmp_path / "frames" / "contact_sheet.png").size[0] > 2 * 16
+    mtimes = [os.path.getmtime(pattern % i) for i in range(3)]
+    os.unlink(pattern % 1)                                         # rerun: only frame 1
+    assert cli.main(argv) == 0
+    assert "1 rendered, 2 already done" in capsys.readouterr().out
+    assert [os.path.getmtime(pattern % i) for i in (0, 2)] == [mtimes[0], mtimes[2]]
+    assert np.array_equal(imageio.read_exr(pattern % 1)[0], frames[1][0])
+    assert cli.main(argv[:7] + ["frames.exr"] + argv[8:]) == 2     # no frame number
+
+
+def test_validate_farm_names_each_case_device(cluster, tmp_path):
+    from pathlib import Path
+    from mi_shellnoise import farm
+    from validation import cli as vcli
+    scene = Path(ROOT) / "validation" / "scenes" / "explicit.toml"
+    suite = {"_path": str(tmp_path / "t.toml"),
+             "suite": {"name": "t", "resolution": [12, 12], "warmup": 0, "repeats": 1,
+                       "reference": "mitsuba_ea", "reference_spp": 4, "reference_max_spp": 4,
+                       "reference_budget_s": 1, "flip_targets": [0.5], "oracle_check": False,
+                       "hardcases": False},
+             "methods": {"mitsuba_ea": {"spp": [1]}, "oit": {}},
+             "scene": [{"name": "explicit", "file": str(scene), "views": ["far", "close"]}]}
+    with farm.session(cluster) as f:
+        res = vcli.run_suite(suite, tmp_path / "out", tmp_path / "cache", log=lambda *a: None,
+                             farm=f)
+    assert [c["name"] for c in res["cases"]] == ["explicit/far", "explicit/close"]
+    assert not res["problems"]
+    md = (tmp_path / "out" / "report.md").read_text()
+    for c in res["cases"]:
+        assert {p["method"] for p in c["points"]} == {"mitsuba_ea", "oit"}
+        w = c["device"]["worker"]
+        assert f"measured on farm worker {w}" in md and "llvmpipe" in c["device"]["gl_renderer"]
+    assert "worker process(es) took part" in res["farm"]

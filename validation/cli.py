@@ -34,6 +34,8 @@ def configure(p):
     p.add_argument("--list", action="store_true", help="print the suite's cases and knob "
                    "points and exit (renders nothing)")
     p.add_argument("--quiet", action="store_true")
+    from mi_shellnoise import farm
+    farm.add_arguments(p, "cases (each case's timings stay on the one worker that ran it)")
 
 
 def _load_results(path) -> dict:
@@ -86,9 +88,29 @@ def default_cache() -> str:
                                                      "references")
 
 
+def run_one_case(case, grid, cfg: dict, cache_dir: str, ref_name: str, reg_h, threads: int,
+                 log=None) -> dict:
+    """One case of the suite (``sweep.run_case``), in this process or as a farm task:
+    {"result"} or {"error"}, with the log lines when ``log`` is None (a farm worker), and on a
+    farm worker the device that ran every timing of the case."""
+    from mi_shellnoise import farm
+    farm.set_threads(threads)
+    lines = []
+    reg = farm.get(reg_h) or methods_mod.registry()
+    try:
+        res = sweep.run_case(case, grid, dict(cfg, _registry=reg), RefCache(cache_dir),
+                             reg[ref_name], log or lines.append)
+    except Exception as e:
+        return {"error": f"{type(e).__name__}: {e}", "log": lines}
+    if threads:                                        # a farm worker: say which device
+        res["device"] = dict(device_info(), worker=farm.worker_id())
+    return {"result": res, "log": lines, "worker": farm.worker_id()}
+
+
 def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
-              hard: bool | None = None, log=print, registry=None) -> dict:
-    """Run a loaded suite; write the report into ``out``; returns the results dict."""
+              hard: bool | None = None, log=print, registry=None, farm=None) -> dict:
+    """Run a loaded suite; write the report into ``out``; returns the results dict.
+    ``farm``: a ``mi_shellnoise.farm.Farm`` that runs the cases as tasks (default: here)."""
     import mi_shellnoise  # noqa: F401  (points Dr.Jit at a working libLLVM before first use)
     t0 = time.perf_counter()
     load0 = [round(x, 2) for x in os.getloadavg()]
@@ -117,27 +139,40 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
     problems += scene_problems
     if only:
         all_cases = [c for c in all_cases if c.scene in only]
-    settings = dict(cfg, _registry=reg)
-    cache = RefCache(cache_dir or default_cache())
+    from mi_shellnoise import farm as farm_mod
+    runner = farm if farm is not None else farm_mod.Local()
+    here = isinstance(runner, farm_mod.Local)
     results = {"suite": {k: v for k, v in cfg.items()}, "suite_file": suite["_path"],
                "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                "device": device_info(), "versions": versions(), "methods": status,
                "reference_renderer": ref.name if ref else None, "cases": [],
                "problems": problems}
     results["suite"].setdefault("name", Path(suite["_path"]).stem)
-    for case in all_cases if ref is not None else []:
-        grid = avail if case.methods is None else {
-            n: g for n, g in case.methods.items() if n in avail}
-        try:
-            res = sweep.run_case(case, grid, settings, cache, ref, log)
-        except Exception as e:
-            problems.append({"scene": case.name, "error": f"{type(e).__name__}: {e}"})
-            log(f"[{case.name}] FAILED: {type(e).__name__}: {e}")
-            continue
-        for p in res["problems"]:
-            problems.append({"scene": case.name, **p})
-        results["cases"].append(res)
+    # the cases: a map of run_one_case (here one after the other, or as farm tasks)
+    todo = all_cases if ref is not None else []
+    reg_h = runner.put(reg if here or registry is not None else None)
+    work = [(case, avail if case.methods is None else
+             {n: g for n, g in case.methods.items() if n in avail}, cfg,
+             str(cache_dir or default_cache()), ref.name, reg_h, runner.task_cpus,
+             log if here else None) for case in todo]
+    done = {}
+    for i, out_i in runner.map(run_one_case, work):
+        for line in out_i["log"]:
+            log(line)
+        case = todo[i]
         case._gs = None                                   # free the Gaussians of done cases
+        if "error" in out_i:
+            problems.append({"scene": case.name, "error": out_i["error"]})
+            log(f"[{case.name}] FAILED: {out_i['error']}")
+            continue
+        done[i] = out_i["result"]
+    for i in sorted(done):                                # suite order, whatever finished first
+        res = done[i]
+        for p in res["problems"]:
+            problems.append({"scene": res["name"], **p})
+        results["cases"].append(res)
+    if not here:
+        results["farm"] = runner.summary()
     if hard if hard is not None else cfg.get("hardcases", True):
         hm = {n: reg[n] for n in avail if reg[n].family in ("realtime", "reference")}
         results["hardcases"] = hardcases.run(hm, log=log)
@@ -193,8 +228,15 @@ def run(args) -> int:
               file=sys.stderr)
         return 2
     log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
-    res = run_suite(suite, args.output, args.cache, args.only, args.methods,
-                    False if args.no_hardcases else None, log)
+    from mi_shellnoise import farm
+    if args.farm is not None:
+        farm.ray_module()                # the one-line error before any work without Ray
+    with farm.maybe_session(args) as f:
+        res = run_suite(suite, args.output, args.cache, args.only, args.methods,
+                        False if args.no_hardcases else None, log,
+                        farm=None if isinstance(f, farm.Local) else f)
+    if res.get("farm"):
+        print(res["farm"])
     missing = [m for m, v in res["methods"].items() if v["missing"]]
     if missing:
         print(f"note: methods missing here: {', '.join(missing)} (see the report)")

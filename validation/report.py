@@ -265,6 +265,11 @@ def build(results: dict, out: Path) -> list:
             B.append(("img", plot_scene(scene, cases, metric, out), f"{scene} {metric}"))
         for c in cases:
             B.append(("h", 3, c["name"]))
+            if c.get("device"):                   # a farm run: the worker that timed this case
+                d = c["device"]
+                B.append(("p", f"Every time of this case was measured on farm worker "
+                               f"{d.get('worker', '?')}: {d.get('cpu', '?')} ({d.get('cores', '?')} "
+                               f"cores), OpenGL {d.get('gl_renderer', '?')}."))
             files = case_images(c, out)
             B.append(("p", "Top: reference and each method's lowest-FLIP point (label: FLIP). "
                            "Bottom: reference noise |A - B| / 2 and the FLIP error maps."))

@@ -16,6 +16,8 @@ SUBCOMMANDS = {
     "impulses": ("mi_shellnoise.commands.impulses", "write a scene's generated Gaussians to .npz"),
     "export": ("mi_shellnoise.commands.export", "export curves: strands as Mitsuba curve files"),
     "reference": ("mi_shellnoise.commands.reference", "converged Mitsuba reference render (EXR)"),
+    "render-sequence": ("mi_shellnoise.commands.sequence",
+                        "an animation: one reference per frame of scene time, with previews"),
     "realtime": ("realtime.cli", "render one frame with a realtime method (headless)"),
     "bench": ("mi_shellnoise.commands.bench", "print timings: bench realtime | bench reference"),
     "validate": ("validation.cli", "error against references versus time, with a report"),
