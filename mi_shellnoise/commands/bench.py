@@ -1,10 +1,10 @@
-"""``shellnoise bench {model,realtime,reference}``: commands that print figures (never tests).
+"""``shellnoise bench {model,realtime,reference,farm}``: commands that print figures (never tests).
 
 ``model`` times the numpy specification on a scene (default: the fur bunny): building the
 cells and baking the fields, generating the impulses and expanding them to Gaussians, median of
 ``--repeat`` runs, with the memory of the definition versus the explicit list.
-``realtime`` and ``reference`` are defined by ``realtime.bench`` and
-``mi_shellnoise.commands.bench_reference``.
+``realtime``, ``reference`` and ``farm`` are defined by ``realtime.bench``,
+``mi_shellnoise.commands.bench_reference`` and ``mi_shellnoise.commands.bench_farm``.
 """
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import platform
 import statistics
 import time
 
-TARGETS = {"realtime": "realtime.bench", "reference": "mi_shellnoise.commands.bench_reference"}
+TARGETS = {"realtime": "realtime.bench", "reference": "mi_shellnoise.commands.bench_reference",
+           "farm": "mi_shellnoise.commands.bench_farm"}
 
 
 def configure(p):

@@ -19,7 +19,7 @@ SUBCOMMANDS = {
     "render-sequence": ("mi_shellnoise.commands.sequence",
                         "an animation: one reference per frame of scene time, with previews"),
     "realtime": ("realtime.cli", "render one frame with a realtime method (headless)"),
-    "bench": ("mi_shellnoise.commands.bench", "print timings: bench realtime | bench reference"),
+    "bench": ("mi_shellnoise.commands.bench", "print timings: bench realtime | reference | farm"),
     "validate": ("validation.cli", "error against references versus time, with a report"),
     "view": ("mi_shellnoise.viewer", "interactive authoring viewer"),
 }

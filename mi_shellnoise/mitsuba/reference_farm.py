@@ -91,7 +91,8 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
     todo = [(k, n) for k, n in plan if k not in have]
     reused = k0 + len(have)
     total = k0 + len(plan)
-    stats = {"rendered": 0, "builds": 0, "build_s": 0.0, "reused_passes": reused}
+    stats = {"rendered": 0, "builds": 0, "build_s": 0.0, "reused_passes": reused,
+             "driver_s": 0.0}
 
     def advance(next_k, mean, done, seconds):
         """Merge the finished passes that continue the prefix; write the EXR if it grew."""
@@ -122,6 +123,7 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
                    file=sys.stderr, desc=os.path.basename(out))
         try:
             for _, res in farm.map(render_pass, args):
+                t = time.perf_counter()
                 k = res["k"]
                 os.makedirs(side, exist_ok=True)
                 imageio.write_exr(_pass_path(side, k), res["image"],
@@ -132,6 +134,7 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
                 stats["builds"] += bool(res["built"])
                 stats["build_s"] += res["build_s"] if res["built"] else 0.0
                 next_k, mean, done, seconds = advance(next_k, mean, done, seconds)
+                stats["driver_s"] += time.perf_counter() - t       # serial: bounds the speed-up
                 bar.update(1)
         except farm_mod.FarmError as e:
             msg = str(e)
