@@ -42,6 +42,14 @@ def configure(p):
     p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
     p.add_argument("--numpy-impulses", action="store_true",
                    help="generate impulses with numpy and upload them (fallback path)")
+    p.add_argument("--unlit", action="store_true",
+                   help="ignore the scene's lights, environment and surfaces (the noise alone)")
+    p.add_argument("--shadow-layers", type=int, dest="shadow_layers", default=16,
+                   help="opacity shadow map layers per light: 4, 8, 12 or 16 (default 16)")
+    p.add_argument("--shadow-size", type=int, dest="shadow_size", default=512,
+                   help="shadow map texels per side (default 512)")
+    p.add_argument("--no-shadows", action="store_true", dest="no_shadows",
+                   help="lit, but without shadow maps")
     p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")
     p.add_argument("--json", action="store_true", help="print the frame's stats as JSON")
 
@@ -67,6 +75,9 @@ def run(args) -> int:
     src = noise.gaussians() if args.numpy_impulses else noise
     r = Renderer(src, sc.camera, sc.background)
     try:
+        if not args.unlit:
+            r.set_shot(sc, layers=args.shadow_layers, size=args.shadow_size,
+                       shadows=not args.no_shadows)
         img = r.render(args.method, **knobs)
     except ValueError as e:
         raise scene_mod.SceneError(str(e)) from None

@@ -30,10 +30,15 @@ LOWPASS = 0.3           # px^2, as 3D Gaussian Splatting's screen-space dilation
 
 
 class Renderer:
-    def __init__(self, source, camera, background=(0.0, 0.0, 0.0), ctx=None):
+    def __init__(self, source, camera, background=(0.0, 0.0, 0.0), ctx=None, shot=None,
+                 **lighting):
         self.ctx = ctx or context.create()
         self.camera = camera
         self.background = tuple(float(x) for x in background)
+        self.scene_background = self.background
+        self.lighting = None            # realtime.lighting.Lighting of a lit shot
+        self.lit = False                # the Gaussian buffer of this frame is the lit copy
+        self._clip = False              # noise rays stop at the surfaces (lighting)
         self._targets: dict = {}
         self.buffers: dict = {}         # name -> moderngl.Buffer (memory report)
         self.noise = None
@@ -47,6 +52,15 @@ class Renderer:
             self.set_noise(source)
         else:
             self.set_gaussians(source)
+        if shot is not None:
+            self.set_shot(shot, **lighting)
+
+    def set_shot(self, scene, layers=16, size=512, shadows=True, deep=True):
+        """Light the noise with a scene's lights, environment and surfaces (lighting.py);
+        a scene with none of them renders unlit, exactly as without a shot."""
+        from .lighting import Lighting
+        lt = Lighting(scene, layers=layers, size=size, shadows=shadows, deep=deep)
+        self.lighting = lt if lt.active else None
 
     # ------------------------------------------------------------------ content
     def set_gaussians(self, gs):
@@ -105,7 +119,7 @@ class Renderer:
 
     @property
     def gauss_buffer(self):
-        return self.buffers["gaussians"]
+        return self.buffers["gaussians_lit" if self.lit else "gaussians"]
 
     @property
     def n_kernels(self) -> int:
@@ -145,7 +159,7 @@ class Renderer:
                 "cam_f": tuple(f), "cam_tan": float(np.tan(np.radians(cam.fov_y_deg) / 2)),
                 "viewport": (float(cam.width), float(cam.height)), "group": int(self.group),
                 "rc": self.truncation, "lowpass": float(lowpass), "ns": int(ns),
-                "background": self.background}
+                "background": self.background, "use_clip": self._clip}
 
     def depth_range(self):
         """(near, far) distances of the content's bounding box from the camera."""
@@ -155,10 +169,10 @@ class Renderer:
         near = float(np.linalg.norm(np.maximum(0, np.maximum(lo - o, o - hi))))
         return max(near, 1e-6 * far, 1e-12), max(far, 1e-12)
 
-    def draw_splats(self, prog, order=None):
+    def draw_splats(self, prog, order=None, gauss=None):
         """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices."""
         import moderngl
-        self.gauss_buffer.bind_to_storage_buffer(0)
+        (gauss or self.gauss_buffer).bind_to_storage_buffer(0)
         (order or self._dummy).bind_to_storage_buffer(1)
         if "use_order" in prog:
             prog["use_order"].value = order is not None
@@ -174,19 +188,30 @@ class Renderer:
         vao.release()
 
     # ------------------------------------------------------------------ rendering
-    def render(self, method: str, **knobs) -> np.ndarray:
-        """Render one frame: float32 (H, W, 4), top row first; stats in ``last_stats``."""
+    def render(self, method: str, lit: bool = True, **knobs) -> np.ndarray:
+        """Render one frame: float32 (H, W, 4), top row first; stats in ``last_stats``.
+        With a lit shot (``set_shot``) the noise is shaded and composited over the scene's
+        surfaces (``lit=False``: the unlit noise alone, as without a shot)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}: one of {', '.join(METHODS)}")
         mod = importlib.import_module(f"realtime.{method}")
         timer = context.Timer(self.ctx)
         self.ctx.viewport = (0, 0, self.camera.width, self.camera.height)
         t0 = time.perf_counter()
-        if self.n_kernels == 0:        # e.g. density 0 everywhere: nothing to draw or sort
-            img = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
-            img[..., :3] = self.background
-        else:
-            img = mod.render(self, timer, **knobs)
+        behind = None
+        if lit and self.lighting is not None:
+            behind = self.lighting.prepare(self, timer)
+            self._clip, self.background = True, (0.0, 0.0, 0.0)
+        try:
+            if self.n_kernels == 0:    # e.g. density 0 everywhere: nothing to draw or sort
+                img = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
+                img[..., :3] = self.background
+            else:
+                img = mod.render(self, timer, **knobs)
+        finally:
+            self.lit, self._clip, self.background = False, False, self.scene_background
+        if behind is not None:         # the noise (over black) over the surfaces
+            img[..., :3] += (1.0 - img[..., 3:]) * behind
         wall = (time.perf_counter() - t0) * 1e3
         frags = sum(p.get("fragments", 0) for p in timer.passes.values())
         self.last_stats = {"method": method, "kernels": self.n_kernels,
@@ -201,6 +226,8 @@ class Renderer:
         out = {k: b.size for k, b in self.buffers.items()}
         if self.grid is not None:
             out.update(self.grid.memory())
+        if self.lighting is not None:
+            out.update(self.lighting.memory())
         for (name, size), tex in self._targets.items():
             bpc = {"f4": 4, "i4": 4, "f2": 2, "f1": 1}.get(getattr(tex, "dtype", "f4"), 4)
             out[f"target:{name}"] = size[0] * size[1] * max(tex.components, 1) * bpc

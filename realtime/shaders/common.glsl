@@ -29,6 +29,13 @@ vec3 ray_dir(vec2 p) {
 // gl_FragCoord is bottom-up: pixel (i, j) of the top-first image has centre (i+.5, H-j-.5).
 #ifdef FRAGMENT
 vec3 frag_ray() { return ray_dir(vec2(gl_FragCoord.x, viewport.y - gl_FragCoord.y)); }
+// Opaque surfaces in front of the noise (realtime/lighting.py): every ray is integrated only up
+// to the distance of the surface this pixel sees (R32F at unit 15, rendered by surface.frag).
+uniform bool use_clip;
+layout(binding = 15) uniform sampler2D clip_tex;
+float clip_tmax() { return use_clip ? texelFetch(clip_tex, ivec2(gl_FragCoord.xy), 0).r : 3.4e38; }
+#else
+float clip_tmax() { return 3.4e38; }
 #endif
 
 // World std dev of the pixel filter at the depth of x (the EWA low-pass, Eq. 4): one pixel
@@ -109,20 +116,20 @@ struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; vec3
 // than a slice (a sheet) is one sample at the ray-sheet crossing.
 KEval kernel_from_segs(Seg sg[KG], vec3 col[KG]) {
     KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0, vec3(0.0));
-    float ttau = 0.0, lo = 3.4e38, hi = -3.4e38;
+    float ttau = 0.0, lo = 3.4e38, hi = -3.4e38, tmax = clip_tmax();
     vec3 ctau = vec3(0.0);
     for (int i = 0; i < KG; ++i) {
         Seg r = sg[i];
         if (r.half_len < 0.0 || !(r.line > 0.0)) continue;
         float e2 = rc * rc - (r.half_len / r.sig) * (r.half_len / r.sig);
-        if (e2 < e.e2 && r.tc > 0.0) { e.e2 = e2; e.te = r.tc; e.ce = col[i]; }
-        float tau = seg_tau(r, 0.0, 3.4e38);
+        if (e2 < e.e2 && r.tc > 0.0 && r.tc < tmax) { e.e2 = e2; e.te = r.tc; e.ce = col[i]; }
+        float tau = seg_tau(r, 0.0, tmax);
         e.tau += tau;
         ttau += tau * r.tc;
         ctau += tau * col[i];
         if (tau > 0.0) {
             lo = min(lo, max(r.tc - r.half_len, 0.0));
-            hi = max(hi, r.tc + r.half_len);
+            hi = max(hi, min(r.tc + r.half_len, tmax));
         }
     }
     if (!(e.tau > 0.0)) return e;
@@ -142,7 +149,7 @@ KEval kernel_from_segs(Seg sg[KG], vec3 col[KG]) {
             if (sg[i].half_len < 0.0) continue;
             float ti;
             if (2.0 * sg[i].half_len < dt) {           // thin: its whole depth at its crossing
-                ti = (sg[i].tc >= a && sg[i].tc < b) ? seg_tau(sg[i], 0.0, 3.4e38) : 0.0;
+                ti = (sg[i].tc >= a && sg[i].tc < b) ? seg_tau(sg[i], 0.0, tmax) : 0.0;
             } else {                                   // point sample of the extinction
                 float x = (tm - sg[i].tc) / sg[i].sig;
                 ti = abs(tm - sg[i].tc) < sg[i].half_len ?

@@ -27,7 +27,7 @@ void main() {
     vec3 hi = grid_lo + vec3(grid_dims) * grid_c;
     vec3 ta = (grid_lo - o) * inv, tb = (hi - o) * inv;
     vec3 tn = min(ta, tb), tf = max(ta, tb);
-    float t = max(max(max(tn.x, tn.y), tn.z), 0.0), t_exit = min(min(tf.x, tf.y), tf.z);
+    float t = max(max(max(tn.x, tn.y), tn.z), 0.0), t_exit = min(min(min(tf.x, tf.y), tf.z), clip_tmax());
     vec3 L = vec3(0.0);
     float T = 1.0;
     int samples = 0;

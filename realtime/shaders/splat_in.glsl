@@ -24,13 +24,13 @@ KEval kernel_here() {
 // passes closest to in sigmas (e2), in front of the camera; its depth te and colour ce.
 KEval kernel_shape_here() {
     KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0, vec3(0.0));
-    float L = length(v_D);
+    float L = length(v_D), tmax = clip_tmax();
     for (int i = 0; i < KG; ++i) {
         vec3 qo = v_qo[i].xyz, qd = v_qd[i] / L;
         float qd2 = dot(qd, qd);
         vec3 cr = cross(qo, qd);
         float e2 = dot(cr, cr) / qd2, tc = -dot(qo, qd) / qd2;
-        if (e2 < e.e2 && tc > 0.0 && v_qo[i].w > 0.0) { e.e2 = e2; e.te = tc; e.ce = v_col[i].rgb; }
+        if (e2 < e.e2 && tc > 0.0 && tc < tmax && v_qo[i].w > 0.0) { e.e2 = e2; e.te = tc; e.ce = v_col[i].rgb; }
     }
     return e;
 }

@@ -1,0 +1,427 @@
+"""Realtime lighting of a production shot: lit Gaussians, opaque surfaces, shadow maps.
+
+A scene with emitters or surfaces (``[[light]]``, ``[environment]``, ``[body]``,
+``[[object]]``: ``mi_shellnoise.shot``) is rendered in four steps, the same for every method:
+
+1. Shadow maps, per shadowed light (the first ``MAX_SHADOWED`` lights): an opacity shadow map
+   of the noise (Kim and Neumann 2001; ``layers`` planes across the casters' depth range in
+   the light's orthographic frame, each texel holding the closed-form optical depth of the
+   texel-filtered noise along its light ray up to each plane: shaders/osm.vert/.frag) and a
+   depth map of the surfaces.
+2. Per-Gaussian shading (shaders/shade.comp): each Gaussian's colour c_i becomes the radiance
+   it scatters towards the camera, albedo c_i [sum_l E_l p V_l + A] evaluated at its mean,
+   with the material's phase (isotropic, Henyey-Greenstein, fibre along the Gaussian's long
+   axis), the shadow maps and the environment's order-2 spherical harmonics through the
+   phase (A, unshadowed). The lit copy replaces the Gaussian buffer for the frame, so the
+   methods composite lit Gaussians with their own shaders unchanged.
+3. Surfaces (shaders/surface.vert/.frag): rasterized with depth, diffuse rho / pi times the
+   shadowed irradiance plus the environment's SH irradiance; the environment (or the
+   background) where no surface is hit. The per-pixel distance to the surface clips every
+   noise ray (common.glsl ``clip_tmax``): splats behind the body are hidden, kernels crossing
+   it count up to it.
+4. The method renders the noise over black; the renderer composites it over step 3:
+   rgb + (1 - alpha) L_surface.
+
+Approximations, each measured by the validation suite against the lit reference: single
+scattering only (no multiple scattering between Gaussians); lighting constant over each
+Gaussian (evaluated at its mean); shadows quantised to the map's texels and layers; area lights
+as point lights at their centroid (cosine falloff); environment light unshadowed; surfaces
+diffuse (a plastic or conductor BSDF is drawn with its diffuse reflectance).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import context
+
+MAX_LIGHTS = 4
+MAX_SHADOWED = 2
+PHASES = {"isotropic": 0, "hg": 1, "fibre": 2}
+TYPES = {"directional": 0, "point": 1, "spot": 2, "area": 3}
+SHADOW_LAYERS = (4, 8, 12, 16)
+
+
+def sh9(environment, n: int = 4096) -> np.ndarray:
+    """Order-2 real SH coefficients (9, 3) of the environment's radiance (Fibonacci sphere
+    quadrature, n directions: exact for a constant; |error| ~ 1/n for smooth maps)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5 ** 0.5) * i
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    d = np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+    L = environment.eval(d)
+    return (sh_basis(d).T @ L) * (4.0 * np.pi / n)
+
+
+def sh_basis(d) -> np.ndarray:
+    """(N, 9) real SH basis at unit directions d, in shaders/lighting.glsl's order."""
+    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    return np.stack([np.full_like(x, 0.282095), 0.488603 * y, 0.488603 * z, 0.488603 * x,
+                     1.092548 * x * y, 1.092548 * y * z, 0.315392 * (3 * z * z - 1),
+                     1.092548 * x * z, 0.546274 * (x * x - y * y)], 1)
+
+
+def _frame(d):
+    d = np.asarray(d, float) / np.linalg.norm(d)
+    a = np.array([0.0, 1.0, 0.0]) if abs(d[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    r = np.cross(a, d)
+    r /= np.linalg.norm(r)
+    return r, np.cross(d, r), d
+
+
+def _box_corners(lo, hi):
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])], float)
+
+
+class Lighting:
+    """The lights, environment, material and surfaces of a scene, prepared for the GPU.
+
+    ``layers`` (4..16) and ``size`` (texels per side) are the opacity shadow maps' resolution;
+    ``shadows=False`` turns shadow maps off (every light unshadowed)."""
+
+    def __init__(self, scene, layers: int = 16, size: int = 512, shadows: bool = True,
+                 deep: bool = True):
+        if layers not in SHADOW_LAYERS:
+            raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
+        if not (16 <= int(size) <= 4096):
+            raise ValueError(f"shadow map size: expected 16 to 4096 texels, got {size!r}")
+        self.layers, self.size, self.shadows = int(layers), int(size), bool(shadows)
+        self.deep = bool(deep)          # deep opacity maps (layers from each texel's first hit)
+        self.scene = scene
+        self.lights = list(getattr(scene, "lights", []) or [])[:MAX_LIGHTS]
+        self.environment = getattr(scene, "environment", None)
+        self.surfaces = list(scene.surfaces()) if hasattr(scene, "surfaces") else []
+        mat = scene.material
+        self.albedo = tuple(float(a) for a in mat.albedo)
+        ph = mat.phase if isinstance(mat.phase, dict) else {"type": str(mat.phase)}
+        kind = ph.get("type", "isotropic")
+        self.phase = (PHASES.get(kind, 0), float(ph.get("g", 0.0)),
+                      float(ph.get("beta", ph.get("width", 0.3))))
+        self.sh = sh9(self.environment) if self.environment is not None else np.zeros((9, 3))
+        self._surf_vbo = None
+        self._env_cache = None
+        self._maps: dict = {}           # shadow map textures per (context, light, size, layers)
+
+    @property
+    def active(self) -> bool:
+        return bool(self.lights) or self.environment is not None or bool(self.surfaces)
+
+    # ------------------------------------------------------------------ uniforms
+    def light_uniforms(self) -> dict:
+        n = len(self.lights)
+        ty, rgb = np.zeros(MAX_LIGHTS, np.int32), np.zeros((MAX_LIGHTS, 3), np.float32)
+        a, b = np.zeros((MAX_LIGHTS, 4), np.float32), np.zeros((MAX_LIGHTS, 4), np.float32)
+        for i, L in enumerate(self.lights):
+            ty[i] = TYPES[L.type]
+            if L.type == "directional":
+                d = np.asarray(L.direction, float)
+                a[i, :3] = d / np.linalg.norm(d)
+                rgb[i] = L.irradiance
+            elif L.type in ("point", "spot"):
+                a[i, :3] = L.position
+                rgb[i] = L.irradiance
+                if L.type == "spot":
+                    d = np.asarray(L.direction, float)
+                    b[i, :3] = d / np.linalg.norm(d)
+                    cut = float(L.cutoff_angle)
+                    beam = float(L.beam_width if L.beam_width is not None else 0.75 * cut)
+                    b[i, 3], a[i, 3] = np.cos(np.radians(cut)), np.cos(np.radians(beam))
+            else:                                     # area: a point light at its centroid
+                v, f, _ = L.surface.mesh()
+                tri = v[f]
+                cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+                area = 0.5 * np.linalg.norm(cr, axis=1)
+                a[i, :3] = (tri.mean(1) * area[:, None]).sum(0) / max(area.sum(), 1e-30)
+                nrm = cr.sum(0)
+                b[i, :3] = nrm / max(np.linalg.norm(nrm), 1e-30)
+                rgb[i] = np.asarray(L.radiance, float) * area.sum()
+        return {"sm_deep": self.deep, "n_lights": n, "light_type": ty, "light_rgb": rgb, "light_a": a, "light_b": b,
+                "sh_env": self.sh.astype(np.float32), "has_env": self.environment is not None,
+                "phase_kind": self.phase[0], "phase_g": self.phase[1],
+                "phase_beta": self.phase[2], "albedo": self.albedo, "emission": 0.0}
+
+    # ------------------------------------------------------------------ surfaces
+    def surface_vbo(self, ctx):
+        """Non-indexed triangles (position, normal, reflectance) of every visible surface."""
+        if self._surf_vbo is None and self.surfaces:
+            parts = []
+            for s in self.surfaces:
+                v, f, n = s.mesh()
+                tri = v[f]
+                if n is None:
+                    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+                    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
+                    nt = np.repeat(fn[:, None], 3, 1)
+                else:
+                    nt = n[f]
+                rho = np.asarray(s.bsdf.reflectance if s.bsdf else (0.5, 0.5, 0.5), float)
+                parts.append(np.concatenate([tri, nt, np.broadcast_to(rho, tri.shape)], 2)
+                             .reshape(-1, 9))
+            data = np.concatenate(parts).astype(np.float32)
+            self._surf_vbo = (ctx.buffer(data.tobytes()), len(data))
+        return self._surf_vbo
+
+    def surface_bounds(self, casters_only=False):
+        """(lo, hi) of the surfaces; ``casters_only`` leaves out planes (a floor shadows
+        nothing above it, and its size would waste the shadow map)."""
+        bs = [s.bounds() for s in self.surfaces
+              if not (casters_only and np.ptp(s.vertices, 0).min() < 1e-9)]
+        if not bs:
+            return None
+        return np.min([b[0] for b in bs], 0), np.max([b[1] for b in bs], 0)
+
+    # ------------------------------------------------------------------ shadow maps
+    def shadow_frames(self, noise_bounds):
+        """Per shadowed light: its orthographic frame over the casters (noise + non-plane
+        surfaces), as uniforms."""
+        lo, hi = [np.asarray(b, float) for b in noise_bounds]
+        sb = self.surface_bounds(casters_only=True)
+        if sb is not None:
+            lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
+        corners = _box_corners(lo, hi)
+        frames = []
+        for L in self.lights[:MAX_SHADOWED] if self.shadows else []:
+            if L.type == "directional":
+                d = np.asarray(L.direction, float)
+            else:                                   # towards the casters' centre (approximate)
+                src = np.asarray(L.position if L.type != "area" else
+                                 L.surface.vertices.mean(0), float)
+                d = 0.5 * (lo + hi) - src
+            r, u, d = _frame(d)
+            pr, pu, pd = corners @ r, corners @ u, corners @ d
+            pad = 0.02 * max(np.ptp(pr), np.ptp(pu), 1e-9)
+            box = (pr.min() - pad, pu.min() - pad, pr.max() + pad, pu.max() + pad)
+            texel = max(box[2] - box[0], box[3] - box[1]) / self.size
+            s0, s1 = pd.min() - texel, pd.max() + texel
+            dz = (s1 - s0) / self.layers
+            if self.deep:             # layers of the noise's own depth span after the first hit
+                dz = min(self.span, s1 - s0) / (self.layers - 1)
+            frames.append({"r": r, "u": u, "d": d, "box": box, "texel": texel,
+                           "s_start": s0, "dz": dz, "s_lo": s0, "s_hi": s1})
+        return frames
+
+    def frame_uniforms(self, frames) -> dict:
+        n = MAX_SHADOWED
+        out = {"n_shadowed": len(frames), "sm_r": np.zeros((n, 3), np.float32),
+               "sm_u": np.zeros((n, 3), np.float32), "sm_d": np.zeros((n, 3), np.float32),
+               "sm_box": np.zeros((n, 4), np.float32), "sm_depth": np.zeros((n, 4), np.float32),
+               "sm_surf": np.zeros((n, 2), np.float32)}
+        for i, f in enumerate(frames):
+            u0, v0, u1, v1 = f["box"]
+            out["sm_r"][i], out["sm_u"][i], out["sm_d"][i] = f["r"], f["u"], f["d"]
+            out["sm_box"][i] = (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0))
+            # depth bias: 1.5 texels of slope plus float32 slack, in normalised depth units
+            bias = 1.5 * f["texel"] / (f["s_hi"] - f["s_lo"]) + 1e-5
+            out["sm_depth"][i] = (f["s_start"], f["dz"], self.layers, bias)
+            out["sm_surf"][i] = (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))
+        return out
+
+    def memory(self) -> dict:
+        """Bytes of the shadow maps and the surface vertices."""
+        out = {}
+        for key, val in self._maps.items():
+            if key[0] == "first":
+                out[f"shadow{key[2]}_first"] = key[3] ** 2 * 4
+            else:
+                out[f"shadow{key[1]}"] = len(val[0]) * key[2] ** 2 * 16 + key[2] ** 2 * 4
+        if self._surf_vbo is not None:
+            out["surfaces"] = self._surf_vbo[0].size
+        return out
+
+    # ------------------------------------------------------------------ GPU passes
+    def prepare(self, r, timer):
+        """Steps 1-3 for renderer ``r``'s camera: shadow maps, the lit Gaussian buffer (made
+        ``r.gauss_buffer`` for the frame), the surfaces. Returns the (H, W, 3) radiance behind
+        the noise; binds the per-pixel clip distance for the noise passes."""
+        ctx = r.ctx
+        self.span = self.depth_span(r)
+        frames = self.shadow_frames(r.bounds)
+        self.uniforms = {**self.light_uniforms(), **self.frame_uniforms(frames)}
+        maps = [timer.run(f"shadow_{i}", lambda f=f, i=i: self._shadow_pass(r, f, i))
+                for i, f in enumerate(frames)]
+        self._bind_maps(r, maps)
+        timer.run("shade", lambda: self._shade(r))
+        return timer.run("surfaces", lambda: self._surfaces(r))
+
+    def depth_span(self, r) -> float:
+        """Depth a deep opacity map resolves after the first hit: 4 r_c times the 90th
+        percentile of the Gaussians' largest standard deviation (a kernel and what lies
+        just under it; deeper noise shares the last, open layer)."""
+        key = (id(r.buffers.get("gaussians")), r.n_gaussians)
+        if getattr(self, "_span_key", None) != key:
+            from .gaussians import unpack_means
+            n = r.n_gaussians
+            rec = np.frombuffer(r.buffers["gaussians"].read(n * 80), np.float32) if n else None
+            rad = unpack_means(rec)[1] if n else np.ones(1)
+            self._span, self._span_key = float(4.0 * r.truncation * np.quantile(rad, 0.9)), key
+        return max(self._span, 1e-9)
+
+    def _osm_tex(self):
+        return -(-self.layers // 4)
+
+    def _shadow_pass(self, r, f, i):
+        import moderngl
+        ctx = r.ctx
+        size = (self.size, self.size)
+        key = (id(ctx), i, self.size, self.layers)
+        if key not in self._maps:
+            texs = [ctx.texture(size, 4, dtype="f4") for _ in range(self._osm_tex())]
+            depth = ctx.depth_texture(size)
+            for t in texs:
+                t.filter = (moderngl.LINEAR, moderngl.LINEAR)
+                t.repeat_x = t.repeat_y = False
+            depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            depth.compare_func = ""                  # read depths, not comparisons
+            depth.repeat_x = depth.repeat_y = False
+            self._maps[key] = (texs, depth)
+        texs, depth = self._maps[key]
+        fkey = ("first", id(ctx), i, self.size)
+        if fkey not in self._maps:
+            ft = ctx.texture(size, 1, dtype="f4")
+            ft.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            ft.repeat_x = ft.repeat_y = False
+            self._maps[fkey] = ft
+        first = self._maps[fkey]
+        u0, v0, u1, v1 = f["box"]
+        common = {"o_r": tuple(f["r"]), "o_u": tuple(f["u"]), "o_d": tuple(f["d"]),
+                  "o_box": (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0))}
+        ctx.viewport = (0, 0, *size)
+        # noise: additive optical depth at the layer boundaries
+        fbo = ctx.framebuffer(color_attachments=texs)
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0)
+        if r.n_kernels:
+            prog = r.program("osm.vert", "osm.frag", {"OSM_LAYERS": self.layers})
+            u = {**r.uniforms(), **common, "o_sigma": 0.5 * f["texel"],
+                 "s_start": f["s_start"], "dz": f["dz"]}
+            ctx.enable(moderngl.BLEND)
+            ctx.disable(moderngl.DEPTH_TEST)
+            if self.deep:                      # pass 1: first-hit depth (MIN blending)
+                ffbo = ctx.framebuffer(color_attachments=[first])
+                ffbo.use()
+                ffbo.clear(3.4e38, 3.4e38, 3.4e38, 3.4e38)
+                context.set_uniforms(prog, {**u, "osm_pass": 1})
+                ctx.blend_func = (moderngl.ONE, moderngl.ONE)
+                ctx.blend_equation = moderngl.MIN
+                r.draw_splats(prog, gauss=r.buffers["gaussians"])
+                ffbo.release()
+                fbo.use()
+                first.use(location=2)
+            context.set_uniforms(prog, {**u, "osm_pass": 2 if self.deep else 0})
+            ctx.blend_func = (moderngl.ONE, moderngl.ONE)
+            ctx.blend_equation = moderngl.FUNC_ADD
+            r.draw_splats(prog, gauss=r.buffers["gaussians"])
+            ctx.disable(moderngl.BLEND)
+        fbo.release()
+        # surfaces: depth only
+        dfbo = ctx.framebuffer(depth_attachment=depth)
+        dfbo.use()
+        dfbo.clear(depth=1.0)
+        vbo = self.surface_vbo(ctx)
+        if vbo is not None:
+            prog = self._surface_program(r)
+            context.set_uniforms(prog, {**r.uniforms(), **common, "light_view": True,
+                                        "o_depth": (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))})
+            self._draw_surfaces(r, prog, vbo, depth_only=True)
+        dfbo.release()
+        ctx.viewport = (0, 0, r.camera.width, r.camera.height)
+        return texs, depth, first
+
+    def _bind_maps(self, r, maps):
+        n = self._osm_tex()
+        self._dummy_tex(r)
+        for i in range(MAX_SHADOWED):
+            texs, depth, first = (maps[i] if i < len(maps) else
+                                  ([self._dummy] * n, self._dummy_depth, self._dummy_depth))
+            for j in range(4):                      # OSM_TEX = 4 slots per light in the shader
+                (texs[j] if j < len(texs) else self._dummy).use(location=3 + i * 4 + j)
+            depth.use(location=11 + i)
+            first.use(location=13 + i)
+
+    def _dummy_tex(self, r):
+        if getattr(self, "_dummy", None) is None:
+            self._dummy = r.ctx.texture((1, 1), 4, np.zeros(4, np.float32).tobytes(), dtype="f4")
+            self._dummy_depth = r.ctx.texture((1, 1), 1, np.ones(1, np.float32).tobytes(), dtype="f4")
+
+    def _shade(self, r):
+        n = r.n_gaussians
+        if "gaussians_lit" not in r.buffers or r.buffers["gaussians_lit"].size < max(n, 1) * 80:
+            r._set_buffer("gaussians_lit", np.zeros(max(n, 1) * 20, np.float32).tobytes())
+        cs = r.program("shade.comp")
+        context.set_uniforms(cs, {**r.uniforms(), **self.uniforms})
+        r.buffers["gaussians"].bind_to_storage_buffer(0)
+        r.buffers["gaussians_lit"].bind_to_storage_buffer(11)
+        context.dispatch(cs, n)
+        r.ctx.memory_barrier()
+        r.lit = True
+
+    def _surface_program(self, r):
+        return r.program("surface.vert", "surface.frag")
+
+    def _draw_surfaces(self, r, prog, vbo, depth_only=False):
+        import moderngl
+        ctx = r.ctx
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        ctx.disable(moderngl.BLEND)
+        vao = ctx.vertex_array(prog, [(vbo[0], "3f 3f 3f", "in_pos", "in_nrm", "in_rho")],
+                               skip_errors=True)
+        vao.render(moderngl.TRIANGLES, vertices=vbo[1])
+        vao.release()
+        ctx.disable(moderngl.DEPTH_TEST)
+
+    def _surfaces(self, r):
+        """Radiance behind the noise (H, W, 3) and the clip distances (bound at unit 15)."""
+        import moderngl
+        ctx, cam = r.ctx, r.camera
+        W, H = cam.width, cam.height
+        colour = r.target("surf_colour")
+        dist = r.target("surf_dist", 1, "f4")
+        depth = r.target("surf_depth", dtype="depth")
+        fbo = ctx.framebuffer(color_attachments=[colour, dist], depth_attachment=depth)
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        dfbo = ctx.framebuffer(color_attachments=[dist])   # miss: no clip (huge distance)
+        dfbo.clear(3.0e38, 3.0e38, 3.0e38, 3.0e38)
+        dfbo.release()
+        fbo.use()
+        vbo = self.surface_vbo(ctx)
+        if vbo is not None:
+            prog = self._surface_program(r)
+            near, far = self._clip_range(r)
+            context.set_uniforms(prog, {**r.uniforms(), **self.uniforms, "light_view": False,
+                                        "z_near": near, "z_far": far,
+                                        "normal_offset": self._normal_offset(r)})
+            self._draw_surfaces(r, prog, vbo)
+        fbo.release()
+        dist.use(location=15)
+        img = context.read_rgba(colour)
+        hit = img[..., 3:] > 0.5
+        return np.where(hit, img[..., :3], self.miss_radiance(r))
+
+    def _normal_offset(self, r):
+        f = self.shadow_frames(r.bounds) if self.shadows else []
+        return float(2.0 * max([x["texel"] for x in f], default=0.0))
+
+    def _clip_range(self, r):
+        lo, hi = r.bounds
+        sb = self.surface_bounds()
+        if sb is not None:
+            lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
+        o = np.asarray(r.camera.origin, float)
+        far = float(np.linalg.norm(np.maximum(np.abs(lo - o), np.abs(hi - o)))) * 1.01 + 1e-6
+        return max(far * 1e-5, 1e-6), far
+
+    def miss_radiance(self, r):
+        """What a camera ray that hits no surface sees: the environment, else the background."""
+        cam = r.camera
+        if self.environment is None:
+            return np.asarray(r.scene_background, np.float32)
+        key = (cam.width, cam.height, tuple(cam.origin), tuple(cam.basis()[2]))
+        if self._env_cache is None or self._env_cache[0] != key:
+            dirs = cam.pixel_rays()
+            L = self.environment.eval(dirs.reshape(-1, 3)).reshape(cam.height, cam.width, 3)
+            self._env_cache = (key, L.astype(np.float32))
+        return self._env_cache[1]
+

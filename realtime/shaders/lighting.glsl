@@ -1,0 +1,148 @@
+// Realtime lighting (realtime/lighting.py): the scene's lights, the environment as order-2
+// spherical harmonics, the material's phase function and the opacity shadow maps. Included by
+// the per-Gaussian shading pass (shade.comp) and the surface pass (surface.frag).
+//
+// Lights: type 0 directional (light_a.xyz = unit direction the light travels, rgb = irradiance),
+// 1 point (light_a.xyz = position, rgb = intensity), 2 spot (as point; light_b = axis, cos of
+// the cutoff and of the beam width: Mitsuba's linear falloff in angle), 3 area (a point light
+// at the shape's centroid: rgb = radiance * area, light_b.xyz = its normal: cosine falloff).
+
+#ifndef MAX_LIGHTS
+#define MAX_LIGHTS 4
+#endif
+#ifndef MAX_SHADOWED
+#define MAX_SHADOWED 2        // lights with shadow maps (the first ones of the list)
+#endif
+#ifndef OSM_TEX
+#define OSM_TEX 4             // RGBA32F textures per opacity shadow map: 4 layers each
+#endif
+
+uniform int n_lights;
+uniform int light_type[MAX_LIGHTS];
+uniform vec3 light_rgb[MAX_LIGHTS];
+uniform vec4 light_a[MAX_LIGHTS];
+uniform vec4 light_b[MAX_LIGHTS];
+uniform vec3 sh_env[9];          // environment radiance, real SH l <= 2 (rgb per coefficient)
+uniform bool has_env;
+
+// Shadow map frame of light l: ortho along sm_d (the direction light travels), axes sm_r, sm_u;
+// sm_box = (u0, v0, 1/(u1-u0), 1/(v1-v0)); sm_depth = (s_start, layer thickness, layers, bias).
+uniform int n_shadowed;
+uniform vec3 sm_r[MAX_SHADOWED];
+uniform vec3 sm_u[MAX_SHADOWED];
+uniform vec3 sm_d[MAX_SHADOWED];
+uniform vec4 sm_box[MAX_SHADOWED];
+uniform vec4 sm_depth[MAX_SHADOWED];
+uniform vec2 sm_surf[MAX_SHADOWED];   // surface depth map: (s_lo, 1 / (s_hi - s_lo))
+layout(binding = 3) uniform sampler2D osm_tex[MAX_SHADOWED * OSM_TEX];
+#if MAX_SHADOWED * OSM_TEX != 8
+#error "units 3..10 hold the opacity maps, 11..12 the surface depth maps (lighting.py _bind_maps)"
+#endif
+layout(binding = 11) uniform sampler2D surf_depth[MAX_SHADOWED];
+layout(binding = 13) uniform sampler2D sm_first[MAX_SHADOWED];   // deep maps: first-hit depth
+uniform bool sm_deep;
+
+// Phase (propagation convention as the Mitsuba reference: light travels along d_in, leaves
+// along w_out): 0 isotropic, 1 Henyey-Greenstein (g), 2 fibre (lobe width beta about axis t).
+uniform int phase_kind;
+uniform float phase_g;
+uniform float phase_beta;
+
+float phase_eval(vec3 d_in, vec3 w_out, vec3 t) {
+    if (phase_kind == 1) {
+        float g = phase_g, den = 1.0 + g * g - 2.0 * g * dot(d_in, w_out);
+        return (1.0 - g * g) / (4.0 * PI * den * sqrt(den));
+    }
+    if (phase_kind == 2) {                       // x = w.t ~ N(d.t, beta) on [-1, 1], uniform azimuth
+        float mu = dot(d_in, t), s = phase_beta * sqrt(2.0);
+        float z = 0.5 * (erf_s((1.0 - mu) / s) - erf_s((-1.0 - mu) / s));
+        float x = (dot(w_out, t) - mu) / s;
+        return exp(-x * x) / (phase_beta * sqrt(2.0 * PI) * max(z, 1e-12)) / (2.0 * PI);
+    }
+    return 1.0 / (4.0 * PI);
+}
+
+// Real SH basis, l <= 2 (the usual order: Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22).
+void sh_basis(vec3 n, out float y[9]) {
+    y[0] = 0.282095;
+    y[1] = 0.488603 * n.y; y[2] = 0.488603 * n.z; y[3] = 0.488603 * n.x;
+    y[4] = 1.092548 * n.x * n.y; y[5] = 1.092548 * n.y * n.z;
+    y[6] = 0.315392 * (3.0 * n.z * n.z - 1.0);
+    y[7] = 1.092548 * n.x * n.z; y[8] = 0.546274 * (n.x * n.x - n.y * n.y);
+}
+// sum_lm k_l c_lm Y_lm(n): k = (1, 1, 1) radiance; (pi, 2pi/3, pi/4) cosine irradiance
+// (Ramamoorthi-Hanrahan 2001); (1, g, g^2) a Henyey-Greenstein phase (Funk-Hecke).
+vec3 sh_eval(vec3 n, vec3 k) {
+    float y[9];
+    sh_basis(n, y);
+    vec3 r = sh_env[0] * y[0] * k.x;
+    for (int i = 1; i < 4; ++i) r += sh_env[i] * y[i] * k.y;
+    for (int i = 4; i < 9; ++i) r += sh_env[i] * y[i] * k.z;
+    return max(r, vec3(0.0));
+}
+
+// Incident light l at x: direction towards the light (wl), distance and unshadowed radiance
+// scale (irradiance on a plane facing it); 0 outside a spot's cone or behind an area light.
+vec3 light_at(int l, vec3 x, out vec3 wl, out float dist) {
+    int ty = light_type[l];
+    if (ty == 0) { wl = -light_a[l].xyz; dist = 3.4e38; return light_rgb[l]; }
+    vec3 v = light_a[l].xyz - x;
+    dist = max(length(v), 1e-12);
+    wl = v / dist;
+    float f = 1.0 / (dist * dist);
+    if (ty == 2) {
+        float c = dot(-wl, light_b[l].xyz);
+        float ang = acos(clamp(c, -1.0, 1.0)), cut = acos(light_b[l].w), beam = acos(light_a[l].w);
+        f *= ang <= beam ? 1.0 : (ang >= cut ? 0.0 : (cut - ang) / max(cut - beam, 1e-6));
+    } else if (ty == 3) {
+        f *= max(dot(-wl, light_b[l].xyz), 0.0);
+    }
+    return light_rgb[l] * f;
+}
+
+// Transmittance of the noise from x towards shadowed light l (opacity shadow map: optical
+// depth at layer boundaries s_start + (j+1) dz, linear in between, bilinear across texels).
+float osm_layer(int l, int j, vec2 uv) {
+    // sampler arrays may only be indexed by dynamically uniform values (l is): select t in a
+    // loop of constant bounds; explicit LOD, since the branch is not uniform
+    int t = j / 4, c = j - 4 * t;
+    float r = 0.0;
+    for (int i = 0; i < OSM_TEX; ++i) {
+        if (i == t) r = textureLod(osm_tex[l * OSM_TEX + i], uv, 0.0)[c];
+    }
+    return r;
+}
+vec2 sm_uv(int l, vec3 x) {
+    return (vec2(dot(x, sm_r[l]), dot(x, sm_u[l])) - sm_box[l].xy) * sm_box[l].zw;
+}
+float noise_T(int l, vec3 x) {
+    vec2 uv = sm_uv(l, x);
+    if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
+    int nl = int(sm_depth[l].z);
+    float s0 = sm_deep ? textureLod(sm_first[l], uv, 0.0).r : sm_depth[l].x;
+    if (s0 > 1e37) return 1.0;                                   // no noise in this texel
+    float f = (dot(x, sm_d[l]) - s0) / sm_depth[l].y - 1.0;      // layer-boundary index
+    if (f < -1.0) return 1.0;
+    int j = int(floor(f));
+    float w = f - float(j);
+    float t0 = j < 0 ? 0.0 : osm_layer(l, min(j, nl - 1), uv);
+    float t1 = osm_layer(l, clamp(j + 1, 0, nl - 1), uv);
+    return exp(-max(mix(t0, t1, clamp(w, 0.0, 1.0)), 0.0));
+}
+// Opaque surfaces between x and shadowed light l (depth map, 2x2 percentage-closer filter).
+float surface_V(int l, vec3 x) {
+    vec2 uv = sm_uv(l, x);
+    if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
+    float s = (dot(x, sm_d[l]) - sm_surf[l].x) * sm_surf[l].y;
+    vec2 ts = 1.0 / vec2(textureSize(surf_depth[l], 0));
+    float v = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        vec2 o = (vec2(i & 1, i >> 1) - 0.5) * ts;
+        float m = textureLod(surf_depth[l], uv + o, 0.0).r;    // 1: no surface in this texel
+        v += m >= 1.0 || s <= m + sm_depth[l].w ? 0.25 : 0.0;
+    }
+    return v;
+}
+float shadow(int l, vec3 x) {
+    return l < n_shadowed ? noise_T(l, x) * surface_V(l, x) : 1.0;
+}

@@ -1,0 +1,33 @@
+#version 430
+#define FRAGMENT
+// Shaded opaque surfaces: diffuse reflectance rho / pi times the light's irradiance, its
+// shadows (noise opacity map x surface depth map) and the environment's SH irradiance
+// (unshadowed). Writes radiance and the distance along the camera ray (the noise passes
+// integrate each ray only up to it: common.glsl clip_tmax). Light-view mode writes depth only.
+#include "common.glsl"
+#include "lighting.glsl"
+in vec3 v_pos;
+in vec3 v_nrm;
+in vec3 v_rho;
+uniform bool light_view;
+uniform float normal_offset;   // shadow lookups from slightly above the surface (no acne)
+layout(location = 0) out vec4 colour;
+layout(location = 1) out float dist;
+
+void main() {
+    if (light_view) { colour = vec4(0.0); dist = 0.0; return; }
+    vec3 n = normalize(v_nrm);
+    vec3 view = normalize(v_pos - cam_o);
+    if (dot(n, view) > 0.0) n = -n;                    // two-sided
+    vec3 E = vec3(0.0);
+    for (int l = 0; l < n_lights; ++l) {
+        vec3 wl;
+        float d;
+        vec3 Li = light_at(l, v_pos, wl, d);
+        float c = dot(n, wl);
+        if (c > 0.0 && any(greaterThan(Li, vec3(0.0)))) E += Li * c * shadow(l, v_pos + n * normal_offset);
+    }
+    if (has_env) E += sh_eval(n, vec3(PI, 2.0 * PI / 3.0, PI / 4.0));
+    colour = vec4(v_rho / PI * E, 1.0);
+    dist = length(v_pos - cam_o);
+}

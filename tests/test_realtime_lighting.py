@@ -1,0 +1,155 @@
+"""Realtime lighting (realtime/lighting.py): surfaces, lit Gaussians, shadow maps, against closed
+forms; an unlit scene renders exactly as before."""
+import numpy as np
+import pytest
+
+from mi_shellnoise import scene as S
+from mi_shellnoise.camera import Camera
+from mi_shellnoise.model.gaussian import GaussianSet
+
+pytest.importorskip("moderngl")
+from realtime import context  # noqa: E402
+from realtime.lighting import sh9, sh_basis  # noqa: E402
+from realtime.renderer import Renderer  # noqa: E402
+
+SHOT = """
+[mesh]
+shape = "plane"
+size = [1.0, 1.0]
+[shell]
+cell_size = 0.5
+impulses_per_cell = 1.0
+[[shell.kernel]]
+scales = [0.02, 0.02, 0.02]
+mass = 0.001
+colour = [1.0, 1.0, 1.0]
+[camera]
+origin = [0.0, 0.0, 4.0]
+target = [0.0, 0.0, 0.0]
+fov_y = 30.0
+resolution = [32, 32]
+"""
+FLOOR = """
+[[object]]
+name = "wall"
+shape = "plane"
+size = [20.0, 20.0]
+rotate = [90.0, 0.0, 0.0]
+translate = [0.0, 0.0, {z}]
+bsdf = {{ type = "diffuse", reflectance = [{rho}, {rho}, {rho}] }}
+"""
+SUN = """
+[[light]]
+type = "directional"
+direction = [{dx}, {dy}, -1.0]
+irradiance = [2.0, 2.0, 2.0]
+"""
+
+
+def one_gaussian(mass=1e-3, scale=0.05, z=0.0, colour=(1.0, 0.5, 0.25)):
+    return GaussianSet([[0.0, 0.0, z]], np.eye(3)[None], [[scale, scale, scale]], [mass], [colour])
+
+
+def render(text, gs, method="sorted", **kw):
+    sc = S.loads(text, "shot.toml")
+    r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, **kw)
+    img = r.render(method, lowpass=0.0)
+    assert np.isfinite(img).all() and img[..., :3].min() >= 0.0
+    return img, r
+
+
+def test_unlit_scene_is_unchanged():
+    """No light, environment or surface: the shot changes nothing, byte for byte."""
+    gs = one_gaussian(mass=3e-3)
+    sc = S.loads(SHOT, "shot.toml")
+    for m in ("sorted", "oit", "hybrid", "instancing"):
+        a = Renderer(gs, sc.camera, (0.1, 0.2, 0.3)).render(m)
+        r = Renderer(gs, sc.camera, (0.1, 0.2, 0.3), shot=sc)
+        assert r.lighting is None
+        assert np.array_equal(a, r.render(m))
+
+
+def test_sh_projection_and_irradiance():
+    """A constant environment: SH radiance L everywhere, the cosine lobe gives pi L."""
+    class Const:
+        def eval(self, d):
+            return np.tile([0.5, 1.0, 2.0], (len(d), 1))
+    c = sh9(Const())
+    d = np.array([[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]])
+    assert np.allclose(sh_basis(d) @ c, [0.5, 1.0, 2.0], rtol=1e-3)
+    k = np.array([np.pi] + [2 * np.pi / 3] * 3 + [np.pi / 4] * 5)
+    assert np.allclose((sh_basis(d) * k) @ c, np.pi * np.array([0.5, 1.0, 2.0]), rtol=1e-3)
+
+
+def test_surface_under_environment_and_sun():
+    """Diffuse wall facing the camera: rho L under a constant environment (furnace-like), plus
+    rho / pi E cos(theta) under a sun; nothing else."""
+    env = '[environment]\ntype = "constant"\nradiance = [0.4, 0.4, 0.4]\n'
+    gs = one_gaussian(mass=0.0)                                  # no noise at all
+    img, _ = render(SHOT + FLOOR.format(z=-1.0, rho=0.5) + env, gs)
+    assert np.allclose(img[..., :3], 0.5 * 0.4, rtol=2e-3)
+    img, _ = render(SHOT + FLOOR.format(z=-1.0, rho=0.5) + SUN.format(dx=0.0, dy=-1.0), gs)
+    cos = 1.0 / np.sqrt(2.0)
+    assert np.allclose(img[..., :3], 0.5 / np.pi * 2.0 * cos, rtol=2e-3)
+
+
+def test_lit_gaussian_matches_single_scattering():
+    """A thin isolated Gaussian under a sun, isotropic phase: the pixel through its centre is
+    albedo c E / (4 pi) (1 - e^-tau) up to its own shadow (T at its mean, tau_l / 2)."""
+    text = SHOT + SUN.format(dx=0.0, dy=0.0) + "[material]\nalbedo = [0.8, 0.8, 0.8]\n"
+    gs = one_gaussian(mass=2e-4, scale=0.05)
+    img, r = render(text, gs)
+    tau = 2e-4 / (2 * np.pi * 0.05 ** 2) * 0.9973      # line through the centre, r_c = 3
+    c = np.array([1.0, 0.5, 0.25])
+    alpha = img[15:17, 15:17, 3:]                      # the pixels' own opacity (< 1 - e^-tau)
+    expect = 0.8 * c * 2.0 / (4 * np.pi) * alpha * np.exp(-tau / 2)
+    centre = img[15:17, 15:17, :3]
+    assert np.allclose(centre, expect, rtol=0.03), (centre, expect)
+
+
+def test_surface_occludes_noise_behind_it_and_clips_crossing_kernels():
+    """A Gaussian behind an opaque wall is hidden; one centred on the wall shows half of its
+    optical depth along the ray (exact clip of the ray integral)."""
+    wall = FLOOR.format(z=0.0, rho=0.0)
+    for method in ("sorted", "oit", "hybrid", "raymarch"):
+        img, _ = render(SHOT + wall, one_gaussian(mass=5e-3, z=-0.3), method)
+        assert img[..., 3].max() < 1e-6, method
+        img, _ = render(SHOT + wall, one_gaussian(mass=5e-3, z=0.0), method)
+        full, _ = render(SHOT, one_gaussian(mass=5e-3, z=0.0), method)      # no wall
+        tau = -np.log(1.0 - full[14:18, 14:18, 3])
+        a, half = img[14:18, 14:18, 3], 1.0 - np.exp(-tau / 2)
+        tol = 0.12 if method == "raymarch" else 0.02    # raymarch: its step lattice at the cut
+        assert np.abs(a - half).max() < tol * half.max(), (method, a, half)
+
+
+@pytest.mark.parametrize("deep", [True, False])
+def test_noise_shadows_the_wall(deep):
+    """A sheet of noise between the sun and a wall: the wall behind it receives E e^-tau,
+    tau the sheet's optical depth along the light (closed form)."""
+    n = 21
+    xy = np.stack(np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n)), -1).reshape(-1, 2)
+    mean = np.concatenate([xy, np.zeros((len(xy), 1))], 1)
+    s = 0.1                                                    # spacing 0.1: a smooth slab
+    mass = 0.002
+    gs = GaussianSet(mean, np.tile(np.eye(3), (len(mean), 1, 1)), np.full((len(mean), 3), s),
+                     np.full(len(mean), mass), np.ones((len(mean), 3)))
+    text = SHOT.replace("[0.0, 0.0, 4.0]", "[0.0, 0.0, 6.0]").replace("fov_y = 30.0", "fov_y = 60.0") \
+        + FLOOR.format(z=-1.0, rho=0.5) + SUN.format(dx=0.0, dy=0.0) + "[material]\nalbedo = [0, 0, 0]\n"
+    sc = S.loads(text, "shot.toml")
+    r = Renderer(gs, sc.camera, sc.background, shot=sc, size=256, deep=deep)
+    behind = r.lighting.prepare(r, context.Timer(r.ctx))      # the wall's radiance alone
+    tau = 0.9707 * mass / (0.1 * 0.1)        # areal density of the slab (r_c = 3 ball: 97.07 %)
+    lit = 0.5 / np.pi * 2.0
+    centre = behind[12:20, 12:20].mean()
+    assert abs(centre - lit * np.exp(-tau)) < 0.05 * lit * np.exp(-tau), (centre, lit * np.exp(-tau))
+    assert abs(behind[0, 0].mean() - lit) < 1e-3 * lit          # outside the slab's shadow
+
+
+def test_grazing_and_degenerate_lights_stay_finite():
+    text = SHOT + FLOOR.format(z=-0.5, rho=0.7) + SUN.format(dx=1e6, dy=0.0) + \
+        '[environment]\ntype = "constant"\nradiance = [1e-30, 0, 0]\n' + \
+        "[material]\nalbedo = [1, 1, 1]\nphase = { type = \"hg\", g = 0.99 }\n"
+    flat = GaussianSet([[0, 0, 0], [0.01, 0, 0]], np.tile(np.eye(3), (2, 1, 1)),
+                       [[0.05, 0.05, 0.0], [1e-7, 0.05, 0.05]], [1e-2, 1.0], [[1, 1, 1]] * 2)
+    for m in ("sorted", "oit", "hybrid", "instancing", "raymarch"):
+        render(text, flat, m)
