@@ -153,3 +153,26 @@ def test_grazing_and_degenerate_lights_stay_finite():
                        [[0.05, 0.05, 0.0], [1e-7, 0.05, 0.05]], [1e-2, 1.0], [[1, 1, 1]] * 2)
     for m in ("sorted", "oit", "hybrid", "instancing", "raymarch"):
         render(text, flat, m)
+
+
+def test_viewer_lit_preview_follows_the_light_edit(tmp_path):
+    """The viewer's live renderer is lit by the document's [[light]]; editing the light's
+    direction (an undoable edit, saved with the scene) changes the preview; unlit is the
+    noise alone."""
+    from mi_shellnoise.viewer.edits import Document
+    from mi_shellnoise.viewer.live import Live
+    p = tmp_path / "shot.toml"
+    p.write_text(SHOT + FLOOR.format(z=-1.0, rho=0.5) + SUN.format(dx=0.0, dy=-1.0))
+    doc = Document(str(p))
+    from realtime import context as ctxmod
+    live = Live(doc, doc.scene.camera, ctxmod.create())
+    a = live.render("sorted", doc.scene.camera)
+    doc.set_light(0, direction=[0.0, 0.0, -1.0])
+    live.sync()
+    b = live.render("sorted", doc.scene.camera)
+    wall = 0.5 / np.pi * 2.0                          # corners: the wall, no noise in front
+    assert np.allclose(a[0, 0, :3], wall / np.sqrt(2), rtol=0.01)
+    assert np.allclose(b[0, 0, :3], wall, rtol=0.01)
+    assert "direction = [0.0, 0.0, -1.0]" in doc.text()          # saved with the scene
+    unlit = live.render("sorted", doc.scene.camera, lit=False)
+    assert unlit[0, 0, :3].max() == 0.0 and unlit[..., 3].max() > 0.0   # the noise alone

@@ -75,6 +75,7 @@ class Viewer:
         self.frame_camera = None              # the camera of the frame on screen
         self.method = method
         self.knobs = {"ns": 0, "weight": 7, "lowpass": 0.3, "radius": 1.0, "step": 0.0}
+        self.lit = True                 # lit preview (the scene's lights and surfaces)
         self.live = Live(self.doc, self.camera(), ctx=self.ctx)
         self.frame = None
         self.frame_ms = deque(maxlen=30)      # whole window frames that rendered
@@ -330,7 +331,7 @@ class Viewer:
             # compare with the realtime frame of the same view, rendered now
             cam = self.ref.camera
             if self.ref.image.shape[:2] == (cam.height, cam.width):
-                frame = self.live.render(self.method, cam, **self.knobs_for())
+                frame = self.live.render(self.method, cam, lit=self.lit, **self.knobs_for())
                 self.ref_cmp = compare(self.ref.image, frame)
                 self.ref_cmp["frame"] = frame
                 self.touch()
@@ -384,7 +385,7 @@ class Viewer:
         t0 = time.perf_counter()
         cam = self.camera()
         try:
-            self.frame = self.live.render(self.method, cam, **self.knobs_for())
+            self.frame = self.live.render(self.method, cam, lit=self.lit, **self.knobs_for())
             self.frame_camera = cam
         except Exception as e:  # noqa: BLE001 - a renderer failure keeps the window alive
             self.status = f"error: {self.method}: {type(e).__name__}: {str(e)[:300]}"
@@ -678,6 +679,7 @@ class App:
         im.text_colored(col, v.status)
         im.pop_text_wrap_pos()
         self.view_section()
+        self.lighting_section()
         self.kernel_section()
         self.shell_section()
         self.paint_section()
@@ -755,6 +757,31 @@ class App:
         im.same_line()
         if im.button("Scene camera = this view"):
             v.act(v.view_to_scene)
+
+    def lighting_section(self):
+        """Lit preview toggle; the first directional light's direction as azimuth / elevation
+        (an edit of the scene's [[light]], saved with it)."""
+        im, v, doc = self.imgui, self.v, self.v.doc
+        sc = doc.scene
+        if sc is None or not (sc.lights or sc.environment is not None or sc.surfaces()) \
+                or not self.header("Lighting"):
+            return
+        ch, lit = im.checkbox("lit preview (off: the unlit noise)", v.lit)
+        if ch:
+            v.lit = lit
+            v.touch()
+        for i, L in enumerate(sc.lights):
+            if L.type != "directional":
+                continue
+            d = -np.asarray(L.direction, float)            # towards the light
+            d /= np.linalg.norm(d)
+            az = float(np.degrees(np.arctan2(d[0], d[2])))
+            el = float(np.degrees(np.arcsin(np.clip(d[1], -1.0, 1.0))))
+            ch, (az, el) = im.slider_float2(f"sun azimuth, elevation##{i}", [az, el], -180.0, 180.0)
+            a, e = np.radians(az), np.radians(float(np.clip(el, -89.9, 89.9)))
+            to = [np.cos(e) * np.sin(a), np.sin(e), np.cos(e) * np.cos(a)]
+            self._edit(ch, doc.set_light, i, direction=[-float(x) for x in to])
+            break
 
     def kernel_section(self):
         im, v, doc = self.imgui, self.v, self.v.doc

@@ -255,6 +255,15 @@ class Document:
         spec.update(params)
         self.set_field("orientation", spec)
 
+    def set_light(self, index: int, **kv):
+        """Keys of the ``index``-th ``[[light]]`` (e.g. a directional light's ``direction``)."""
+        lights = self.toml.get("light")
+        if lights is None or not 0 <= index < len(lights):
+            raise SceneError(f"{self.path}: light[{index}]: no such [[light]]")
+        with self.edit(f"light[{index}] " + ", ".join(kv)):
+            for k, v in kv.items():
+                lights[index][k] = clean(v)
+
     def set_camera(self, cam: Camera):
         """Write a view into ``[camera]`` (the view a reference or a headless render uses)."""
         with self.edit("camera"):

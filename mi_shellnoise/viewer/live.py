@@ -132,6 +132,8 @@ class Live:
                 what.append("kernel")
             what = "+".join(what) or "view"
         self.renderer.background = tuple(float(x) for x in new.background)
+        self.renderer.scene_background = self.renderer.background
+        self.renderer.set_shot(new)          # lights, environment, surfaces: the lit preview
         return what
 
     def _time(self, sc):
@@ -145,8 +147,9 @@ class Live:
         self.noise.bake(self.time)
         self.renderer.update_fields()
 
-    def render(self, method: str, camera, **knobs) -> np.ndarray:
-        """One frame (float32 (H, W, 4), top row first) of the current scene."""
+    def render(self, method: str, camera, lit: bool = True, **knobs) -> np.ndarray:
+        """One frame (float32 (H, W, 4), top row first) of the current scene: lit by its
+        lights over its surfaces (``lit=False``: the unlit noise alone)."""
         self.camera = camera
         self.renderer.set_camera(camera)
-        return self.renderer.render(method, **knobs)
+        return self.renderer.render(method, lit=lit, **knobs)
