@@ -27,7 +27,7 @@ def unit(a):
     return a / np.linalg.norm(a, axis=-1, keepdims=True)
 
 
-# (d, t): oblique, perpendicular to the strand, nearly along it
+# (wi, t): oblique, perpendicular to the strand, nearly along it
 DIRS = [(unit([0.7, -0.3, 0.2]), unit([0.2, 0.5, 0.84])),
         (unit([1.0, 0.0, 0.0]), unit([0.0, 0.0, 1.0])),
         (unit([0.05, 0.1, -1.0]), unit([0.0, 0.3, 0.95]))]
@@ -72,26 +72,23 @@ def test_energy_by_quadrature(params):
 
 
 def test_lobes_are_where_hair_shading_puts_them():
-    """R peaks on the specular cone tilted by 2 alpha; TT forward (dphi = pi at h = 0); TRT
-    redder than R (it crossed the pigment twice); more melanin: darker."""
+    """R peaks on the specular cone tilted by 2 alpha; TT forward (wo = -wi: the light went
+    through); TRT redder than R (it crossed the pigment twice); more melanin: darker."""
     p = F.HairParams(1.0, 0.3, 0.15, 0.3, scale_tilt=5)
-    d, t = unit([1, 0, 0.3]), np.array([0.0, 0.0, 1.0])
-    sin_i = -d @ t
+    wi, t = unit([1, 0, 0.3]), np.array([0.0, 0.0, 1.0])
+    sin_i = wi @ t
     th = np.radians(np.linspace(-89.5, 89.5, 2001))
-    wr = np.stack([-np.cos(th), np.zeros_like(th), np.sin(th)], -1)       # back towards light
     si, ci = F.tilted(sin_i, np.sqrt(1 - sin_i ** 2), 0, p.scale_tilt)
     M = F.longitudinal(si, ci, np.sin(th), np.cos(th), F.variances(p.longitudinal_roughness)[0])
     # the peak of the finite-width lobe sits slightly off the cone (I_0 prefactor): < 0.01 rad
-    assert abs(th[np.argmax(M)] - (np.arcsin(d @ t) + 2 * np.radians(5))) < 1e-2
+    assert abs(th[np.argmax(M)] - (-np.arcsin(sin_i) + 2 * np.radians(5))) < 1e-2
     A = F.attenuation(sin_i, np.sqrt(1 - sin_i ** 2), 0.0, p)
     assert A[0][0] == A[0][2] and A[2][0] / A[2][2] > 3                   # R white, TRT red
-    S = F.scatter(d, wr, t, 0.0, p).sum(-1)
-    assert S.max() > 0
-    fwd = unit([1, 0, 0.3])
-    assert F.scatter(d, fwd, t, 0.0, F.HairParams(0, 0, 0.3, 0.3)).sum() > \
-        F.scatter(d, unit([0, 1, 0.3]), t, 0.0, F.HairParams(0, 0, 0.3, 0.3)).sum()
-    dark = F.albedo(d, t, 0.3, F.HairParams(4.0, 0.2)).sum()
-    light = F.albedo(d, t, 0.3, F.HairParams(0.2, 0.2)).sum()
+    clear = F.HairParams(0, 0, 0.3, 0.3)
+    assert F.scatter(wi, -wi, t, 0.0, clear).sum() > \
+        3 * F.scatter(wi, unit([0, 1, 0.3]), t, 0.0, clear).sum()
+    dark = F.albedo(wi, t, 0.3, F.HairParams(4.0, 0.2)).sum()
+    light = F.albedo(wi, t, 0.3, F.HairParams(0.2, 0.2)).sum()
     assert dark < light
 
 
@@ -286,10 +283,32 @@ def test_lit_integrator_renders_the_far_field_hair_phase():
     sun = {"sun": {"type": "directional", "direction": d_light.tolist(),
                    "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}}
     img = render(integ, cam, spp=8192, seed=1, extra=sun)
-    want = -np.expm1(-tau) * F.far_field(d_light, np.array([0, 0, 1.0]), ax, params)
+    # wi: towards the camera, wo: towards the sun
+    want = -np.expm1(-tau) * F.far_field(np.array([0, 0, 1.0]), -d_light, ax, params)
     got = img.reshape(-1, 3).mean(0)
     assert np.all(np.isfinite(img))
     assert np.allclose(got, want, rtol=0.03), (got, want)
+
+
+def test_phase_maps_the_bsdf_convention_and_samples_the_adjoint():
+    """Phase('hair').eval(d, w) = S(wi = w, wo = -d); sample(d) draws w given wi = -d with
+    weight eval(-w, -d) / pdf(d, w) (what a path from the camera needs: not reciprocal)."""
+    params = F.HairParams(1.0, 0.4, 0.25, 0.35, scale_tilt=6)
+    ph = Phase("hair", hair=params)
+    rng = np.random.default_rng(8)
+    n = 4000
+    d, w, t = (unit(rng.normal(size=(n, 3))) for _ in range(3))
+    h = rng.uniform(-1, 1, n)
+    got = np.array(ph.eval(V(d), V(w), V(t), mi.Float(h.astype(np.float32)))).T
+    ref = F.scatter(w, -d, t, h, params)
+    assert np.allclose(got, ref, rtol=3e-4, atol=1e-4 * ref.max())
+    assert not np.allclose(ref, F.scatter(-d, w, t, h, params), rtol=1e-2)   # not reciprocal
+    u = [mi.Float(x) for x in rng.random((4, n)).astype(np.float32)]
+    ws, wgt, pdf = ph.sample(V(d), u[0], u[1], V(t), u[2], u[3], mi.Float(h.astype(np.float32)))
+    adj = np.array(ph.eval(-ws, V(-d), V(t), mi.Float(h.astype(np.float32)))).T
+    pd = np.array(ph.pdf(V(d), ws, V(t), mi.Float(h.astype(np.float32))))
+    assert np.allclose(np.array(pdf), pd, rtol=1e-5)
+    assert np.allclose(np.array(wgt).T, adj / pd[:, None], rtol=1e-4)
 
 
 def test_phase_object_and_scene_keys():

@@ -94,8 +94,12 @@ def test_phase_normalized_and_sampled_as_evaluated(phase):
     integral = np.mean(np.array(phase.eval(d, w, t))) * 4 * np.pi
     assert abs(integral - 1) < 0.02, integral
     # sampling: E_sample[g(w)] equals the integral of g p for g(w) = w.t and w.d
-    ws, wgt = phase.sample(d, mi.Float(u[2]), mi.Float(u[3]), t)
-    assert np.all(np.array(wgt) == 1.0)
+    ws, wgt, pdf = phase.sample(d, mi.Float(u[2]), mi.Float(u[3]), t)
+    assert np.allclose(np.array(pdf), np.array(phase.eval(d, ws, t)), rtol=1e-5)
+    adj = np.array(phase.eval(-ws, -d, t)) / np.array(pdf)      # the adjoint weight
+    assert np.allclose(np.array(wgt), adj, rtol=1e-4)
+    if phase.kind != "fibre":
+        assert np.all(np.array(wgt) == 1.0)
     pw = np.array(phase.eval(d, w, t)) * 4 * np.pi
     for ax in (t, d):
         lhs = np.mean(np.array(dr.dot(ws, ax)))

@@ -2,7 +2,8 @@
 strand axis, traced (``cuda_ad_rgb`` runs the same code: no Python branch on lane values).
 
 Term for term ``model/fibre.py`` (its docstring states the model, its normalisation and the
-sampling); the differences are float32 and the Bessel function: log I_0 uses Abramowitz and
+sampling; the same BSDF-style convention: ``wi`` towards the viewer, ``wo`` towards the light);
+``phase.Phase`` maps it to the propagation convention of the phase functions. The differences are float32 and the Bessel function: log I_0 uses Abramowitz and
 Stegun 9.8.1 / 9.8.2 (relative error < 2e-7) and the longitudinal exponent is written as
 -k (1 - cos(theta_i + theta_o)) near the peak so that thin lobes (k = 1 / v in the thousands)
 keep float32 precision. The parameters live in opaque device scalars (``set``): a look-dev edit
@@ -124,18 +125,18 @@ class HairLobes:
     def _lum(c):
         return LUM[0] * c[0] + LUM[1] * c[1] + LUM[2] * c[2]
 
-    def _incident(self, d, t, h):
+    def _incident(self, wi, t, h):
         frame = mi.Frame3f(t)
-        wi = frame.to_local(-d)
+        wi = frame.to_local(wi)
         sin_i = dr.clip(wi.z, -1.0, 1.0)
         cos_i = dr.safe_sqrt(1.0 - sin_i * sin_i)
         gamma_i, gamma_t, cos_gt = self.geometry(sin_i, cos_i, h)
         A = self.attenuation(sin_i, cos_i, h, cos_gt)
         return frame, sin_i, cos_i, dr.atan2(wi.y, wi.x), gamma_i, gamma_t, A
 
-    def _lobes(self, inc, w):
+    def _lobes(self, inc, wo):
         frame, sin_i, cos_i, phi_i, gamma_i, gamma_t, A = inc
-        wo = frame.to_local(w)
+        wo = frame.to_local(wo)
         sin_o = dr.clip(wo.z, -1.0, 1.0)
         cos_o = dr.safe_sqrt(1.0 - sin_o * sin_o)
         dphi = dr.atan2(wo.y, wo.x) - phi_i
@@ -151,9 +152,9 @@ class HairLobes:
     def _finite(x):
         return dr.select(dr.isfinite(x), x, 0.0)
 
-    def _eval_pdf(self, inc, w):
+    def _eval_pdf(self, inc, wo):
         A = inc[-1]
-        dens = self._lobes(inc, w)
+        dens = self._lobes(inc, wo)
         lum = [self._lum(a) for a in A]
         total = dr.maximum(lum[0] + lum[1] + lum[2] + lum[3], 1e-30)
         val = mi.Color3f(0.0)
@@ -164,24 +165,26 @@ class HairLobes:
         return mi.Color3f(self._finite(val)), self._finite(pd / total)
 
     # ------------------------------------------------------------------ the API
-    def eval(self, d, w, t, h):
-        """S(d -> w; h): rgb per steradian (``model.fibre.scatter``)."""
-        return self._eval_pdf(self._incident(d, t, h), w)[0]
+    # BSDF convention (``model.fibre``): wi towards the viewer, wo towards the light.
+    def eval(self, wi, wo, t, h):
+        """S(wi, wo; h): rgb per steradian of wo (``model.fibre.scatter``)."""
+        return self._eval_pdf(self._incident(wi, t, h), wo)[0]
 
-    def pdf(self, d, w, t, h):
-        return self._eval_pdf(self._incident(d, t, h), w)[1]
+    def pdf(self, wi, wo, t, h):
+        """Density of ``sample``'s wo given wi (``model.fibre.pdf``)."""
+        return self._eval_pdf(self._incident(wi, t, h), wo)[1]
 
-    def eval_pdf(self, d, w, t, h):
-        return self._eval_pdf(self._incident(d, t, h), w)
+    def eval_pdf(self, wi, wo, t, h):
+        return self._eval_pdf(self._incident(wi, t, h), wo)
 
-    def albedo(self, d, t, h):
+    def albedo(self, wi, t, h):
         """a = sum_p A_p (rgb)."""
-        A = self._incident(d, t, h)[-1]
+        A = self._incident(wi, t, h)[-1]
         return A[0] + A[1] + A[2] + A[3]
 
-    def sample(self, d, t, h, u0, u1, u2, u3):
-        """(w, weight = S(w) / pdf(w), pdf(w)) (``model.fibre.sample``)."""
-        inc = self._incident(d, t, h)
+    def sample(self, wi, t, h, u0, u1, u2, u3):
+        """(wo, weight = S(wo) / pdf(wo), pdf(wo)) given wi (``model.fibre.sample``)."""
+        inc = self._incident(wi, t, h)
         frame, sin_i, cos_i, phi_i, gamma_i, gamma_t, A = inc
         lum = [self._lum(a) for a in A]
         total = dr.maximum(lum[0] + lum[1] + lum[2] + lum[3], 1e-30)
@@ -210,7 +213,7 @@ class HairLobes:
         dphi = dr.select(p < spec.P_MAX, 2.0 * pf * gamma_t - 2.0 * gamma_i + pf * PI + x,
                          TWO_PI * u3)
         sp, cp = dr.sincos(phi_i + dphi)
-        w = frame.to_world(mi.Vector3f(cos_o * cp, cos_o * sp, sin_o))
-        val, pd = self._eval_pdf(inc, w)
+        wo = frame.to_world(mi.Vector3f(cos_o * cp, cos_o * sp, sin_o))
+        val, pd = self._eval_pdf(inc, wo)
         weight = dr.select(pd > 0, val / dr.select(pd > 0, pd, 1.0), 0.0)
-        return w, mi.Color3f(weight), pd
+        return wo, mi.Color3f(weight), pd

@@ -183,8 +183,8 @@ class ShellNoiseLit(ShellNoiseEA):
             k = hashing.pcg(key + depth * 0x9E3779B9)
             t_axis = self._axis(gid, act)
             n = 1 << 22
-            wo, wgt = self.phase.sample(d, uniform(k, n), uniform(k, n + 1), t_axis,
-                                        uniform(k, n + 2), uniform(k, n + 3), h)
+            wo, wgt, _ = self.phase.sample(d, uniform(k, n), uniform(k, n + 1), t_axis,
+                                           uniform(k, n + 2), uniform(k, n + 3), h)
             beta = beta * wgt
             A, ev, t, col, g2 = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
                                                self._skip(gid, act))

@@ -15,16 +15,22 @@ before the event, ``w`` the direction after it; each function returns values per
 * hair (``model.fibre.HairParams``: eumelanin, pheomelanin, longitudinal / azimuthal
   roughness, scale tilt, eta): the R, TT, TRT lobes of Chiang et al. 2016 about the strand
   axis t (``fibre.HairLobes``, the twin of ``model.fibre``, whose docstring states the model and
-  its normalisation). It needs the event's offset ``h`` in [-1, 1] across the strand, drawn
+  its normalisation): p(d -> w) = S(wi = w, wo = -d), Mitsuba ``hair``'s eval(wi, wo) with wi
+  towards the viewer. It needs the event's offset ``h`` in [-1, 1] across the strand, drawn
   uniformly once per event and used for both the light it receives (``eval``) and the
   direction it scatters to (``sample``): averaged over h it is the far-field fibre phase.
   ``eval`` returns the rgb value S = a p (the fibre's pigment absorption a <= 1 times a
-  normalised phase p; a = 1 without pigment), so it integrates to a, not 1.
+  normalised phase; a = 1 without pigment): its integral over the incoming direction d is a.
 
-API, every kind: ``eval(d, w, t, h)`` (Float, or Color3f for hair), ``pdf(d, w, t, h)``,
-``sample(d, u1, u2, t, u3, u4, h) -> (w, weight)`` with weight = eval / pdf (1 for the
-exactly sampled isotropic, hg and fibre kinds); ``dims`` uniforms are used (2, hair 4);
-``needs_axis`` / ``needs_offset`` say whether t / h must be supplied.
+API, every kind. ``eval(d, w, t, h)``: the value per steradian (Float, Color3f for hair).
+``sample(d, u1, u2, t, u3, u4, h) -> (w, weight, pdf)`` is for paths traced from the camera:
+the path travels along ``d`` (so light leaves the event along -d) and continues along ``w``
+(light arrives along -w); ``weight = eval(-w, -d, t, h) / pdf``, the adjoint value over the
+density of w, and ``pdf(d, w, t, h)`` is that density (for MIS against light sampling).
+Isotropic and hg are reciprocal and sampled exactly: weight 1. The fibre kind samples
+eval(d, .) exactly: weight eval(-w, -d) / eval(d, w). Hair samples wo given wi = -d exactly
+(Chiang's lobes, ``model.fibre.sample``): weight S / pdf. ``dims`` uniforms are used (2, hair
+4); ``needs_axis`` / ``needs_offset`` say whether t / h must be supplied.
 """
 from __future__ import annotations
 
@@ -111,7 +117,7 @@ class Phase:
     def eval(self, d, w, t=None, h=None):
         """Value per steradian of scattering d -> w (Float; Color3f for hair)."""
         if self.kind == "hair":
-            return self.lobes.eval(d, w, t, h)
+            return self.lobes.eval(w, -d, t, h)
         if self.kind == "isotropic":
             return mi.Float(INV_4PI)
         if self.kind == "hg":
@@ -125,17 +131,21 @@ class Phase:
         return f * INV_2PI
 
     def pdf(self, d, w, t=None, h=None):
-        """Density of ``sample``'s directions per steradian (= eval except for hair)."""
+        """Density per steradian that ``sample(d, ...)`` returns w."""
         if self.kind == "hair":
-            return self.lobes.pdf(d, w, t, h)
+            return self.lobes.pdf(-d, w, t, h)
         return self.eval(d, w, t)
 
     def sample(self, d, u1, u2, t=None, u3=None, u4=None, h=None):
-        """(w, weight = eval(w) / pdf(w)): exact importance sampling (weight 1 except hair)."""
+        """(w, weight = eval(-w, -d) / pdf, pdf) for a path travelling along d (module doc)."""
         if self.kind == "hair":
-            w, weight, _ = self.lobes.sample(d, t, h, u1, u2, u3, u4)
-            return w, weight
-        return self._sample_dir(d, u1, u2, t), mi.Float(1.0)
+            return self.lobes.sample(-d, t, h, u1, u2, u3, u4)
+        w = self._sample_dir(d, u1, u2, t)
+        pdf = self.eval(d, w, t)
+        if self.kind == "fibre":
+            adj = self.eval(-w, -d, t)
+            return w, dr.select(pdf > 0, adj / dr.select(pdf > 0, pdf, 1.0), 0.0), pdf
+        return w, mi.Float(1.0), pdf
 
     def _sample_dir(self, d, u1, u2, t):
         if self.kind == "isotropic":

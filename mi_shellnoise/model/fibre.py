@@ -1,21 +1,21 @@
 """Fibre scattering: the hair lobes of Chiang et al. 2016 as a phase function of a strand axis.
 
 This module is the specification (numpy, float64). ``mitsuba/fibre.py`` is its Dr.Jit port and
-is held to it on random directions (``tests/test_model_fibre.py``).
+is held to it on random directions (``tests/test_fibre.py``).
 
-What is implemented. A scattering event on a strand of unit tangent ``t`` (root to tip): light
-arrives travelling along ``d`` and leaves along ``w`` (the propagation convention of the other
-phase functions). In a right-handed fibre frame (x, y, t), with the incident direction
-omega_i = -d pointing away from the fibre as in a BSDF,
+What is implemented. A scattering event on a strand of unit tangent ``t`` (root to tip), in the
+BSDF convention of Mitsuba's ``hair``: ``wi`` points from the event towards the viewer (where
+the scattered light goes, the camera side of a path), ``wo`` towards the light (where it comes
+from). In a right-handed fibre frame (x, y, t),
 
-    sin theta_i = -d . t,   sin theta_o = w . t,   phi = atan2(. y, . x),   dphi = phi_o - phi_i,
+    sin theta_i = wi . t,   sin theta_o = wo . t,   phi = atan2(. y, . x),   dphi = phi_o - phi_i,
 
-and ``h`` in [-1, 1] the offset of the incident ray across the strand's width (sin gamma_i = h).
-The strand's scattering function, per steradian of ``w``, is (Chiang et al. 2016, Eq. 1-2 and
-section 4, with d'Eon et al. 2011's longitudinal lobe; the same terms as Mitsuba's ``hair`` BSDF
-and pbrt-v3's ``HairBSDF``):
+and ``h`` in [-1, 1] the offset of the viewing ray across the strand's width (sin gamma_i = h).
+The strand's scattering function, per steradian of ``wo``, is (Chiang et al. 2016, Eq. 1-2
+and section 4, with d'Eon et al. 2011's longitudinal lobe; the terms of Mitsuba's ``hair`` BSDF
+``eval(si.wi, wo)``, cosine included, and of pbrt-v3's ``HairBSDF`` times |cos|):
 
-    S(d -> w; h) = sum_{p=0}^{2} A_p(theta_i, h) M_p(theta_i^(p), theta_o) N_p(dphi; theta_i, h)
+    S(wi, wo; h) = sum_{p=0}^{2} A_p(theta_i, h) M_p(theta_i^(p), theta_o) N_p(dphi; theta_i, h)
                    + A_3(theta_i, h) M_3(theta_i, theta_o) / (2 pi)
 
 * p = 0 R (primary reflection), 1 TT (transmission), 2 TRT (secondary, coloured reflection),
@@ -38,12 +38,15 @@ and pbrt-v3's ``HairBSDF``):
   A_3 = A_2 f T / (1 - f T). sigma_a (per unit fibre radius) = eumelanin (0.419, 0.697, 1.37)
   + pheomelanin (0.187, 0.4, 1.05) (d'Eon et al. 2011; Mitsuba's ``hair`` uses the same).
 
-Normalisation. Since dw = d(sin theta_o) d(phi_o), M_p N_p is a normalised density of ``w`` for
-every lobe and int S dw = a(theta_i, h) = sum_p A_p: the strand's single-scattering albedo. With
-no pigment (sigma_a = 0, T = 1), sum_p A_p = f + (1 - f)^2 (1 + f + f^2 / (1 - f)) = 1 exactly,
-so S is a normalised phase function; with pigment, S = a p where p = S / a is the normalised
-phase function (per channel) and a <= 1 is the fibre's absorption. ``scatter`` returns S (what
-a renderer multiplies by); ``albedo`` returns a.
+Normalisation. Since dwo = d(sin theta_o) d(phi_o), M_p N_p is a normalised density of ``wo``
+for every lobe and int S dwo = a(theta_i, h) = sum_p A_p: the strand's albedo seen from wi.
+With no pigment (sigma_a = 0, T = 1), sum_p A_p = f + (1 - f)^2 (1 + f + f^2 / (1 - f)) = 1
+exactly, so S is a normalised phase function of wo; with pigment, S = a p where p = S / a is
+normalised (per channel) and a <= 1 is the fibre's absorption. ``scatter`` returns S.
+As a volume phase function (propagation convention: light travels along d into the event and
+leaves along w) this is p(d -> w) = S(wi = w, wo = -d): normalised over the direction the
+light came from, which is the variable a path traced from the camera samples. (Chiang's model,
+like Mitsuba's ``hair``, is not exactly reciprocal: the attenuation and offset belong to wi.)
 
 The offset h. A curve renderer (Mitsuba ``hair`` on ``bsplinecurve``) gets h from where the ray
 hits the fibre; a volume has no hit point, so the event draws h uniform in [-1, 1] and uses the
@@ -51,11 +54,11 @@ same h for the light it receives and the direction it scatters to. The phase fun
 volume sees is then the far field (d'Eon et al. 2011, Eq. 10): E_h[S] = (1/2) int S dh
 (``far_field``, by Gauss-Legendre quadrature); per event, S(.; h) is exact and sampled exactly.
 
-Sampling (d'Eon et al. 2013; Chiang section 4.3): a lobe p with probability
+Sampling (d'Eon et al. 2013; Chiang section 4.3), wo given wi: a lobe p with probability
 lum(A_p) / sum_q lum(A_q) (Rec. 709 luminance), sin theta_o from M_p exactly (the longitudinal
 angle of a von Mises-Fisher sample about the mirror direction of theta_i^(p):
 cos Theta = 1 + v log(u + (1 - u) e^(-2/v))), dphi from N_p exactly (logistic inversion; p = 3:
-uniform). pdf(w) = sum_p P_p M_p N_p, and the returned weight is S(w) / pdf(w) exactly.
+uniform). pdf(wo) = sum_p P_p M_p N_p, and the returned weight is S(wo) / pdf(wo) exactly.
 """
 from __future__ import annotations
 
@@ -243,25 +246,23 @@ def frame(t):
     return x, y
 
 
-def _angles(d, w, t):
-    d, w, t = (np.asarray(a, np.float64) for a in (d, w, t))
+def _angles(wi, wo, t):
     x, y = frame(t)
-    wi = -d
-    sin_i, sin_o = np.sum(wi * t, -1), np.sum(w * t, -1)
+    sin_i, sin_o = np.sum(wi * t, -1), np.sum(wo * t, -1)
     cos_i = np.sqrt(np.maximum(1 - sin_i ** 2, 0.0))
     cos_o = np.sqrt(np.maximum(1 - sin_o ** 2, 0.0))
     phi_i = np.arctan2(np.sum(wi * y, -1), np.sum(wi * x, -1))
-    phi_o = np.arctan2(np.sum(w * y, -1), np.sum(w * x, -1))
+    phi_o = np.arctan2(np.sum(wo * y, -1), np.sum(wo * x, -1))
     return sin_i, cos_i, sin_o, cos_o, phi_o - phi_i
 
 
-def _lobes(d, w, t, h, params):
-    """Per lobe (M_p N_p  [density of w], A_p [rgb]); arguments broadcast together."""
-    d, w, t = (np.asarray(a, np.float64) for a in (d, w, t))
-    shape = np.broadcast_shapes(d.shape[:-1], w.shape[:-1], t.shape[:-1], np.shape(h))
-    d, w, t = (np.broadcast_to(a, shape + (3,)) for a in (d, w, t))
+def _lobes(wi, wo, t, h, params):
+    """Per lobe (M_p N_p  [density of wo], A_p [rgb]); arguments broadcast together."""
+    wi, wo, t = (np.asarray(a, np.float64) for a in (wi, wo, t))
+    shape = np.broadcast_shapes(wi.shape[:-1], wo.shape[:-1], t.shape[:-1], np.shape(h))
+    wi, wo, t = (np.broadcast_to(a, shape + (3,)) for a in (wi, wo, t))
     h = np.broadcast_to(np.asarray(h, np.float64), shape)
-    sin_i, cos_i, sin_o, cos_o, dphi = _angles(d, w, t)
+    sin_i, cos_i, sin_o, cos_o, dphi = _angles(wi, wo, t)
     v = variances(params.longitudinal_roughness)
     s = logistic_scale(params.azimuthal_roughness)
     gamma_i, gamma_t, _ = _geometry(sin_i, cos_i, h, params.eta)
@@ -275,9 +276,9 @@ def _lobes(d, w, t, h, params):
     return np.stack(dens), A
 
 
-def scatter(d, w, t, h, params: HairParams):
-    """S(d -> w; h), rgb per steradian (..., 3): the strand's scattering function."""
-    dens, A = _lobes(d, w, t, h, params)
+def scatter(wi, wo, t, h, params: HairParams):
+    """S(wi, wo; h), rgb per steradian of wo (..., 3): the strand's scattering function."""
+    dens, A = _lobes(wi, wo, t, h, params)
     return np.sum(dens[..., None] * A, axis=0)
 
 
@@ -286,15 +287,15 @@ def lobe_probabilities(A):
     return lum / np.sum(lum, axis=0)
 
 
-def pdf(d, w, t, h, params: HairParams):
-    """Density of ``sample``'s directions per steradian."""
-    dens, A = _lobes(d, w, t, h, params)
+def pdf(wi, wo, t, h, params: HairParams):
+    """Density of ``sample``'s directions wo per steradian."""
+    dens, A = _lobes(wi, wo, t, h, params)
     return np.sum(dens * lobe_probabilities(A), axis=0)
 
 
-def albedo(d, t, h, params: HairParams):
-    """a(theta_i, h) = int S dw = sum_p A_p (rgb); 1 without pigment."""
-    sin_i = -np.sum(np.asarray(d, np.float64) * np.asarray(t, np.float64), -1)
+def albedo(wi, t, h, params: HairParams):
+    """a(theta_i, h) = int S dwo = sum_p A_p (rgb); 1 without pigment."""
+    sin_i = np.sum(np.asarray(wi, np.float64) * np.asarray(t, np.float64), -1)
     cos_i = np.sqrt(np.maximum(1 - sin_i ** 2, 0.0))
     return np.sum(attenuation(sin_i, cos_i, np.asarray(h, np.float64), params), axis=0)
 
@@ -306,12 +307,11 @@ def trimmed_logistic_sample(u, s):
     return np.clip(x, -np.pi, np.pi)
 
 
-def sample(d, t, h, u, params: HairParams):
-    """(w, weight = S(w) / pdf(w), pdf(w)) from uniforms u = (u0, u1, u2, u3) in [0, 1)."""
-    d, t = np.asarray(d, np.float64), np.asarray(t, np.float64)
+def sample(wi, t, h, u, params: HairParams):
+    """(wo, weight = S(wo) / pdf(wo), pdf(wo)) given wi, from uniforms u = (u0, u1, u2, u3)."""
+    wi, t = np.asarray(wi, np.float64), np.asarray(t, np.float64)
     u0, u1, u2, u3 = (np.asarray(a, np.float64) for a in u)
     x, y = frame(t)
-    wi = -d
     sin_i = np.sum(wi * t, -1)
     cos_i = np.sqrt(np.maximum(1 - sin_i ** 2, 0.0))
     phi_i = np.arctan2(np.sum(wi * y, -1), np.sum(wi * x, -1))
@@ -321,8 +321,9 @@ def sample(d, t, h, u, params: HairParams):
     p = np.minimum(np.sum(u0[None] >= cdf[:-1], axis=0), P_MAX)
     v = variances(params.longitudinal_roughness)[p]
     s = logistic_scale(params.azimuthal_roughness)
-    si = np.choose(p, [tilted(sin_i, cos_i, q, params.scale_tilt)[0] for q in range(4)])
-    ci = np.choose(p, [tilted(sin_i, cos_i, q, params.scale_tilt)[1] for q in range(4)])
+    tl = [tilted(sin_i, cos_i, q, params.scale_tilt) for q in range(P_MAX + 1)]
+    si = np.choose(p, [a[0] for a in tl])
+    ci = np.choose(p, [a[1] for a in tl])
     with np.errstate(divide="ignore"):
         cos_big = np.clip(1 + v * np.log(u1 + (1 - u1) * np.exp(-2 / v)), -1, 1)
     sin_big = np.sqrt(np.maximum(1 - cos_big ** 2, 0.0))
@@ -332,19 +333,19 @@ def sample(d, t, h, u, params: HairParams):
     dphi = np.where(p < P_MAX, 2 * p * gamma_t - 2 * gamma_i + p * np.pi
                     + trimmed_logistic_sample(u3, s), 2 * np.pi * u3)
     phi_o = phi_i + dphi
-    w = (cos_o * np.cos(phi_o))[..., None] * x + (cos_o * np.sin(phi_o))[..., None] * y \
+    wo = (cos_o * np.cos(phi_o))[..., None] * x + (cos_o * np.sin(phi_o))[..., None] * y \
         + sin_o[..., None] * t
-    pd = pdf(d, w, t, h, params)
-    val = scatter(d, w, t, h, params)
+    pd = pdf(wi, wo, t, h, params)
+    val = scatter(wi, wo, t, h, params)
     weight = np.where((pd > 0)[..., None], val / np.where(pd > 0, pd, 1.0)[..., None], 0.0)
-    return w, weight, pd
+    return wo, weight, pd
 
 
-def far_field(d, w, t, params: HairParams, nodes: int = 64):
-    """E_h[S] = (1/2) int_{-1}^{1} S(d -> w; h) dh (d'Eon et al. 2011 Eq. 10), Gauss-Legendre."""
+def far_field(wi, wo, t, params: HairParams, nodes: int = 64):
+    """E_h[S] = (1/2) int_{-1}^{1} S(wi, wo; h) dh (d'Eon et al. 2011 Eq. 10), Gauss-Legendre."""
     x, wt = np.polynomial.legendre.leggauss(nodes)
-    d, w, t = (np.asarray(a, np.float64) for a in (d, w, t))
+    wi, wo, t = (np.asarray(a, np.float64) for a in (wi, wo, t))
     out = 0.0
     for hk, wk in zip(x, wt):
-        out = out + 0.5 * wk * scatter(d, w, t, np.full(d.shape[:-1], hk), params)
+        out = out + 0.5 * wk * scatter(wi, wo, t, np.full(wi.shape[:-1], hk), params)
     return out
