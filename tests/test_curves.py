@@ -157,3 +157,15 @@ def test_curve_baseline_scene_renders_the_shot(tmp_path):
     assert img[6:10, 6:10].mean() > 0.02                    # the lit ball and its fur
     assert not np.allclose(img, no_fur, atol=1e-3)          # the strands are drawn
     assert no_fur[0, 0].mean() == pytest.approx(0.3, rel=1e-3)   # the sky in a corner
+
+
+@pytest.mark.slow
+def test_bench_production_quick(tmp_path):
+    """The bench runs both renderers in their own processes and prints the table."""
+    scene = tmp_path / "fur.toml"
+    scene.write_text(FUR)
+    r = sh("bench", "production", str(scene), "--quick", "--out", str(tmp_path / "b"))
+    assert r.returncode == 0, r.stderr
+    assert "| 64x64 | ours (procedural) |" in r.stdout and "curves + hair (path)" in r.stdout
+    assert "target (ours" not in r.stdout                    # only printed at 256x256
+    assert (tmp_path / "b" / "side-by-side-64.png").stat().st_size > 0

@@ -1,10 +1,12 @@
-"""``shellnoise bench {model,realtime,reference,farm}``: commands that print figures (never tests).
+"""``shellnoise bench {model,realtime,reference,production,farm}``: commands that print
+figures (never tests).
 
 ``model`` times the numpy specification on a scene (default: the fur bunny): building the
 cells and baking the fields, generating the impulses and expanding them to Gaussians, median of
 ``--repeat`` runs, with the memory of the definition versus the explicit list.
-``realtime``, ``reference`` and ``farm`` are defined by ``realtime.bench``,
-``mi_shellnoise.commands.bench_reference`` and ``mi_shellnoise.commands.bench_farm``.
+``realtime``, ``reference``, ``production`` and ``farm`` are defined by ``realtime.bench``,
+``mi_shellnoise.commands.bench_reference``, ``mi_shellnoise.commands.bench_production`` and
+``mi_shellnoise.commands.bench_farm``.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import statistics
 import time
 
 TARGETS = {"realtime": "realtime.bench", "reference": "mi_shellnoise.commands.bench_reference",
+           "production": "mi_shellnoise.commands.bench_production",
            "farm": "mi_shellnoise.commands.bench_farm"}
 
 
