@@ -75,16 +75,24 @@ def test_farm_reference_bit_identical(cluster, tmp_path, capsys):
     assert np.array_equal(imageio.read_exr(str(part))[0], local)
 
 
+def _ppid(pid):
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
 def _worker_pids(title="ray::render_pass"):
+    """Workers of this test's cluster running a pass: their raylet is a child of this process
+    (other Ray clusters on the machine are left alone)."""
     out = []
     for p in glob.glob("/proc/[0-9]*/cmdline"):
         try:
             with open(p, "rb") as f:
                 c = f.read().split(b"\0")[0].decode(errors="replace")
-        except OSError:
+            pid = int(p.split("/")[2])
+            if c.startswith(title) and _ppid(_ppid(pid)) == os.getpid():
+                out.append(pid)
+        except (OSError, ValueError, IndexError):
             continue
-        if c.startswith(title):
-            out.append(int(p.split("/")[2]))
     return out
 
 
