@@ -10,13 +10,16 @@ Two renderers of the same shot (default ``validation/scenes/fur_bunny_lit.toml``
   [material], the same surfaces, lights and camera, rendered by Mitsuba's ``path``
   (``mitsuba/curve_baseline.py``).
 
-Each renderer runs in its own process (so its peak memory is its own: ``ru_maxrss``, the
-resident set of the whole process, Python and Dr.Jit included), sequentially, never two at
-once. Figures: setup seconds (noise generation / curve file parse + BVH), seconds per spp
-(median of ``--repeat`` timed renders of ``--timing-spp`` spp after a warm-up that compiles),
-peak memory, the bytes of the scene data each keeps (the procedural definition and its
-device records versus the curves' control points), and the error at equal time: the relative
-RMSE (RMSE / mean) against the renderer's own converged render (``--converged-spp``) of what
+Peak memory: each renderer alone in its own process (``ru_maxrss``, the resident set of the
+whole process, Python and Dr.Jit included), which also renders its converged image. Speed: both
+renderers loaded in one process and timed in turn (ours, curves, ours, curves, ...), the ratio
+taken pair by pair, so a machine whose speed drifts (a shared one) still gives a meaningful
+ratio. Figures: setup seconds (building the noise's device data / parsing the curve file and
+building its BVH), seconds per spp (median of ``--repeat`` renders of ``--timing-spp`` spp
+after a warm-up that compiles), peak memory, the bytes of the data each renders from (device
+records + candidate grid versus the curves' control points; the procedural definition is
+printed beside), and the error at equal time: the relative RMSE (RMSE / mean) against the
+renderer's own converged render (``--converged-spp``) of what
 it renders in the time the curve baseline takes for ``--budget-spp`` spp. Images (EXR and a
 side-by-side PNG: ours left, curves right) go to ``--out``; converged renders and the curve
 file are cached there by scene content and resolution.
@@ -50,8 +53,19 @@ def configure(p):
     p.add_argument("--out", default=os.path.join("/tmp", "shellnoise-bench-production"),
                    help="images, curve file and converged-render cache")
     p.add_argument("--quick", action="store_true", help="one 64x64 pass, small spp (smoke)")
-    p.add_argument("--worker", choices=RENDERERS, help=argparse.SUPPRESS)
+    p.add_argument("--worker", choices=RENDERERS + ("pair",), help=argparse.SUPPRESS)
     p.add_argument("--worker-res", type=int, help=argparse.SUPPRESS)
+
+
+def _cpu_name():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _scene_path(arg):
@@ -93,7 +107,27 @@ def _curves(sc, curve_file):
     return render, setup, data, "path + bsplinecurve + hair"
 
 
+def _converged(render, path, spp):
+    """The renderer's own converged image (cached at ``path``); seconds spent (0 if cached)."""
+    from .. import imageio
+    if os.path.exists(path):
+        return imageio.read_exr(path)[0][..., :3].astype(np.float64), 0.0
+    acc, n, k = None, 0, 0
+    t = time.perf_counter()
+    while n < spp:                                    # passes of <= 64 spp: bounded memory
+        s = min(64, spp - n)
+        img = render(s, 5000 + k).astype(np.float64) * s
+        acc = img if acc is None else acc + img
+        n, k = n + s, k + 1
+    imageio.write_exr(path, (acc / n).astype(np.float32), {"spp": str(n)})
+    return acc / n, time.perf_counter() - t
+
+
 def worker(args):
+    """One process: ``ours`` / ``curves`` alone (setup, peak memory, converged render), or
+    ``pair``: both loaded, timed in turn (ours, curves, ours, ...: the ratio is taken pair by
+    pair, so a machine whose speed drifts still gives a meaningful ratio), then the renders at
+    equal time."""
     import mitsuba as mi
     import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM before the LLVM backend starts)
     if mi.variant() is None:
@@ -104,44 +138,45 @@ def worker(args):
     req = json.loads(sys.stdin.read())
     res = args.worker_res
     sc = load(req["scene"]).with_camera(resolution=(res, res))
-    if args.worker == "ours":
-        render, setup, data, method = _ours(sc)
-    else:
-        render, setup, data, method = _curves(sc, req["curve_file"])
-    t = time.perf_counter()
-    render(1, 999)                                        # compile / warm-up
-    warm = time.perf_counter() - t
-    ts = []
-    for r in range(req["repeat"]):
+    names = RENDERERS if args.worker == "pair" else (args.worker,)
+    r, out = {}, {}
+    for n in names:
+        render, setup, data, method = _ours(sc) if n == "ours" else _curves(sc, req["curve_file"])
         t = time.perf_counter()
-        render(req["timing_spp"], 1000 + r)
-        ts.append((time.perf_counter() - t) / req["timing_spp"])
-    s_per_spp = statistics.median(ts)
-    out = {"setup_s": setup, "warmup_s": warm, "s_per_spp": s_per_spp, "data_bytes": data,
-           "method": method}
-    conv = req["converged_file"]
-    if not os.path.exists(conv):
-        acc, n, k = None, 0, 0
+        render(req["timing_spp"] if args.worker == "pair" else 1, 999)   # compile / warm-up
+        r[n] = render
+        out[n] = {"setup_s": setup, "warmup_s": time.perf_counter() - t, "data_bytes": data,
+                  "method": method}
+    if args.worker != "pair":
+        n = args.worker
+        ref, sec = _converged(r[n], req["converged_file"][n], req["converged_spp"])
+        out[n].update(converged_s=sec, finite=bool(np.all(np.isfinite(ref))),
+                      mean=float(ref.mean()),
+                      peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+        print("RESULT " + json.dumps(out[n]))
+        return 0
+    ts = {n: [] for n in names}
+    k = req["timing_spp"]
+    for i in range(req["repeat"]):
+        for n in names:
+            t = time.perf_counter()
+            r[n](k, 1000 + i)
+            ts[n].append((time.perf_counter() - t) / k)
+    ratios = [a / b for a, b in zip(ts["ours"], ts["curves"])]
+    for n in names:
+        out[n]["s_per_spp"] = statistics.median(ts[n])
+        out[n]["s_per_spp_range"] = [min(ts[n]), max(ts[n])]
+    budget = out["curves"]["s_per_spp"] * req["budget_spp"]
+    for n in names:
+        ref = imageio.read_exr(req["converged_file"][n])[0][..., :3].astype(np.float64)
+        spp = max(1, int(round(budget / out[n]["s_per_spp"])))
         t = time.perf_counter()
-        while n < req["converged_spp"]:                   # passes of <= 64 spp: bounded memory
-            s = min(64, req["converged_spp"] - n)
-            img = render(s, 5000 + k).astype(np.float64) * s
-            acc = img if acc is None else acc + img
-            n, k = n + s, k + 1
-        imageio.write_exr(conv, (acc / n).astype(np.float32), {"spp": str(n)})
-        out["converged_s"] = time.perf_counter() - t
-    ref, _ = imageio.read_exr(conv)
-    ref = ref[..., :3].astype(np.float64)
-    budget = req.get("budget_s") or s_per_spp * req["budget_spp"]
+        img = r[n](spp, 77)
+        out[n].update(eq_spp=spp, eq_s=time.perf_counter() - t, eq_rel_rmse=_rel(img, ref))
+        imageio.write_exr(req["image_file"][n], img, {"spp": str(spp)})
+    out["ratio"] = statistics.median(ratios)
+    out["ratio_range"] = [min(ratios), max(ratios)]
     out["budget_s"] = budget
-    spp = max(1, int(round(budget / s_per_spp)))
-    t = time.perf_counter()
-    img = render(spp, 77)
-    out.update(eq_spp=spp, eq_s=time.perf_counter() - t, eq_rel_rmse=_rel(img, ref))
-    imageio.write_exr(req["image_file"], img, {"spp": str(spp)})
-    out["finite"] = bool(np.all(np.isfinite(ref)))
-    out["mean"] = float(ref.mean())
-    out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print("RESULT " + json.dumps(out))
     return 0
 
@@ -168,14 +203,14 @@ def run(args):
     from ..commands.export import export_curves
     from ..scene import load
     if args.quick:
-        args.resolution, args.repeat, args.converged_spp, args.budget_spp = [64], 1, 16, 4
+        args.resolution, args.repeat, args.converged_spp, args.budget_spp = [64], 2, 16, 4
     path = _scene_path(args.scene)
     sc = load(path)
     definition = sc.noise().definition_bytes()
     os.makedirs(args.out, exist_ok=True)
     key = sc.content_hash()
     curve_file = os.path.join(args.out, f"curves-{key}.txt")
-    print(f"device: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+    print(f"device: {_cpu_name()}, {os.cpu_count()} CPU cores, "
           f"Mitsuba {mi.__version__} llvm_ad_rgb (Dr.Jit {dr.__version__} LLVM on CPU); "
           f"scene {sc.name} ({path})")
     if not os.path.exists(curve_file):
@@ -190,12 +225,12 @@ def run(args):
         conv = {n: os.path.join(args.out, f"converged-{n}-{key}-{res}-{args.converged_spp}.exr")
                 for n in RENDERERS}
         img = {n: os.path.join(args.out, f"equal-time-{n}-{res}.exr") for n in RENDERERS}
-        cur = _spawn("curves", res, {**base, "converged_file": conv["curves"],
-                                     "image_file": img["curves"], "budget_spp": args.budget_spp})
-        budget = cur["budget_s"]
-        ours = _spawn("ours", res, {**base, "converged_file": conv["ours"],
-                                    "image_file": img["ours"], "budget_s": budget})
-        rows.append((res, budget, ours, cur))
+        base.update(converged_file=conv, image_file=img, budget_spp=args.budget_spp)
+        single = {n: _spawn(n, res, base) for n in RENDERERS}   # memory, converged renders
+        pair = _spawn("pair", res, base)                         # timing in turn, equal time
+        for n in RENDERERS:
+            single[n].update({k: v for k, v in pair[n].items() if k not in single[n]})
+        rows.append((res, pair, single["ours"], single["curves"]))
         a, b = (imageio.read_exr(conv[n])[0][..., :3] for n in RENDERERS)
         imageio.write_png(os.path.join(args.out, f"side-by-side-{res}.png"),
                           np.concatenate([a, b], axis=1))
@@ -206,11 +241,12 @@ def run(args):
           f"{cp / 2**20:.1f} MB ({cp / max(definition, 1):.1f}x; Embree's BVH comes on top, in "
           f"the peak RSS); ours renders from device records + candidate grid (scene data "
           f"column) built from the definition at load")
-    r256 = [r for r in rows if r[0] == 256]
-    if r256:
-        ratio = r256[0][2]["s_per_spp"] / r256[0][3]["s_per_spp"]
-        print(f"target (ours <= 2x the curve baseline's s/spp at 256x256): {ratio:.2f}x, "
-              f"{'met' if ratio <= 2 else 'NOT met'}")
+    for res, pair, _, _ in rows:
+        lo, hi = pair["ratio_range"]
+        print(f"{res}x{res}: ours / curves s/spp = {pair['ratio']:.2f}x (median of "
+              f"{args.repeat} pairs timed in turn, range {lo:.2f} to {hi:.2f})"
+              + (f"; target <= 2x: {'met' if pair['ratio'] <= 2 else 'NOT met'}"
+                 if res == 256 else ""))
     print(f"images: {args.out}/side-by-side-*.png (converged: ours left, curves right)")
     return 0
 
@@ -219,10 +255,13 @@ def _print_table(rows, args):
     print(f"\n| res | renderer | setup s | s/spp | peak RSS | render data | rel. RMSE at "
           f"equal time (spp) |")
     print("|---|---|---|---|---|---|---|")
-    for res, budget, ours, cur in rows:
+    for res, pair, ours, cur in rows:
         for name, r in (("ours (procedural)", ours), ("curves + hair (path)", cur)):
             print(f"| {res}x{res} | {name} | {r['setup_s']:.1f} | {r['s_per_spp']:.3f} | "
                   f"{r['peak_rss_bytes'] / 2**20:.0f} MB | {r['data_bytes'] / 2**20:.1f} MB | "
                   f"{r['eq_rel_rmse']:.3f} ({r['eq_spp']}) |")
-    print(f"equal time: the curve baseline's time for {args.budget_spp} spp; converged: "
-          f"{args.converged_spp} spp of each renderer itself")
+    print(f"setup: ours builds the noise's device data, curves parse the file and build the "
+          f"BVH; s/spp: median of {args.repeat} renders of {args.timing_spp} spp, the two "
+          f"renderers in turn in one process; equal time: the curve baseline's time for "
+          f"{args.budget_spp} spp; error: relative RMSE against {args.converged_spp} spp of "
+          f"each renderer itself; peak RSS: each renderer alone in its own process")
