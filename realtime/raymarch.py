@@ -3,13 +3,22 @@
 
 The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
 median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS`` cells and
-``MAX_ENTRIES`` list entries) with, per cell,
-the list of Gaussians whose support, dilated by the low-pass sigma at that Gaussian's depth,
-reaches it: CSR lists built with numpy from the Gaussian records (read back from the GPU when
-it generated them), rebuilt when the content, the camera or the filter changes. shaders/raymarch.frag marches a global lattice of samples ``step`` apart
-and stops where the transmittance is below ``t_stop`` (bias at most t_stop x the radiance
-behind). Exact in the limit step -> 0 up to the low-pass filter; sheets need step < the
-filter's thickness, i.e. a fraction of a pixel's footprint.
+``MAX_ENTRIES`` list entries) with, per cell, the list of Gaussians whose support, dilated by
+the low-pass sigma at that Gaussian's depth, reaches it: CSR lists built with numpy from the
+Gaussian records (read back from the GPU when it generated them), rebuilt when the content,
+the camera or the filter changes. shaders/raymarch.comp marches a global lattice of samples
+``step`` apart and stops where the ray leaves the grid or its transmittance is at most
+``t_stop`` (bias at most t_stop x the radiance behind). Exact in the limit step -> 0 up to the
+low-pass filter; sheets need step < the filter's thickness, i.e. a fraction of a pixel's
+footprint.
+
+No ray is cut short: the march is resumable and dispatched in passes of at most ``BUDGET``
+loop iterations (one iteration: one Gaussian of a sample's list, one compositing, or one empty
+cell skipped) until every ray is done. A ray needs at most ``(n_samples + 1) (max_list + 1)``
+iterations (n_samples: the grid's diagonal / step), which bounds the number of passes; passing
+that bound raises (a bug, never a silent cut). llvmpipe stops all loops of a shader invocation
+after 65535 iterations in all, without a word: ``BUDGET`` stays under it, and rays a driver
+still cuts are counted (``passes["raymarch"]["rays_cut"]``) and resumed, never lost.
 """
 from __future__ import annotations
 
@@ -20,6 +29,8 @@ from .oit import r_lowpass
 
 MAX_CELLS = 1 << 22
 MAX_ENTRIES = 1 << 24     # 64 MiB of lists (and about 1.5 GB of numpy temporaries)
+BUDGET = 65000            # loop iterations of one pass: under llvmpipe's 65535 per invocation
+MAX_SAMPLES = 1 << 23     # samples along one ray: their float32 indices stay exact
 
 
 class CellGrid:
@@ -29,7 +40,10 @@ class CellGrid:
         R = np.stack([r[:, i, :3] for i in (1, 2, 3)], -1)            # columns
         s = np.sqrt(r[:, 1:4, 3] ** 2 + pad[:, None] ** 2)
         ext = truncation * np.sqrt(np.einsum("nij,nj->ni", R ** 2, s ** 2))   # AABB half sides
-        self.pad = ctx.buffer(pad.astype(np.float32).tobytes() or b"\0" * 4)
+        # per Gaussian: its filter sigma and the squared radius of a sphere holding its dilated
+        # support (the shader's cheap reject before it reads the whole record)
+        bound = np.stack([pad, (truncation * s.max(1, initial=0.0)) ** 2 * (1 + 1e-5)], 1)
+        self.pad = ctx.buffer(bound.astype(np.float32).tobytes() or b"\0" * 8)
         if len(mean) == 0:
             mean, ext = np.zeros((1, 3)), np.zeros((1, 3))
         lo, hi = (mean - ext).min(0), (mean + ext).max(0)
@@ -61,6 +75,9 @@ class CellGrid:
         self.start = ctx.buffer(start.tobytes())
         self.lo, self.c, self.dims = lo, c, dims
         self.n_entries = int(n.sum())
+        # the finest feature along any ray: the smallest dilated sigma of any Gaussian
+        self.sigma_min = float(s.min()) if len(records) else 0.0
+        self.max_list = int(np.diff(start).max()) if len(start) > 1 else 0
         self.key = None
 
     def memory(self) -> dict:
@@ -100,29 +117,89 @@ def grid(r, timer, lowpass):
     return r.grid
 
 
-def render(r, timer, step=None, lowpass=None, t_stop=1e-4, max_samples=1 << 14):
+def render(r, timer, step=None, lowpass=None, t_stop=1e-4):
     lp = r_lowpass(lowpass)
     g = grid(r, timer, lp)
     h = r.generator.h if r.generator is not None else g.c
-    step = float(step) if step else h / 16
-    if not step > 0:
-        raise ValueError(f"step must be > 0, got {step}")
+    # default: h / 16, or half the finest dilated Gaussian where the filter makes every
+    # Gaussian wider (low resolutions): the midpoint rule's error on a Gaussian of sigma s at
+    # step s / 2 is the truncation's (about 0.2 % of its mass), a finer step only costs time
+    step = float(step) if step else max(h / 16, g.sigma_min / 2)
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive number, got {step}")
+    if not (np.isfinite(t_stop) and 0 <= t_stop < 1):
+        raise ValueError(f"t_stop must be in [0, 1), got {t_stop}")
+    n_samples = float(np.linalg.norm(g.dims * g.c)) / step + 2    # samples a ray can hold
+    if n_samples > MAX_SAMPLES:
+        raise ValueError(f"step {step:g} is too small for the grid: a ray would take "
+                         f"{n_samples:.3g} samples (at most {MAX_SAMPLES}, float32 indices)")
+    # one segment (1 to 8 samples of a cell) costs at most max_list + 1 iterations, a ray has
+    # at most n_samples segments: the work of a ray, and so the passes, are bounded
+    seg_cost = g.max_list + 1
+    work = n_samples * seg_cost + 1
     ctx = r.ctx
-    out = r.target("colour")
-    fbo = ctx.framebuffer(color_attachments=[out])
-    prog = r.program("fullscreen.vert", "raymarch.frag")
+    cam = r.camera
+    acc, pos = r.target("rm_acc"), r.target("rm_pos", 4, "u4")
+    counts = ctx.buffer(reserve=16)
+    bufs = [counts]
+    prog = r.program("raymarch.comp")
     u = r.uniforms(0, lp)
     u.update(grid_lo=tuple(g.lo), grid_c=g.c, grid_dims=tuple(int(x) for x in g.dims),
-             step_len=step, t_stop=float(t_stop), max_samples=int(max_samples))
+             step_len=step, t_stop=float(t_stop), budget=BUDGET)
     context.set_uniforms(prog, u)
+    stats = {"passes": 0, "rays_cut": 0, "budget": BUDGET, "step": step}
 
-    def draw():
-        fbo.use()
+    def partial_buffer():       # a segment's partial sums: 8 vec4 per pixel
+        bufs.append(ctx.buffer(reserve=cam.width * cam.height * 8 * 16))
+        return bufs[-1]
+
+    def march():
+        r.gauss_buffer.bind_to_storage_buffer(0)
         g.start.bind_to_storage_buffer(8)
         g.entries.bind_to_storage_buffer(9)
         g.pad.bind_to_storage_buffer(10)
-        r.draw_fullscreen(prog)
+        counts.bind_to_storage_buffer(11)
+        acc.bind_to_image(0, read=True, write=True)
+        pos.bind_to_image(1, read=True, write=True)
+        per_pass = BUDGET        # iterations a pass gives every unfinished ray
+        split = seg_cost > per_pass
+        (partial_buffer() if split else r._dummy).bind_to_storage_buffer(12)
+        while True:
+            counts.write(np.array([0, 0, 0xFFFFFFFF, 0], np.uint32).tobytes())
+            prog["first"].value = int(stats["passes"] == 0)
+            if "split" in prog:
+                prog["split"].value = int(split)
+            prog.run(-(-cam.width // 8), -(-cam.height // 8), 1)
+            ctx.memory_barrier()
+            stats["passes"] += 1
+            left, cut, cut_min, _ = (int(x) for x in np.frombuffer(counts.read(), np.uint32))
+            stats["split"] = split
+            if left == 0:
+                return
+            if cut:              # a driver loop limit under BUDGET: less per pass
+                stats["rays_cut"] += cut
+                if cut_min == 0:
+                    raise RuntimeError("raymarch: the OpenGL driver stops shader loops before "
+                                       "their first iteration; this driver cannot ray-march")
+                per_pass = min(per_pass, cut_min)
+                if seg_cost > per_pass and not split:
+                    split = True
+                    partial_buffer().bind_to_storage_buffer(12)
+            # a pass completes at least one segment, and (unless split) uses all but the
+            # last segment's share of its budget
+            useful = per_pass if split else per_pass - seg_cost
+            bound = min(n_samples, np.ceil(work / useful) if useful > 0 else n_samples) + 1
+            if stats["passes"] > bound:
+                raise RuntimeError(f"raymarch: {left} rays unfinished after {stats['passes']} "
+                                   f"passes, more than the bound {int(bound)} ({work:.3g} "
+                                   f"iterations per ray at most, {per_pass} per pass): a bug")
 
-    timer.run("raymarch", draw, samples=True)
-    fbo.release()
-    return timer.run("readback", lambda: context.read_rgba(out))
+    timer.run("raymarch", march)
+    timer.passes["raymarch"].update(stats)
+    for b in bufs:
+        b.release()
+    a = timer.run("readback", lambda: context.read_rgba(acc))
+    img = np.empty_like(a)
+    img[..., :3] = a[..., :3] + a[..., 3:] * np.asarray(r.background, np.float32)
+    img[..., 3] = 1.0 - a[..., 3]
+    return img
