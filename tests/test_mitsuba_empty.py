@@ -5,13 +5,13 @@ import pytest
 from mi_shellnoise import scene as S
 
 
-@pytest.mark.parametrize("method", ["ea", "lit", "volprim"])
+@pytest.mark.parametrize("method", ["ea", "lit", "volprim", "path"])
 def test_empty_scene_is_the_background(method):
     pytest.importorskip("mitsuba")
     from mi_shellnoise.mitsuba.reference import Renderer
     sc = S.load(S.example_scene("grass")).with_camera(resolution=(16, 12))
     sc.fields["density"] = 0.0
-    if method == "lit":
+    if method in ("lit", "path"):
         sc.lights = [S.Light("directional", (0.0, -1.0, 0.0), (0, 0, 0), (2.0, 2.0, 2.0))]
         sc.material = S.Material((0.8, 0.8, 0.8), "isotropic")
     assert len(sc.noise().gaussians()) == 0

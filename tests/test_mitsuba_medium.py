@@ -65,11 +65,15 @@ def test_volpath_medium_matches_lit_integrator():
 
 
 def test_flat_kernels_refused():
+    """A scene object may hold sheets (shellnoise_path traces them); volpath cannot, so the
+    medium check (and --method medium) refuses them with the count."""
     gs = blobs()
     gs.scale[3, 2] = 0.0
     med = mi.load_dict({"type": "shellnoise"})
+    med.set_gaussians(gs)
+    assert med.flat_count == 1
     with pytest.raises(FlatKernelError, match="flat kernels: 1 of 25"):
-        med.set_gaussians(gs)
+        med.check_volumetric()
 
 
 def test_on_the_fly_impulses_lookup_renders_like_the_grid(tmp_path):

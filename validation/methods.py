@@ -123,7 +123,9 @@ class RealtimeMethod:
 class _MitsubaSession:
     def __init__(self, case, method):
         from mi_shellnoise.mitsuba.reference import Renderer
-        self.r = Renderer(case.scene_obj(), method, camera=case.camera, gaussians=case.gaussians())
+        # the noise alone (no body, props or lights): what the realtime methods draw
+        self.r = Renderer(case.scene_obj(), method, camera=case.camera, gaussians=case.gaussians(),
+                          noise_only=True)
         self.k = 0
 
     def frame(self, spp=1):

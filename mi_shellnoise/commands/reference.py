@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 import time
 
-from ..mitsuba.reference import METHODS, Renderer, header_of, run_passes
+from ..mitsuba.reference import METHODS, MethodError, Renderer, header_of, run_passes
 
 
 def configure(p):
@@ -16,7 +16,11 @@ def configure(p):
                    "(default: the scene's render.spp, else 256)")
     p.add_argument("--pass-spp", type=int, default=16, help="samples per progressive pass")
     p.add_argument("--seed", type=int, default=None, help="base seed (default: render.seed or 0)")
-    p.add_argument("--method", choices=METHODS, default="auto")
+    p.add_argument("--method", choices=METHODS, default="auto",
+                   help="auto: path when the scene has lights or an environment, else ea; a "
+                   "method that cannot honour the scene stops (exit 2)")
+    p.add_argument("--noise-only", action="store_true",
+                   help="the noise alone: no body, objects, environment or lights")
     p.add_argument("--resume", action="store_true", help="continue the render in OUTPUT")
     p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), default=None)
     p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant")
@@ -40,16 +44,23 @@ def run(args) -> int:
     t = time.perf_counter()
     from ..mitsuba import FlatKernelError
     try:
-        r = Renderer(sc, args.method, args.variant)
+        r = Renderer(sc, args.method, args.variant, noise_only=args.noise_only)
     except FlatKernelError as e:
         print(f"error: {args.scene}: --method medium: {e}", file=sys.stderr)
         return 2
+    except MethodError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    kernel = f" (kernel {r.kernel})" if r.kernel != r.method else ""
+    print(f"{args.scene}: method {r.method}{kernel}", file=sys.stderr)
     prep = time.perf_counter() - t
-    hdr = header_of(sc, r.method, seed, args.pass_spp, r.camera)
+    hdr = header_of(sc, r.method + ("/noise-only" if args.noise_only else ""), seed,
+                    args.pass_spp, r.camera)
     res = run_passes(r, args.output, spp, args.pass_spp, seed, hdr, args.resume, args.quiet,
                      png=args.png)
     per = res["seconds"] / max(res["spp"], 1)
-    print(f"{args.output}: {res['spp']} spp, method {r.method}, {len(r.gaussians)} Gaussians, "
+    print(f"{args.output}: {res['spp']} spp, method {r.method}{kernel}, {len(r.gaussians)} "
+          "Gaussians, "
           f"setup {prep:.2f} s, {per * 1e3:.1f} ms/spp")
     return 0
 

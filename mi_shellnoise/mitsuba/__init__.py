@@ -21,10 +21,11 @@ def register():
     import mitsuba as mi
     if mi.variant() is None:
         raise RuntimeError("call mi.set_variant(...) before registering the shellnoise plugins")
-    from . import ea_integrator, lit_integrator, medium
+    from . import ea_integrator, lit_integrator, medium, path_integrator
     ea_integrator.register()
     lit_integrator.register()
     medium.register()
+    path_integrator.register()
 
 
 def _register_if_variant():

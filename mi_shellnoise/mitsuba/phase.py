@@ -8,10 +8,13 @@ before the event, ``w`` the direction after it; each function returns values per
   exactly by inversion.
 * fibre (beta): a fibre scatters onto the cone around its tangent t that keeps the
   longitudinal component (Kajiya-Kay / Marschner's R lobe without the shift): x = w . t is a
-  normal of mean d . t and width ``beta`` truncated to [-1, 1], the azimuth about t uniform;
-  since d(omega) = dx dphi, p = f(x) / (2 pi), normalized and sampled exactly (erf / erf^-1).
-  Not reciprocal where the truncation matters (|d . t| near 1); ``t`` is each Gaussian's long
-  axis (``gaussian.long_axis``), so fur and grass blades scatter along their length.
+  normal of mean d . t and width ``beta`` reflected at -1 and 1 (the heat kernel of [-1, 1]
+  with reflecting ends), the azimuth about t uniform; since d(omega) = dx dphi,
+  p = f(x) / (2 pi). The reflected kernel is symmetric in (d . t, w . t) and integrates to 1
+  over either, so the phase is reciprocal and a white furnace stays white; sampled exactly
+  (a normal folded into [-1, 1]); evaluated with the images within 4 of the interval (the
+  next ones weigh below exp(-8 / beta^2)). ``t`` is each Gaussian's long axis
+  (``gaussian.long_axis``), so fur and grass blades scatter along their length.
 * hair (``model.fibre.HairParams``: eumelanin, pheomelanin, longitudinal / azimuthal
   roughness, scale tilt, eta): the R, TT, TRT lobes of Chiang et al. 2016 about the strand
   axis t (``fibre.HairLobes``, the twin of ``model.fibre``, whose docstring states the model and
@@ -108,11 +111,14 @@ class Phase:
         return 4 if self.kind == "hair" else 2
 
     # -------------------------------------------------------------- traced
-    def _fibre_terms(self, d, t):
-        mu = dr.dot(d, t)
-        s = self.beta * SQRT2
-        ea, eb = dr.erf((-1.0 - mu) / s), dr.erf((1.0 - mu) / s)
-        return mu, s, ea, eb
+    def _fibre_density(self, mu, x):
+        """Reflected normal on [-1, 1]: the images mu + 4n and 2 - mu + 4n, |n| <= 1."""
+        inv = 1.0 / self.beta
+        f = mi.Float(0.0)
+        for c in (0.0, 4.0, -4.0):
+            f += dr.exp(-0.5 * dr.square((x - mu - c) * inv))
+            f += dr.exp(-0.5 * dr.square((x + mu - 2.0 - c) * inv))
+        return f * (inv / float(np.sqrt(2 * np.pi)))
 
     def eval(self, d, w, t=None, h=None):
         """Value per steradian of scattering d -> w (Float; Color3f for hair)."""
@@ -124,11 +130,7 @@ class Phase:
             g = self.g
             den = 1.0 + g * g - 2.0 * g * dr.dot(d, w)
             return (1.0 - g * g) * INV_4PI * dr.rsqrt(den * den * den)
-        mu, s, ea, eb = self._fibre_terms(d, t)
-        x = dr.dot(w, t)
-        f = dr.exp(-dr.square((x - mu) / s)) / (self.beta * float(np.sqrt(2 * np.pi))
-                                                * dr.maximum(0.5 * (eb - ea), 1e-12))
-        return f * INV_2PI
+        return self._fibre_density(dr.dot(d, t), dr.dot(w, t)) * INV_2PI
 
     def pdf(self, d, w, t=None, h=None):
         """Density per steradian that ``sample(d, ...)`` returns w."""
@@ -156,8 +158,9 @@ class Phase:
             cos = dr.clip((1.0 + g * g - sq * sq) / (2.0 * g), -1.0, 1.0)
             frame = mi.Frame3f(d)
         else:
-            mu, s, ea, eb = self._fibre_terms(d, t)
-            cos = dr.clip(mu + s * dr.erfinv(dr.clip(ea + u1 * (eb - ea), -1.0, 1.0)), -1.0, 1.0)
+            y = dr.dot(d, t) + self.beta * SQRT2 * dr.erfinv(dr.clip(2.0 * u1 - 1.0, -1.0, 1.0))
+            z = y + 1.0 - 4.0 * dr.floor((y + 1.0) * 0.25)          # (y + 1) mod 4
+            cos = dr.clip(dr.select(z <= 2.0, z - 1.0, 3.0 - z), -1.0, 1.0)
             frame = mi.Frame3f(t)
         sin = dr.safe_sqrt(1.0 - cos * cos)
         phi = 2.0 * np.pi * u2

@@ -10,12 +10,24 @@ pass the running mean is written atomically (temporary file + rename) to the EXR
 header carries ``spp``, ``passes``, ``pass_spp``, ``seed``, ``scene_hash``, ``method``,
 ``seconds`` and the resolution; ``--resume`` checks them against the command line.
 
-Methods (``--method``): ``ea`` the exact emission-absorption integrator (``shellnoise_ea``),
-``lit`` the lit integrator (``shellnoise_lit``: the scene's lights, material and phase),
-``auto`` (default: ``lit`` when the scene has lights or an albedo, else ``ea``), ``volprim``
-Mitsuba's own ``volprim_rf_basic`` on the kernels exported to an ``ellipsoids`` shape (the
-baseline a Mitsuba user reaches for: approximate), ``medium`` ``volpath`` with the
-``shellnoise`` medium (volumetric kernels only).
+Methods (``--method``), and what each can honour (a method that cannot honour the scene
+raises ``MethodError``, one line, instead of returning another image):
+
+* ``path`` the volumetric path tracer ``shellnoise_path`` over the whole shot (body, objects,
+  environment, every light type, the noise as an exactly tracked medium); inside, it traces
+  only the kernel the scene needs (``path_integrator.choose_kernel``: ``ea``, ``lit`` or the
+  general loop), which the renderer reports as ``kernel``.
+* ``ea`` the exact emission-absorption integrator (``shellnoise_ea``): scenes without lights
+  or environment (surfaces occlude, unlit: black).
+* ``lit`` the lit integrator (``shellnoise_lit``: [[light]] point / directional, material and
+  phase): scenes with such lights and no surfaces, environment, spot or area lights.
+* ``auto`` (default): ``path`` when the scene has lights or an environment, else ``ea``.
+* ``volprim`` Mitsuba's own ``volprim_rf_basic`` on the kernels exported to an ``ellipsoids``
+  shape (the baseline a Mitsuba user reaches for: approximate, unlit), ``medium`` ``volpath``
+  with the ``shellnoise`` medium (volumetric kernels, isotropic or hg phase) and the shot.
+
+``noise_only=True`` renders the noise alone in a void (no body, objects, environment or
+lights; the backdrop kept): what the realtime renderers draw, so what validation compares.
 """
 from __future__ import annotations
 
@@ -27,7 +39,7 @@ import numpy as np
 
 from .. import imageio
 
-METHODS = ("auto", "ea", "lit", "volprim", "medium")
+METHODS = ("auto", "path", "ea", "lit", "volprim", "medium")
 VERSION = "1"
 
 
@@ -36,11 +48,36 @@ def pass_seed(seed: int, k: int) -> int:
     return (int(seed) * 1048576 + int(k)) % (2 ** 32)
 
 
-def choose_method(scene, method: str) -> str:
-    if method != "auto":
-        return method
-    lit = bool(scene.lights) or any(float(a) > 0 for a in scene.material.albedo)
-    return "lit" if lit else "ea"
+class MethodError(ValueError):
+    """A method that cannot honour the scene (one line: what it would drop, what to use)."""
+
+
+def choose_method(scene, method: str, noise_only: bool = False) -> str:
+    """The method for ``--method`` (``auto`` resolved); raises ``MethodError`` where the method
+    would silently drop part of the scene."""
+    lights = [] if noise_only else list(scene.lights)
+    env = None if noise_only else scene.environment
+    surfaces = [] if noise_only else scene.surfaces()
+    if method == "auto":
+        return "path" if (lights or env is not None) else "ea"
+    name = scene.path
+    if method == "ea" and (lights or env is not None):
+        raise MethodError(f"{name}: --method ea ignores the scene's "
+                          f"{'environment' if env is not None else 'lights'} (emission-"
+                          "absorption only): use --method path (auto), or --noise-only")
+    if method == "lit":
+        if not lights:
+            raise MethodError(f"{name}: --method lit: the scene has no [[light]] (the image would "
+                              "be the unlit one): add a light, or use --method ea")
+        why = ("its environment" if env is not None else "its surfaces" if surfaces else
+               next((f"{L.type} lights" for L in lights if L.type in ("spot", "area")), None))
+        if why:
+            raise MethodError(f"{name}: --method lit cannot render {why} (lights the noise "
+                              "only): use --method path (auto)")
+    if method == "volprim" and (lights or env is not None or surfaces):
+        raise MethodError(f"{name}: --method volprim draws the kernels only, unlit: the scene's "
+                          "lights / environment / surfaces would be dropped (use --noise-only)")
+    return method
 
 
 class Renderer:
@@ -48,7 +85,7 @@ class Renderer:
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
 
     def __init__(self, scene, method: str = "auto", variant: str | None = None,
-                 camera=None, gaussians=None, cell_factor=None):
+                 camera=None, gaussians=None, cell_factor=None, noise_only: bool = False):
         import mitsuba as mi
         # a variant the user already set is kept; none set: the LLVM one (or the one asked for)
         variant = variant or mi.variant() or "llvm_ad_rgb"
@@ -61,7 +98,8 @@ class Renderer:
         register()
         from . import render as mrender
         self.mi, self.scene = mi, scene
-        self.method = choose_method(scene, method)
+        self.method = choose_method(scene, method, noise_only)
+        self.kernel = self.method
         self.camera = camera or scene.camera
         gs = scene.noise().gaussians() if gaussians is None else gaussians
         self.gaussians = gs
@@ -71,12 +109,35 @@ class Renderer:
                          gs.truncation, gs.impulse)
         bg = [float(v) for v in scene.background]
         extra = {}
-        if self.method in ("ea", "lit"):
+        shot = {} if noise_only else None
+        if self.method == "path":
+            from .path_integrator import choose_kernel
+            from .shot import shot_entries
+            shot = shot_entries(scene, self.shift)
+            alb = [float(v) for v in scene.material.albedo]
+            ph = scene.material.phase
+            from .phase import Phase
+            p = Phase.from_scene(ph)
+            self.noise = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(alb),
+                                       **p.props()})
+            self.noise.set_gaussians(local, cell_factor)
+            extra = dict(shot, noise=self.noise)
+            md = int(scene.render.get("max_depth", -1))
+            self.integrator = mi.load_dict({"type": "shellnoise_path", "max_depth": md,
+                                            "background": mi.ScalarColor3f(bg)})
+            self.kernel = choose_kernel(0 if self.noise.empty else 1, bool(
+                scene.lights or scene.environment is not None), self.noise.emission, bool(
+                scene.surfaces() or any(L.type == "area" for L in scene.lights)),
+                scene.environment is not None, md)
+        elif self.method in ("ea", "lit"):
             props = {"type": "shellnoise_" + self.method, "background": mi.ScalarColor3f(bg)}
             if self.method == "lit":
                 from .lit_integrator import lit_props, scene_lights
                 props.update(lit_props(scene))
                 extra = scene_lights(scene, self.shift)
+            elif not noise_only:     # surfaces occlude (unlit)
+                from .shot import shot_entries
+                extra = shot_entries(scene, self.shift, lights=False, environment=False)
             self.integrator = mi.load_dict(props)
             self.integrator.set_gaussians(local, cell_factor)
         elif self.method == "volprim" and len(gs) == 0:      # `ellipsoids` refuses 0 shapes
@@ -96,8 +157,12 @@ class Renderer:
                                             "srgb_primitives": False})
         elif self.method == "medium":
             from .medium import medium_scene
-            extra, integ = medium_scene(local, bg, scene)
+            extra, integ, backdrop = medium_scene(local, bg, scene, self.shift, noise_only)
             self.integrator = mi.load_dict(integ)
+            if backdrop is not None:     # T * background, composited (see medium_scene)
+                self.backdrop_scene = mi.load_dict(mrender.scene_dict(self.camera, 1,
+                                                                      self.shift, backdrop))
+                self.backdrop_integrator = mi.load_dict({"type": "volpath", "max_depth": 1})
         else:
             raise ValueError(f"unknown method {self.method!r}")
         self.mi_scene = mi.load_dict(mrender.scene_dict(self.camera, 1, self.shift, extra))
@@ -108,6 +173,11 @@ class Renderer:
         img = np.array(img, np.float32)[..., :3]
         if getattr(self, "background_only", False):
             return img + self.bg
+        if getattr(self, "backdrop_scene", None) is not None:
+            img = img + np.array(self.mi.render(self.backdrop_scene,
+                                                integrator=self.backdrop_integrator,
+                                                spp=int(spp), seed=int(seed) ^ 0x5BD1E995),
+                                 np.float32)[..., :3]
         if getattr(self, "alpha_scene", None) is not None:
             alpha = np.array(self.mi.render(self.alpha_scene, integrator=self.integrator,
                                             spp=int(spp), seed=int(seed)), np.float32)[..., :1]

@@ -92,6 +92,24 @@ class GaussianSet:
                            sets[0].truncation if sets else 3.0,
                            np.concatenate(imp) if imp else None)
 
+    def transformed(self, matrix) -> "GaussianSet":
+        """The set under the affine map x -> L x + b (``matrix``: 4x4 or 3x4, float64): means
+        mapped, covariances L Sigma L^T (new frames and sigmas by SVD of L M S, sheets stay
+        sheets), masses times |det L| (the same material over the mapped volume, as the
+        model's kernel scale ``K_j(x) = k(F_j^-1 (x - p_j))``), colours kept."""
+        Mx = np.asarray(matrix, np.float64)
+        L, b = Mx[:3, :3], Mx[:3, 3]
+        det = float(np.linalg.det(L))
+        if not np.isfinite(det) or abs(det) < 1e-300:
+            raise ValueError("to_world: the transform must be invertible")
+        A = np.einsum("ij,njk->nik", L, self.frame * self.scale[:, None, :])
+        U, D, _ = np.linalg.svd(A)          # descending: a sheet's 0 stays the last axis
+        D = np.where(D <= 1e-14 * np.maximum(D[:, :1], 1e-300), 0.0, D)
+        D = np.where(self.flat[:, None] & (np.arange(3) == 2), 0.0, D)
+        U[:, :, 2] *= np.sign(np.linalg.det(U))[:, None]     # proper rotations
+        return GaussianSet(self.mean @ L.T + b, U, D, self.mass * abs(det), self.colour.copy(),
+                           self.truncation, self.impulse)
+
     @staticmethod
     def from_covariance(mean, cov, mass, colour, truncation=3.0, impulse=None,
                         flat=None) -> "GaussianSet":

@@ -1,0 +1,458 @@
+"""The ``shellnoise_path`` integrator: a volumetric path tracer over a whole Mitsuba scene,
+its surfaces, BSDFs and emitters, with every ``shellnoise`` object in it traced exactly.
+
+.. pluginparameters::
+
+ * - max_depth
+   - |int|
+   - Longest path, as in Mitsuba's ``path`` / ``volpath``: 1 shows emitters (and the noise's
+     emission) only, 2 adds direct light, -1 is unbounded (Russian roulette ends paths).
+     (Default: -1)
+ * - rr_depth
+   - |int|
+   - Depth from which Russian roulette starts, as in ``path``. (Default: 5)
+ * - background
+   - |rgb|
+   - Backdrop radiance seen by camera rays that leave the scene (through the noise); it
+     lights nothing (use an environment emitter for that). (Default: 0)
+ * - kernel
+   - |string|
+   - ``auto`` (the smallest kernel the scene needs, below) or ``path`` (always the general
+     loop: for tests that the branches agree). (Default: auto)
+
+The noises are the scene's top-level ``shellnoise`` children (``medium.ShellNoiseMedium``: see
+its docstring for why a scene object, with dict and XML examples), found by traversing the
+scene when the kernel is traced; their albedo, phase, density scale and tint are theirs.
+
+**Estimator.** Each path segment (from a vertex to the next surface hit, or to infinity)
+walks every noise once (``Tracer.first_event``): the transmittance T of the segment is the
+closed form (no Monte Carlo variance) and an event is drawn exactly. What the segment
+delivers is added deterministically: the emitter at its end (an area light, or the
+environment on escape) times T, with the MIS weight against the previous vertex's emitter
+sample (power heuristic, like ``path``); camera rays also add T * background; the noise's
+emission term (1 - T) c (paper Eq. 5) where the scene has no emitters. The path then goes on
+from the noise event with probability 1 - T and from the surface otherwise, weights T / T and
+(1 - T) / (1 - T) = 1: free-flight sampling with exact probabilities. Where the segment escapes
+(no surface behind), the event is forced (weight 1 - T), as in ``shellnoise_lit``: nothing is
+lost to escape after its light was counted. Several noises are independent media: each
+draws its own first event with probability 1 - T_j (analog), the earliest wins.
+
+At a noise event (Gaussian i): throughput times albedo * c_i; one emitter sample
+(``scene.sample_emitter_direction``) whose shadow ray carries surface visibility
+(``scene.ray_test``) times the exact transmittance of every noise (a sheet's own thin-slab
+factor for events on sheets, ``ShellNoiseLit._sheet_factor``); the phase is sampled exactly
+and its value is the pdf for MIS. At a surface: the BSDF's emitter sample and BSDF sample
+with MIS, exactly as ``path``, the shadow ray again times the noise transmittance. Every
+emitter type works through Mitsuba's own sampling (area, point, spot, directional,
+constant, envmap).
+
+**Only what the scene calls for is traced** (Python branches when the kernel is traced):
+no emitters and one noise: the ``shellnoise_ea`` kernel itself (surfaces occlude, black);
+one noise, no surfaces, no environment, finite max_depth: the ``shellnoise_lit`` kernel
+itself (identical images, tested); otherwise the loop below, without BSDF code when the
+scene has no shapes, without escape lookups when it has no environment, without surface
+emission when it has no area light, without noise walks when it has no noise (then it is a
+plain path tracer, tested against ``path``).
+
+**Phase functions are pluggable**: a noise's ``phase`` object follows ``phase.Phase``'s API:
+``needs_axis`` (a Gaussian's long axis is gathered and passed as ``t`` at each event),
+``needs_offset`` (an offset ``h`` across the strand is drawn once per event and passed to its
+light sample and its scattered direction), ``eval(d, w, t, h)`` (per steradian, a Float or an
+rgb that carries a pigment; propagation convention: light travelled along d, leaves along w),
+``pdf(d, w, t, h)`` and ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight = eval / pdf)``. The
+light sample uses eval(-l, -d) and the MIS weight pdf(d, l): the same for reciprocal phases.
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from . import hashing
+from .ea_integrator import _rgb
+from .gaussian import neg_log_one_minus, one_minus_exp
+from .lit_integrator import NO_SKIP, ShellNoiseLit
+from .tracer import lane_key, uniform
+
+GOLDEN = 0x9E3779B9
+
+
+def mis_weight(a, b):
+    """Power heuristic (Mitsuba's ``common.mis_weight``)."""
+    a2, b2 = dr.square(a), dr.square(b)
+    w = a2 / (a2 + b2)
+    return dr.select(dr.isfinite(w), w, 0.0)
+
+
+def scene_noises(scene):
+    """The non-empty ``shellnoise`` objects among the scene's top-level children."""
+    from .medium import ShellNoiseMedium
+
+    class Collect(mi.TraversalCallback):
+        def __init__(self):
+            mi.TraversalCallback.__init__(self)
+            self.found = []
+
+        def put(self, name, value, flags, cpptype=None):
+            if isinstance(value, ShellNoiseMedium) and value not in self.found:
+                self.found.append(value)
+
+    cb = Collect()
+    scene.traverse(cb)
+    for n in cb.found:
+        if not n.empty and n.tracer is None:
+            raise ValueError("shellnoise_path: a shellnoise object with lookup = 'impulses' "
+                             "has no candidate grid to trace (use the default lookup)")
+    return [n for n in cb.found if not n.empty]
+
+
+def phase_sample(phase, d, k, t, h):
+    """(direction the path continues along, weight = eval / pdf, pdf) of a phase (the
+    ``phase.Phase`` API: ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight)``, ``pdf``)."""
+    n = 1 << 22
+    w, weight = phase.sample(d, uniform(k, n), uniform(k, n + 1), t, uniform(k, n + 5),
+                             uniform(k, n + 6), h)
+    return w, weight, phase.pdf(d, w, t, h)
+
+
+class _NoiseView(ShellNoiseLit):
+    """``shellnoise_lit``'s kernels bound to one scene noise (its tracer, sheets, albedo,
+    phase): the smaller integrators the path tracer hands a scene to, and the sheet
+    helpers it reuses."""
+
+    def __init__(self, noise, max_depth, background, emission):
+        mi.SamplingIntegrator.__init__(self, mi.Properties())
+        self.background = list(background)
+        self.cell_factor, self.events = noise.cell_factor, 1
+        self.tracer, self.sheet, self.phase, self.empty = noise.tracer, noise.sheet, \
+            noise.phase, False
+        self.albedo = [float(v) for v in dr.ravel(noise.albedo)][:3]
+        self.emission = emission
+        self.max_depth = max_depth
+
+
+def choose_kernel(n_noises, has_emitters, emission, has_shapes, has_env, max_depth,
+                  kernel="auto") -> str:
+    """Which kernel ``shellnoise_path`` traces for a scene: ``ea``, ``lit`` or ``path``."""
+    if n_noises == 1 and kernel == "auto":
+        emission = emission if emission >= 0 else (0.0 if has_emitters else 1.0)
+        if not has_emitters and emission == 1.0:
+            return "ea"
+        if not has_shapes and not has_env and max_depth >= 1:
+            return "lit"
+    return "path"
+
+
+class ShellNoisePath(mi.SamplingIntegrator):
+    def __init__(self, props=mi.Properties()):
+        super().__init__(props)
+        self.max_depth = int(props.get("max_depth", -1))
+        self.rr_depth = int(props.get("rr_depth", 5))
+        self.background = _rgb(props, "background")
+        self.kernel = str(props.get("kernel", "auto"))
+        if self.kernel not in ("auto", "path"):
+            raise ValueError(f"shellnoise_path: kernel: expected auto or path, got {self.kernel!r}")
+        self.last_branch = None          # which kernel the last trace used (tests, CLI)
+
+    # ------------------------------------------------------------------ dispatch
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        noises = scene_noises(scene)
+        emitters = scene.emitters()
+        emission = noises[0].emission if len(noises) == 1 else -1.0
+        branch = choose_kernel(len(noises), len(emitters) > 0, emission,
+                               len(scene.shapes()) > 0, scene.environment() is not None,
+                               self.max_depth, self.kernel)
+        self.last_branch = branch
+        if branch == "ea":
+            view = _NoiseView(noises[0], 1, self.background, 1.0)
+            return view.sample(scene, sampler, ray, medium, active)
+        if branch == "lit":
+            n = noises[0]
+            emission = n.emission if n.emission >= 0 else (0.0 if emitters else 1.0)
+            view = _NoiseView(n, self.max_depth, self.background, emission)
+            return view.sample(scene, sampler, ray, medium, active)
+        return self._path(scene, sampler, ray, noises, active)
+
+    # ------------------------------------------------------------------ the general loop
+    def _path(self, scene, sampler, ray, noises, active):
+        emitters = scene.emitters()
+        has_em = len(emitters) > 0
+        has_shapes = len(scene.shapes()) > 0
+        has_env = scene.environment() is not None
+        has_area = any(mi.has_flag(e.flags(), mi.EmitterFlags.Surface) for e in emitters)
+        views = [_NoiseView(n, self.max_depth, self.background,
+                            n.emission if n.emission >= 0 else (0.0 if has_em else 1.0))
+                 for n in noises]
+        nv = len(views)
+        single = nv == 1
+        has_sheets = any(n.flat_count > 0 for n in noises)
+        need_axis = any(v.phase.needs_axis for v in views)
+        need_offset = any(v.phase.needs_offset for v in views)
+        bg = mi.Color3f(self.background)
+        bg_on = max(self.background) > 0
+        max_depth = self.max_depth if self.max_depth >= 0 else 2 ** 31 - 1
+        if not has_em:                 # nothing lights the scene: emission-absorption only
+            max_depth = 1
+        rr_depth = self.rr_depth
+        ctx = mi.BSDFContext()
+        active = mi.Bool(active)
+        key0 = lane_key(sampler, active)
+
+        def per_noise(owner, fn, init):
+            """fn(j, view) of the noise that owns a vertex (Python loop: one noise, no select)."""
+            if single:
+                return fn(0, views[0])
+            out = init
+            for j, v in enumerate(views):
+                out = dr.select(owner == j, fn(j, v), out)
+            return out
+
+        def shadow_T(x, d, dist, skip_gid, skip_owner, ok):
+            """exp(-sum of the noises' closed-form depths) along a shadow ray."""
+            T = mi.Float(1.0)
+            for j, v in enumerate(views):
+                T *= dr.exp(-v.tracer.depth(x, d, dist, ok,
+                                            dr.select(skip_owner == j, skip_gid, NO_SKIP)))
+            return T
+
+        def slab_rem(z, tau, n, d):
+            """Optical depth from normal depth z of a sheet (thin slab of normal depth tau) to
+            its face along d."""
+            mu = dr.dot(d, n)
+            rem = dr.select(mu > 0, (tau - z) / dr.maximum(mu, 1e-12), z / dr.maximum(-mu, 1e-12))
+            return dr.select(dr.abs(mu) < 1e-12, 1e30, dr.maximum(rem, 0.0))
+
+        def phase_eval(owner, a, b, axis, h):
+            """(value, as rgb: hair's carries its pigment; pdf of sampling b after a)."""
+            f = per_noise(owner, lambda j, v: mi.Color3f(v.phase.eval(a, b, axis, h)),
+                          mi.Color3f(0.0))
+            return f
+
+        def phase_pdf(owner, a, b, axis, h):
+            return per_noise(owner, lambda j, v: v.phase.pdf(a, b, axis, h), mi.Float(0.0))
+
+        def body(depth, o, d, beta, eta, L, prev_p, prev_pdf, prev_delta, gid_prev,
+                 owner_prev, in_sheet, s_z, s_tau, s_n, s_col, act):
+            k = hashing.pcg(key0 + depth * GOLDEN)
+            r = mi.Ray3f(o, d)
+            # ---------------------------------------- the segment: surface hit
+            if has_shapes:
+                si = scene.ray_intersect(r, act)
+                hit = act & si.is_valid()
+                tmax = dr.select(hit, si.t, dr.inf)
+            else:
+                si = dr.zeros(mi.SurfaceInteraction3f)
+                hit = mi.Bool(False)
+                tmax = mi.Float(dr.inf)
+            # ---------------------------------------- ... the rest of a sheet we are in
+            if has_sheets:
+                rem = dr.select(in_sheet, slab_rem(s_z, s_tau, s_n, d), 0.0)
+            else:
+                rem = mi.Float(0.0)
+            # ---------------------------------------- ... and the noises
+            A_ext = mi.Float(0.0)
+            ev = mi.Bool(False)
+            t_ev = mi.Float(dr.inf)
+            col = mi.Color3f(0.0)
+            gid = mi.UInt32(0)
+            owner = mi.UInt32(0)
+            for j, v in enumerate(views):
+                skip = dr.select(owner_prev == j, gid_prev, NO_SKIP)
+                A, e_j, t_j, c_j, g_j = v.tracer.first_event(
+                    o, d, tmax, hashing.pcg(k + j * 0x68E31DA4), act, skip)
+                if not single:       # analog: noise j fires before tmax w.p. 1 - T_j
+                    e_j &= uniform(k, (1 << 23) + 8 + j) < one_minus_exp(A)
+                take = act & e_j & (t_j < t_ev)
+                ev |= take
+                t_ev = dr.select(take, t_j, t_ev)
+                col = dr.select(take, c_j, col)
+                gid = dr.select(take, g_j, gid)
+                if not single:
+                    owner = dr.select(take, mi.UInt32(j), owner)
+                A_ext += A
+            T_int = dr.exp(-rem)
+            T = T_int * dr.exp(-A_ext)
+            # ---------------------------------------- what the segment delivers
+            if has_em and (has_area or has_env):
+                ref = dr.zeros(mi.Interaction3f)
+                ref.p = prev_p
+                if has_shapes:
+                    ds = mi.DirectionSample3f(scene, si=si, ref=ref)
+                    em_on = act if has_env else hit
+                    Le = ds.emitter.eval(si, em_on)
+                else:                 # only the environment can be reached
+                    si_env = dr.zeros(mi.SurfaceInteraction3f)
+                    si_env.wi = -d
+                    si_env.t = dr.inf
+                    ds = mi.DirectionSample3f(scene, si=si_env, ref=ref)
+                    em_on = mi.Bool(act)
+                    Le = ds.emitter.eval(si_env, em_on)
+                pdf_em = scene.pdf_emitter_direction(ref, ds, em_on & ~prev_delta)
+                mis = dr.select(prev_delta, 1.0, mis_weight(prev_pdf, pdf_em))
+                L += dr.select(em_on, beta * T * mis * Le, 0.0)
+            if bg_on:
+                L += dr.select(act & ~hit & (depth == 0), beta * T * bg, 0.0)
+            for j, v in enumerate(views):
+                if v.emission > 0:    # paper Eq. 5's emission (scenes without emitters)
+                    w = one_minus_exp(A_ext) if single else 1.0
+                    L += dr.select(act & ev & (owner == j), beta * w * v.emission * col, 0.0)
+            # ---------------------------------------- which vertex continues
+            cont = act & (depth + 1 < max_depth)
+            at_int = mi.Bool(False)
+            at_ev = mi.Bool(False)
+            w_noise = mi.Float(1.0)
+            if views:
+                p_int = dr.select(in_sheet, one_minus_exp(rem), 0.0)
+                if single:
+                    p_ext = dr.select(ev, T_int * one_minus_exp(A_ext), 0.0)
+                else:
+                    p_ext = dr.select(ev, T_int, 0.0)      # ev already drawn analog
+                p_any = p_int + p_ext
+                # a segment that escapes forces its event (its escape light is counted)
+                forced = ~hit & (p_any > 0)
+                u = uniform(k, 1 << 23) * dr.select(forced, p_any, 1.0)
+                at_int = cont & in_sheet & (u < p_int)
+                at_ev = cont & ev & ~at_int & (u < p_any)
+                w_noise = dr.select(forced, p_any, 1.0)
+            at_srf = cont & hit & ~at_int & ~at_ev
+            x = dr.select(at_int, o, o + t_ev * d)
+            new_o, new_d = mi.Point3f(o), mi.Vector3f(d)
+            new_pdf, new_delta = mi.Float(prev_pdf), mi.Bool(prev_delta)
+            new_gid, new_owner = mi.UInt32(0), mi.UInt32(nv)
+            new_in, new_z, new_tau, new_n, new_col = mi.Bool(False), s_z, s_tau, s_n, s_col
+            # ---------------------------------------- noise vertex (event or inside a sheet)
+            if views:
+                at_nz = at_int | at_ev
+                owner_v = dr.select(at_int, owner_prev, owner)
+                gid_v = dr.select(at_int, gid_prev, gid)
+                c_v = dr.select(at_int, s_col, col)
+                alb = per_noise(owner_v, lambda j, v: noises[j].albedo, mi.Color3f(0.0))
+                beta_v = beta * w_noise * alb * c_v
+                axis = mi.Vector3f(0.0)
+                if need_axis:
+                    axis = per_noise(owner_v, lambda j, v: v._axis(gid_v, at_nz) if
+                                     v.phase.needs_axis else mi.Vector3f(0.0), axis)
+                # a hair event's offset across the strand: one per event, for its light
+                # sample and its scattered direction alike
+                h = 2.0 * uniform(k, (1 << 23) + 4) - 1.0 if need_offset else None
+                # entering a sheet: the event's normal depth in the slab, drawn exactly
+                if has_sheets:
+                    sheet_ev = at_ev & per_noise(owner, lambda j, v: dr.gather(
+                        mi.Bool, v.sheet, gid, at_ev), mi.Bool(False))
+                    W = per_noise(owner, lambda j, v: dr.gather(mi.Matrix3f, v.tracer.rec.W,
+                                                                 gid, sheet_ev), mi.Matrix3f(0.0))
+                    nrm = dr.normalize(mi.Vector3f(W[2, 0], W[2, 1], W[2, 2]))
+                    tc = per_noise(owner, lambda j, v: v._sheet_tau(gid, o, d, sheet_ev),
+                                   mi.Float(0.0))
+                    mu0 = dr.dot(d, nrm)
+                    tau_perp = tc * dr.abs(mu0)
+                    s = neg_log_one_minus(uniform(k, (1 << 23) + 2) * one_minus_exp(tc))
+                    z0 = dr.select(mu0 > 0, s * mu0, tau_perp + s * mu0)
+                    # inside a sheet already: the next internal event
+                    mu1 = dr.dot(d, s_n)
+                    s1 = neg_log_one_minus(uniform(k, (1 << 23) + 3) * one_minus_exp(rem))
+                    z1 = dr.clip(s_z + s1 * mu1, 0.0, s_tau)
+                    in_v = sheet_ev | at_int
+                    z_v = dr.select(at_int, z1, dr.clip(z0, 0.0, tau_perp))
+                    tau_v = dr.select(at_int, s_tau, tau_perp)
+                    n_v = dr.select(at_int, s_n, nrm)
+                else:
+                    in_v = mi.Bool(False)
+                if has_em:
+                    it = dr.zeros(mi.Interaction3f)
+                    it.p = x
+                    ue = mi.Point2f(uniform(k, 1 << 21), uniform(k, (1 << 21) + 1))
+                    ok = at_nz & dr.any(beta_v > 0)
+                    ds, w_em = scene.sample_emitter_direction(it, ue, False, ok)
+                    ok &= ds.pdf > 0
+                    far = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
+                    dist = dr.select(far, dr.inf, ds.dist * (1 - 1e-4))
+                    vis = mi.Bool(True)
+                    if has_shapes:
+                        vis = ~scene.ray_test(mi.Ray3f(x, ds.d, dist), ok)
+                    Tl = shadow_T(x, ds.d, dist, gid_v, dr.select(in_v, owner_v, nv), ok & vis)
+                    if has_sheets:    # through the rest of the sheet the vertex is in
+                        Tl *= dr.select(in_v, dr.exp(-slab_rem(z_v, tau_v, n_v, ds.d)), 1.0)
+                    f = phase_eval(owner_v, -ds.d, -d, axis, h)
+                    pdf_ph = phase_pdf(owner_v, d, ds.d, axis, h)
+                    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf_ph))
+                    L += dr.select(ok & vis, beta_v * w_em * Tl * f * mis, 0.0)
+                wo, ph_w, ph_pdf = phase_sample(views[0].phase, d, k, axis, h)
+                ph_w = mi.Color3f(ph_w)
+                for j in range(1, nv):
+                    wo_j, w_j, p_j = phase_sample(views[j].phase, d, k, axis, h)
+                    sel = owner_v == j
+                    wo, ph_w, ph_pdf = (dr.select(sel, wo_j, wo),
+                                        dr.select(sel, mi.Color3f(w_j), ph_w),
+                                        dr.select(sel, p_j, ph_pdf))
+                new_o = dr.select(at_nz, x, new_o)
+                new_d = dr.select(at_nz, wo, new_d)
+                beta = dr.select(at_nz, beta_v * ph_w, beta)
+                new_pdf = dr.select(at_nz, ph_pdf, new_pdf)
+                new_delta = new_delta & ~at_nz
+                if has_sheets:        # a ray leaving a sheet vertex: that sheet is the slab
+                    new_gid = dr.select(at_nz & in_v, gid_v, new_gid)
+                    new_owner = dr.select(at_nz & in_v, owner_v, new_owner)
+                    new_in = at_nz & in_v
+                    new_z, new_tau, new_n = z_v, tau_v, n_v
+                    new_col = dr.select(at_nz, c_v, s_col)
+            # ---------------------------------------- surface vertex
+            if has_shapes:
+                bsdf = si.bsdf(r)
+                if has_em:
+                    ue = mi.Point2f(uniform(k, (1 << 21) + 2), uniform(k, (1 << 21) + 3))
+                    ok = at_srf & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                    ds, w_em = scene.sample_emitter_direction(si, ue, False, ok)
+                    ok &= ds.pdf > 0
+                    sray = si.spawn_ray_to(ds.p)
+                    far = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
+                    vis = ~scene.ray_test(sray, ok)
+                    Tl = mi.Float(1.0)
+                    if views:
+                        Tl = shadow_T(sray.o, sray.d, dr.select(far, dr.inf, sray.maxt),
+                                      mi.UInt32(0), mi.UInt32(nv), ok & vis)
+                    f_val, f_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+                    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, f_pdf))
+                    L += dr.select(ok & vis, beta * w_em * f_val * Tl * mis, 0.0)
+                bs, bw = bsdf.sample(ctx, si, uniform(k, (1 << 22) + 2),
+                                     mi.Point2f(uniform(k, (1 << 22) + 3),
+                                                uniform(k, (1 << 22) + 4)), at_srf)
+                sr = si.spawn_ray(si.to_world(bs.wo))
+                new_o = dr.select(at_srf, sr.o, new_o)
+                new_d = dr.select(at_srf, sr.d, new_d)
+                beta = dr.select(at_srf, beta * bw, beta)
+                eta = dr.select(at_srf, eta * bs.eta, eta)
+                new_pdf = dr.select(at_srf, bs.pdf, new_pdf)
+                new_delta = dr.select(at_srf, mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta),
+                                      new_delta)
+                new_p = dr.select(at_srf, si.p, dr.select(at_int | at_ev, x, prev_p))
+            else:
+                new_p = dr.select(at_int | at_ev, x, prev_p)
+            # ---------------------------------------- stopping (Russian roulette as in path)
+            act = at_int | at_ev | at_srf
+            b_max = dr.max(beta)
+            act &= b_max > 0
+            rr = act & (depth + 1 >= rr_depth)
+            q = dr.minimum(b_max * dr.square(eta), 0.95)
+            beta = dr.select(rr, beta / dr.select(rr, q, 1.0), beta)
+            act &= ~rr | (uniform(k, (1 << 23) + 1) < q)
+            return (depth + 1, new_o, new_d, beta, eta, L, new_p, new_pdf, new_delta, new_gid,
+                    new_owner, new_in, new_z, new_tau, new_n, new_col, act)
+
+        z = mi.Float(0.0)
+        state = (mi.UInt32(0), mi.Point3f(ray.o), mi.Vector3f(ray.d), mi.Color3f(1.0),
+                 mi.Float(1.0), mi.Color3f(0.0), mi.Point3f(ray.o), mi.Float(1.0),
+                 mi.Bool(True), mi.UInt32(0), mi.UInt32(nv), mi.Bool(False), z, z,
+                 mi.Vector3f(0.0, 0.0, 1.0), mi.Color3f(0.0), mi.Bool(active))
+        state = dr.while_loop(state, lambda *s: s[-1], body, label="shellnoise_path")
+        L = state[5]
+        return dr.select(active, L, 0.0), active, []
+
+    def aov_names(self):
+        return []
+
+    def to_string(self):
+        return f"ShellNoisePath[max_depth={self.max_depth}, rr_depth={self.rr_depth}]"
+
+
+def register():
+    mi.register_integrator("shellnoise_path", lambda props: ShellNoisePath(props))

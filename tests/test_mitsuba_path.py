@@ -1,0 +1,309 @@
+"""``shellnoise_path``: the noise as an object of a whole Mitsuba scene, traced with surfaces,
+BSDFs and every emitter type.
+
+Monte Carlo comparisons estimate each render's own noise from two independent renders
+(per-pixel RMSE of the pair / 2 is the standard deviation of their mean) and require the
+difference of two methods to stay within a stated multiple of the combined noise; means
+within 1 %. Tiny images, few samples: each test runs in seconds (volpath ones: tens on a
+loaded 2-core machine)."""
+import os
+
+import numpy as np
+import pytest
+
+import mi_shellnoise.mitsuba
+import mitsuba as mi
+
+mi.set_variant("llvm_ad_rgb")
+mi_shellnoise.mitsuba.register()
+
+from mi_shellnoise import scene as S  # noqa: E402
+from mi_shellnoise.camera import Camera  # noqa: E402
+from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
+from mi_shellnoise.mitsuba.reference import MethodError, Renderer  # noqa: E402
+from mi_shellnoise.mitsuba.render import medium_box, sensor_dict  # noqa: E402
+
+T4 = mi.ScalarTransform4f
+RGB = lambda *v: {"type": "rgb", "value": list(v)}  # noqa: E731
+CAM = Camera(origin=(0, 0.3, 2.5), target=(0, 0, 0), resolution=(12, 12), fov_y_deg=35)
+
+
+def blobs(n=25, seed=3, flat=False, colour=None, mass=1.0):
+    rng = np.random.default_rng(seed)
+    sc = rng.uniform(0.06, 0.15, (n, 3))
+    if flat:
+        sc[:, 2] = 0.0
+    col = rng.uniform(0.4, 1.0, (n, 3)) if colour is None else np.full((n, 3), colour)
+    return GaussianSet(rng.uniform(-0.35, 0.35, (n, 3)), np.linalg.qr(rng.normal(size=(n, 3, 3)))[0],
+                       sc, rng.uniform(0.02, 0.06, n) * mass, col)
+
+
+def noise(gs, **kw):
+    n = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9), **kw})
+    n.set_gaussians(gs)
+    return n
+
+
+SUN = {"sun": {"type": "directional", "direction": [-0.4, -1.0, -0.3],
+               "irradiance": RGB(2.0, 2.0, 2.0)}}
+SKY = {"sky": {"type": "constant", "radiance": RGB(0.3, 0.35, 0.45)}}
+GEOMETRY = {
+    "floor": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": RGB(0.6, 0.5, 0.4)},
+              "to_world": T4().translate([0, -0.6, 0]) @ T4().rotate([1, 0, 0], -90) @ T4().scale(3)},
+    "ball": {"type": "sphere", "radius": 0.2, "center": [0.55, -0.4, 0.2],
+             "bsdf": {"type": "roughplastic", "alpha": 0.2, "diffuse_reflectance": RGB(0.2, 0.4, 0.7)}},
+    "metal": {"type": "sphere", "radius": 0.15, "center": [-0.5, -0.45, 0.3],
+              "bsdf": {"type": "roughconductor", "alpha": 0.15}},
+}
+LIGHTS = {
+    "lamp": {"type": "point", "position": [-1.0, 1.0, 1.0], "intensity": RGB(1.5, 1.5, 1.5)},
+    "spot": {"type": "spot", "intensity": RGB(4.0, 4.0, 4.0), "cutoff_angle": 30.0,
+             "to_world": T4().look_at(origin=[1, 2, 1], target=[0, 0, 0], up=[0, 1, 0])},
+    "area": {"type": "rectangle", "emitter": {"type": "area", "radiance": RGB(3.0, 3.0, 3.0)},
+             "to_world": T4().translate([0, 2, 0]) @ T4().rotate([1, 0, 0], 90) @ T4().scale(0.5)},
+}
+
+
+def scene(cam=CAM, **entries):
+    return mi.load_dict({"type": "scene", "sensor": sensor_dict(cam), **entries})
+
+
+def img(sc, integ, spp, seed=0):
+    out = np.array(mi.render(sc, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+    assert np.all(np.isfinite(out)) and out.min() >= 0
+    return out
+
+
+def pair(sc, integ, spp, seed):
+    """Mean of two independent renders and the per-pixel RMS standard deviation of it."""
+    a, b = img(sc, integ, spp, seed), img(sc, integ, spp, seed + 1)
+    return 0.5 * (a + b), 0.5 * np.sqrt(np.mean((a - b) ** 2))
+
+
+def agree(a, sa, b, sb, k=1.6):
+    rmse = np.sqrt(np.mean((a - b) ** 2))
+    assert rmse < k * np.hypot(sa, sb), (rmse, sa, sb)
+    assert abs(a.mean() / b.mean() - 1) < 0.01, (a.mean(), b.mean())
+
+
+def path(**kw):
+    return mi.load_dict({"type": "shellnoise_path", **kw})
+
+
+# --------------------------------------------------------------------------- the branches
+
+def test_no_emitters_is_the_ea_kernel():
+    gs = blobs()
+    sc = scene(fur=noise(gs), **GEOMETRY)
+    p = path()
+    a = img(sc, p, 4)
+    assert p.last_branch == "ea"
+    ea = mi.load_dict({"type": "shellnoise_ea"})
+    ea.set_gaussians(gs)
+    assert np.array_equal(a, img(scene(**GEOMETRY), ea, 4))
+    assert a.max() > 0.05                       # the noise is there, the surfaces are black
+
+
+def test_noise_and_lights_only_is_the_lit_kernel():
+    gs = blobs()
+    p = path(max_depth=3)
+    a = img(scene(fur=noise(gs, phase="hg", g=0.5), **SUN), p, 4)
+    assert p.last_branch == "lit"
+    lit = mi.load_dict({"type": "shellnoise_lit", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9),
+                        "phase": "hg", "g": 0.5, "max_depth": 3})
+    lit.set_gaussians(gs)
+    assert np.array_equal(a, img(scene(**SUN), lit, 4))
+
+
+@pytest.mark.parametrize("flat, depth", [(False, 3), (True, 2)])
+def test_general_loop_agrees_with_lit(flat, depth):
+    """The general loop (forced) against the lit kernel on a noise-only scene: volumetric
+    multiple scattering, and sheets in single scattering (lit's exact thin-slab factor against
+    the loop's exact in-slab event depth)."""
+    gs = blobs(flat=flat, mass=2.0)
+    sc = scene(fur=noise(gs), **SUN)
+    a, sa = pair(sc, path(max_depth=depth, kernel="path"), 64, 10)
+    lit = mi.load_dict({"type": "shellnoise_lit", "albedo": mi.ScalarColor3f(0.9, 0.9, 0.9),
+                        "max_depth": depth})
+    lit.set_gaussians(gs)
+    b, sb = pair(scene(**SUN), lit, 64, 20)
+    assert b.mean() > 1e-3
+    agree(a, sa, b, sb)
+
+
+# --------------------------------------------------------------------------- correctness
+
+def test_surfaces_only_equal_mitsuba_path():
+    """(c) no noise: a plain path tracer; every emitter type at once, against ``path``."""
+    sc = scene(**GEOMETRY, **SUN, **SKY, **LIGHTS)
+    for depth in (2, 4):
+        a, sa = pair(sc, path(max_depth=depth), 256, 30)
+        b, sb = pair(sc, mi.load_dict({"type": "path", "max_depth": depth}), 256, 40)
+        agree(a, sa, b, sb)
+
+
+@pytest.mark.parametrize("flat", [False, True])
+@pytest.mark.parametrize("phase", [{"phase": "isotropic"}, {"phase": "hg", "g": 0.6},
+                                   {"phase": "fibre", "beta": 0.3}])
+def test_white_furnace(flat, phase):
+    """(b) albedo 1, white kernels, a white diffuse ball, constant environment of radiance 1:
+    nothing absorbs, so every pixel is 1: Student t per pixel from 16 independent renders
+    (15 degrees of freedom; the per-sample distribution is skewed, so the bound is 6), and
+    the image mean within 1 %."""
+    gs = blobs(flat=flat, colour=1.0, mass=4.0)
+    n = noise(gs, albedo=mi.ScalarColor3f(1, 1, 1), **phase)
+    sc = scene(CAM.__class__(origin=(0, 0, 2.5), resolution=(10, 10), fov_y_deg=30), fur=n,
+               sky={"type": "constant", "radiance": RGB(1, 1, 1)},
+               ball={"type": "sphere", "radius": 0.15, "center": [0.1, 0, 0],
+                     "bsdf": {"type": "diffuse", "reflectance": RGB(1, 1, 1)}})
+    p = path()
+    ims = np.stack([img(sc, p, 8, s) for s in range(16)])
+    m, se = ims.mean(0), ims.std(0, ddof=1) / 4
+    t = (m - 1) / np.maximum(se, 1e-4)
+    assert abs(m.mean() - 1) < 0.01 and np.abs(t).max() < 6.0, (m.mean(), np.abs(t).max())
+    assert ims.std() > 0.005                    # the noise scatters: not a trivial image
+
+
+def test_volpath_agreement():
+    """(a) a volumetric noise in a scene with surfaces, a sky and a sun: shellnoise_path
+    against Mitsuba's volpath on the same noise (the shellnoise medium in a null box)."""
+    gs = blobs(n=12, mass=1.5)
+    shot = dict(GEOMETRY, **SKY, **SUN)
+    shot.pop("metal")
+    cam = Camera(origin=(0, 0.3, 2.5), resolution=(10, 10), fov_y_deg=35)
+    m = noise(gs, phase={"type": "hg", "g": 0.4})
+    vp = scene(cam, box=medium_box(m, m.bbox_lo, m.bbox_hi), **shot)
+    a, sa = pair(vp, mi.load_dict({"type": "volpath", "max_depth": -1}), 128, 50)
+    b, sb = pair(scene(cam, fur=noise(gs, phase={"type": "hg", "g": 0.4}), **shot), path(),
+                 128, 60)
+    agree(a, sa, b, sb)
+
+
+# --------------------------------------------------------------------------- scene object
+
+def test_lookdev_parameters_edit_without_rebuild():
+    gs = blobs()
+    n = noise(gs, phase="hg", g=0.3)
+    sc = scene(fur=n, **SUN, **SKY, **GEOMETRY)
+    params = mi.traverse(sc)
+    for k in ("fur.density_scale", "fur.albedo", "fur.tint", "fur.g"):
+        assert k in params, list(params.keys())
+    p = path(max_depth=3)
+    base = img(sc, p, 8)
+    grid = n.tracer.grid
+    params["fur.density_scale"] = 0.0
+    params.update()
+    empty = img(sc, p, 8)
+    assert n.tracer.grid is grid                # nothing rebuilt
+    assert np.allclose(empty, img(scene(**SUN, **SKY, **GEOMETRY), p, 8), atol=1e-5)
+    params["fur.density_scale"] = 1.0
+    params["fur.albedo"] = mi.Color3f(0.2, 0.2, 0.2)
+    params.update()
+    dark = img(sc, p, 8)
+    params["fur.albedo"] = mi.Color3f(0.9, 0.9, 0.9)
+    params.update()
+    assert np.array_equal(img(sc, p, 8), base) and dark.mean() < base.mean()
+
+
+def test_to_world_places_the_noise():
+    gs = blobs()
+    M = T4().translate([0.3, -0.2, 0.1]) @ T4().rotate([0, 1, 0], 30) @ T4().scale(0.8)
+    n = noise(gs, to_world=M)
+    moved = gs.transformed(np.array(M.matrix, np.float64))
+    assert np.allclose(moved.mass, gs.mass * 0.8 ** 3)
+    assert np.allclose(moved.covariance(), (0.8 ** 2) * np.einsum(
+        "ij,njk,lk->nil", np.array(M.matrix)[:3, :3] / 0.8, gs.covariance(),
+        np.array(M.matrix)[:3, :3] / 0.8))
+    ea = mi.load_dict({"type": "shellnoise_ea"})
+    ea.set_gaussians(moved)
+    assert np.array_equal(img(scene(fur=n), path(), 4), img(scene(), ea, 4))
+
+
+USER_SCENE = """
+[mesh]
+file = "ball.obj"
+[shell]
+cell_size = 0.17
+impulses_per_cell = 3.0
+seed = 2
+height = [0.0, 0.0]
+[[shell.kernel]]
+offset = [0.0, 0.0, 0.04]
+scales = [0.015, 0.015, 0.04]
+mass = 2.0e-4
+colour = [0.8, 0.6, 0.4]
+[fields]
+bend = 20.0
+[body]
+bsdf = { type = "diffuse", reflectance = [0.4, 0.25, 0.15] }
+[[object]]
+name = "floor"
+shape = "plane"
+size = [6.0, 6.0]
+translate = [0.0, -0.5, 0.0]
+bsdf = { reflectance = [0.5, 0.5, 0.45] }
+[environment]
+radiance = [0.3, 0.35, 0.45]
+[[light]]
+type = "directional"
+direction = [-0.4, -1.0, -0.3]
+irradiance = [2.0, 2.0, 2.0]
+[material]
+albedo = [0.9, 0.9, 0.9]
+phase = { type = "hg", g = 0.3 }
+[camera]
+origin = [0.3, 0.6, 2.4]
+target = [0.0, -0.1, 0.0]
+fov_y = 40.0
+resolution = [16, 16]
+[render]
+max_depth = 5
+"""
+
+
+def test_user_scene_equals_scene_file_render(tmp_path):
+    """The same shot, once from a scene file (``Renderer``) and once written by a user as
+    their own ``mi.load_dict`` scene with the noise as a ``shellnoise`` object: equal within
+    noise."""
+    import trimesh
+    trimesh.creation.icosphere(3, 0.45).export(tmp_path / "ball.obj")
+    (tmp_path / "ball.toml").write_text(USER_SCENE)
+    sc = S.load(str(tmp_path / "ball.toml"))
+    r = Renderer(sc, "auto")
+    assert r.method == "path" and r.kernel == "path"
+    a = [r.render(48, s) for s in (70, 71)]
+    cam = sc.camera
+    user = mi.load_dict({
+        "type": "scene", "sensor": sensor_dict(cam),
+        "integrator": {"type": "shellnoise_path", "max_depth": 5},
+        "fur": {"type": "shellnoise", "filename": str(tmp_path / "ball.toml")},
+        "body": {"type": "obj", "filename": str(tmp_path / "ball.obj"),
+                 "bsdf": {"type": "diffuse", "reflectance": RGB(0.4, 0.25, 0.15)}},
+        "floor": {"type": "rectangle", "bsdf": {"type": "diffuse",
+                                                 "reflectance": RGB(0.5, 0.5, 0.45)},
+                  "to_world": T4().translate([0, -0.5, 0]) @ T4().rotate([1, 0, 0], -90)
+                  @ T4().scale(3)},
+        "sky": {"type": "constant", "radiance": RGB(0.3, 0.35, 0.45)},
+        "sun": {"type": "directional", "direction": [-0.4, -1.0, -0.3],
+                "irradiance": RGB(2.0, 2.0, 2.0)}})
+    b = [np.array(mi.render(user, spp=48, seed=s), np.float64)[..., :3] for s in (80, 81)]
+    sa = 0.5 * np.sqrt(np.mean((a[0] - a[1]) ** 2))
+    sb = 0.5 * np.sqrt(np.mean((b[0] - b[1]) ** 2))
+    agree(0.5 * (a[0] + a[1]), sa, 0.5 * (b[0] + b[1]), sb, k=1.8)
+
+
+def test_methods_refuse_what_they_cannot_honour(tmp_path):
+    (tmp_path / "ball.toml").write_text(USER_SCENE.replace('file = "ball.obj"',
+                                                           'shape = "sphere"\nradius = 0.45'))
+    sc = S.load(str(tmp_path / "ball.toml"))
+    for method, match in (("ea", "ignores the scene's environment"),
+                          ("lit", "cannot render its environment"),
+                          ("volprim", "draws the kernels only")):
+        with pytest.raises(MethodError, match=match):
+            Renderer(sc, method)
+    dark = S.loads(USER_SCENE.replace('file = "ball.obj"', 'shape = "sphere"').split(
+        "[environment]")[0], "dark.toml")
+    with pytest.raises(MethodError, match="lit: the scene has no"):
+        Renderer(dark, "lit")
+    assert Renderer(dark, "auto").method == "ea"
+    assert Renderer(sc, "ea", noise_only=True).method == "ea"
