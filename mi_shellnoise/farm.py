@@ -104,8 +104,10 @@ class Farm:
 
     def __init__(self, ray, task_cpus: int = 1, env: dict | None = None):
         self.ray = ray
-        self.task_cpus = max(1, int(task_cpus))
+        self.task_cpus = max(1e-3, float(task_cpus))     # Ray CPUs per task (may be fractional)
+        self.threads = max(1, int(task_cpus))            # Dr.Jit threads of each task
         self.env = env                     # runtime_env of the tasks (None: inherited)
+        self.max_in_flight = None          # tasks submitted at once (None: all of them)
         self.workers: set = set()          # worker ids that returned a result
 
     def cpus(self) -> int:
@@ -128,12 +130,21 @@ class Farm:
         remote = ray.remote(fn).options(num_cpus=num_cpus or self.task_cpus,
                                         max_retries=MAX_RETRIES, retry_exceptions=False,
                                         **({"runtime_env": self.env} if self.env else {}))
-        pending = {remote.remote(*a): i for i, a in enumerate(arg_lists)}
+        queue = list(enumerate(arg_lists))[::-1]
+        pending = {}
+
+        def submit():
+            while queue and (self.max_in_flight is None or len(pending) < self.max_in_flight):
+                i, a = queue.pop()
+                pending[remote.remote(*a)] = i
+
+        submit()
         try:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
                     i = pending.pop(ref)
+                    submit()
                     try:
                         res = ray.get(ref)
                     except Exception as e:
@@ -178,7 +189,7 @@ class Local:
     """The same interface as ``Farm``, in this process, one item after the other (what a
     command does without ``--farm``)."""
 
-    task_cpus = 0
+    task_cpus = threads = 0
 
     def __init__(self):
         self.workers: set = set()

@@ -20,7 +20,7 @@ else:
 import mi_shellnoise.mitsuba  # noqa: E402,F401  (libLLVM before Mitsuba)
 from mi_shellnoise import imageio, scene as scene_mod  # noqa: E402
 from mi_shellnoise.commands import cli  # noqa: E402
-from mi_shellnoise.mitsuba import reference  # noqa: E402
+from mi_shellnoise.mitsuba import reference, reference_farm  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRASS = os.path.join(ROOT, "validation", "scenes", "grass.toml")
@@ -127,10 +127,11 @@ def test_farm_driver_killed_resumes(cluster, tmp_path):
     side = str(out) + ".passes"
 
     def finished():
-        n = len(glob.glob(os.path.join(side, "pass_*.exr")))
+        """Passes done: those in the EXR + those waiting in the sidecar."""
+        n = len(glob.glob(os.path.join(side, "pass_*.npz")))
         if out.exists():
             try:
-                n = max(n, int(imageio.read_exr(str(out))[1]["passes"]))
+                n += int(imageio.read_exr(str(out))[1]["passes"])
             except Exception:
                 pass
         return n
@@ -160,10 +161,12 @@ def test_farm_driver_restart_counts(cluster, tmp_path, capsys):
     hdr = imageio.read_exr(str(out))[1]
     sc = scene_mod.load(GRASS).with_camera(resolution=(32, 32))
     r = reference.Renderer(sc, "ea")
-    os.makedirs(side)
     keep = {k: v for k, v in hdr.items() if k not in ("spp", "passes", "seconds")}
-    imageio.write_exr(os.path.join(side, "pass_000004.exr"), r.render(1, reference.pass_seed(5, 4)),
-                      dict(keep, **{"pass": 4, "pass_spp_rendered": 1, "seconds": "0.1"}))
+    reference_farm.save_pass(side, 4, r.render(1, reference.pass_seed(5, 4)),
+                             dict(keep, **{"pass": 4, "pass_spp_rendered": 1, "seconds": 0.1}))
+    # a pass of another render (other seed) in the same folder is ignored, not merged
+    reference_farm.save_pass(side, 3, r.render(1, reference.pass_seed(6, 3)),
+                             dict(keep, seed="6", **{"pass": 3, "pass_spp_rendered": 1}))
     capsys.readouterr()
     assert cli.main(farm_argv(out, cluster, spp=6, pass_spp=1) + ["--resume"]) == 0
     text = capsys.readouterr().out

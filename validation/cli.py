@@ -153,7 +153,7 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
     reg_h = runner.put(reg if here or registry is not None else None)
     work = [(case, avail if case.methods is None else
              {n: g for n, g in case.methods.items() if n in avail}, cfg,
-             str(cache_dir or default_cache()), ref.name, reg_h, runner.task_cpus,
+             str(cache_dir or default_cache()), ref.name, reg_h, runner.threads,
              log if here else None) for case in todo]
     done = {}
     for i, out_i in runner.map(run_one_case, work):

@@ -1,10 +1,12 @@
 """``shellnoise bench farm [SCENE]``: the same reference on one process and on local Ray clusters
 of 1, 2, ... workers (``--workers``), with the costs that project it to N machines.
 
-For each worker count a local cluster of that many CPUs is started (its start and the workers'
-first pass, which imports Mitsuba and builds the tracer, are timed apart as the fixed cost);
-then ``--repeat`` renders of the same passes are timed (the median is printed), each task on
-one Dr.Jit thread. Printed: the median wall time, the ratio to one worker, the mean render time
+One local cluster of max(``--workers``) CPUs is started; w workers means at most w tasks in
+flight at once, each on one CPU and one Dr.Jit thread. The cluster's start and each
+configuration's first render (workers start, import Mitsuba, build the tracer) are timed apart
+as the fixed cost; then ``--repeat`` rounds render the same passes with every worker count in
+turn (1 2 1 2 ...: drift of the machine's speed hits both) and the ratios are taken pair by
+pair (median printed). Printed: the median wall time, the ratio to one worker, the mean render time
 of one pass inside its task (t_p), the overhead per task o = (wall * workers - sum of the
 tasks' render times) / passes (scheduling, transfer, the driver's merge and EXR writes, idle
 workers at the end), and the driver's own time per pass (d, serial). The projection to M
@@ -21,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import shutil
 import statistics
 import tempfile
 import time
@@ -70,47 +73,62 @@ def run(args):
     # one process: the loop of `shellnoise reference`, Dr.Jit on every core
     r = Renderer(sc, method)
     r.render(plan[0][1], pass_seed(0, 0))                     # compile
-    walls = []
-    for _ in range(max(1, args.repeat)):
+
+    def one_process():
         t = time.perf_counter()
         mean, done = None, 0
         for k, n in plan:
             mean = merge_pass(mean, done, r.render(n, pass_seed(0, k)), n)
             done += n
-        walls.append(time.perf_counter() - t)
-    base = statistics.median(walls)
-    print(f"one process ({os.cpu_count()} threads): {base:.2f} s")
-    rows, one = [], None
+        return time.perf_counter() - t
+
     import ray
+    C = max(args.workers)
+    t = time.perf_counter()
+    ray.init(address="local", num_cpus=C, include_dashboard=False, log_to_driver=False,
+             logging_level="ERROR")
+    connect = time.perf_counter() - t
+    farms, first = {}, {}
     for w in args.workers:
-        t = time.perf_counter()
-        ray.init(address="local", num_cpus=int(w), include_dashboard=False, log_to_driver=False,
-                 logging_level="ERROR")
-        f = farm.Farm(ray, 1)
-        connect = time.perf_counter() - t
-        first, _ = _farm_run(f, sc, method, out, args.spp, args.pass_spp)   # start + build
-        walls, tp, over, drv = [], [], [], []
-        for _ in range(max(1, args.repeat)):
-            # the key changes with the seed only through the header: the tracer stays cached
-            wall, res = _farm_run(f, sc, method, out, args.spp, args.pass_spp)
-            walls.append(wall)
-            tp.append(res["seconds"] / P)
-            over.append((wall * w - res["seconds"]) / P)
-            drv.append(res.get("driver_s", 0.0) / P)
-        ray.shutdown()
-        wall = statistics.median(walls)
-        one = one or wall
-        S = connect + first - wall
-        rows.append((w, wall, one / wall, statistics.median(tp), statistics.median(over),
-                     statistics.median(drv), S))
-        print(f"{w} worker(s): {wall:.2f} s (x{one / wall:.2f} vs 1 worker, x{base / wall:.2f} "
-              f"vs one process); t_p {rows[-1][3] * 1e3:.0f} ms, o {rows[-1][4] * 1e3:.0f} ms "
-              f"per task, d {rows[-1][5] * 1e3:.1f} ms per pass; fixed cost S {S:.1f} s "
-              f"(connect {connect:.1f} s)")
+        # w workers busy at once (at most w tasks in flight), one CPU and Dr.Jit thread each
+        farms[w] = farm.Farm(ray, 1)
+        farms[w].max_in_flight = w
+        first[w] = _farm_run(farms[w], sc, method, out, args.spp, args.pass_spp)[0]
+    walls = {w: [] for w in args.workers}
+    tp, over, drv = ({w: [] for w in args.workers} for _ in range(3))
+    base_walls = []
+    for _ in range(max(1, args.repeat)):        # interleaved: 1 2 1 2 ... (drift hits both)
+        base_walls.append(one_process())
+        for w in args.workers:
+            wall, res = _farm_run(farms[w], sc, method, out, args.spp, args.pass_spp)
+            walls[w].append(wall)
+            tp[w].append(res["seconds"] / P)
+            over[w].append((wall * w - res["seconds"]) / P)
+            drv[w].append(res["driver_s"] / P)
+    workers_seen = {w: len(farms[w].workers) for w in args.workers}   # processes that served
+    ray.shutdown()
+    w0 = args.workers[0]
+    base = statistics.median(base_walls)
+    print(f"one process ({os.cpu_count()} Dr.Jit threads): {base:.2f} s")
+    rows = []
+    for w in args.workers:
+        wall = statistics.median(walls[w])
+        ratio = statistics.median([a / b for a, b in zip(walls[w0], walls[w])])  # pair by pair
+        vs_one = statistics.median([a / b for a, b in zip(base_walls, walls[w])])
+        S = connect + first[w] - wall
+        rows.append((w, wall, ratio, statistics.median(tp[w]), statistics.median(over[w]),
+                     statistics.median(drv[w]), S))
+        print(f"{w} worker(s) ({workers_seen[w]} processes): {wall:.2f} s, x{ratio:.2f} vs {w0} "
+              f"(pair by pair), x{vs_one:.2f} vs one process; t_p {rows[-1][3] * 1e3:.0f} "
+              f"ms, o {rows[-1][4] * 1e3:.0f} ms per task, d {rows[-1][5] * 1e3:.1f} ms per "
+              f"pass; fixed cost S {S:.1f} s (connect {connect:.1f} s, first render "
+              f"{first[w]:.1f} s)")
     w, wall, _, t_p, o, d, S = rows[-1]
     print("projection T(M) = S + max(ceil(P / (M w)) (t_p + o), P d), "
           f"w = {w}, P = {P}:")
     for M in (1, 2, 4, 8, 16, 32):
         T = S + max(math.ceil(P / (M * w)) * (t_p + o), P * d)
         print(f"  M = {M:2d}: {T:.1f} s")
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
+    shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -146,7 +146,7 @@ def run(args) -> int:
         try:
             if todo:
                 scene_h = f.put(bare)
-                work = [(scene_h, i, times[i], method, args.variant, f.task_cpus, spp,
+                work = [(scene_h, i, times[i], method, args.variant, f.threads, spp,
                          args.pass_spp, seed) for i in todo]
                 for _, res in f.map(render_frame, work):
                     i = res["i"]

@@ -9,17 +9,21 @@ process renders with the same spp, pass_spp and seed (``reference.run_passes``).
   each worker process builds its Mitsuba tracer once (``farm.worker_cache``) and renders every
   pass it is given with it.
 - The output EXR holds the merged prefix of passes (the same header as a single-process
-  render: ``--resume`` works across both). A pass that finishes ahead of the prefix is kept in
-  the sidecar folder ``OUTPUT.passes/`` (one EXR per pass, with the render's header), so a
-  driver killed and restarted with ``--resume`` redoes no finished pass; the folder is removed
-  when the render is complete.
+  render: ``--resume`` works across both), rewritten at most every ``write_every`` seconds
+  (ZIP compression of a large frame is the driver's main serial cost) and when complete. Every
+  finished pass is kept in the sidecar folder ``OUTPUT.passes/`` (one uncompressed ``.npz``
+  per pass with the render's header) until the EXR holds it, so a driver killed and restarted
+  with ``--resume`` redoes no finished pass; the folder is removed when the render is
+  complete.
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
 import time
+import zipfile
 
 import numpy as np
 
@@ -33,25 +37,37 @@ def sidecar_dir(out: str) -> str:
 
 
 def _pass_path(side: str, k: int) -> str:
-    return os.path.join(side, f"pass_{k:06d}.exr")
+    return os.path.join(side, f"pass_{k:06d}.npz")
+
+
+def save_pass(side: str, k: int, img, header: dict) -> None:
+    """Pass k's image with the render's header, uncompressed (a 1920x1080 pass: 0.1 s, where
+    a ZIP-compressed EXR takes about 1 s of the driver's serial time), written atomically."""
+    os.makedirs(side, exist_ok=True)
+    with imageio.atomic_path(_pass_path(side, k)) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, image=np.asarray(img, np.float32),
+                     header=np.array(json.dumps(header, sort_keys=True)))
 
 
 def load_sidecar(side: str, header: dict, plan: dict) -> dict:
-    """{k: image} of the finished passes in ``side`` that belong to this render (same header,
-    a pass of the plan with its spp); anything else there is ignored."""
+    """{k: (image, seconds)} of the finished passes in ``side`` that belong to this render
+    (same header, a pass of the plan with its spp); anything else there is ignored."""
     have = {}
     if not os.path.isdir(side):
         return have
     for name in sorted(os.listdir(side)):
-        if not (name.startswith("pass_") and name.endswith(".exr")):
+        if not (name.startswith("pass_") and name.endswith(".npz")):
             continue
         try:
-            img, hdr = imageio.read_exr(os.path.join(side, name))
+            with np.load(os.path.join(side, name), allow_pickle=False) as z:
+                hdr = json.loads(str(z["header"]))
+                img = z["image"].astype(np.float32)
             k, n = int(hdr["pass"]), int(hdr["pass_spp_rendered"])
-        except (OSError, KeyError, ValueError, RuntimeError):
+        except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile):
             continue                               # unreadable: rendered again
         if plan.get(k) == n and all(hdr.get(key) == val for key, val in header.items()):
-            have[k] = (img.astype(np.float32), float(hdr.get("seconds", 0.0)))
+            have[k] = (img, float(hdr.get("seconds", 0.0)))
     return have
 
 
@@ -77,7 +93,7 @@ def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int
 
 def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, pass_spp: int,
                     seed: int, header: dict, resume: bool = False, quiet: bool = False,
-                    png: str | None = None) -> dict:
+                    png: str | None = None, write_every: float = 5.0) -> dict:
     """``run_passes`` on a farm (``method``: resolved, not ``auto``); see the module doc."""
     import copy
     from tqdm import tqdm
@@ -94,20 +110,26 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
     stats = {"rendered": 0, "builds": 0, "build_s": 0.0, "reused_passes": reused,
              "driver_s": 0.0}
 
+    written = {"k": k0, "t": time.perf_counter()}
+
     def advance(next_k, mean, done, seconds):
-        """Merge the finished passes that continue the prefix; write the EXR if it grew."""
+        """Merge the finished passes that continue the prefix; write the EXR when it grew and
+        ``write_every`` seconds went by (or the render is complete), then drop the passes it
+        now holds from the sidecar."""
         k = next_k
         while k in have:
             img, s = have.pop(k)
             mean, done, seconds = merge_pass(mean, done, img, spp_of[k]), done + spp_of[k], \
                 seconds + s
             k += 1
-        if k > next_k:
+        now = time.perf_counter()
+        if k > written["k"] and (k == total or now - written["t"] >= write_every):
             imageio.write_exr(out, mean, dict(header, spp=done, passes=k,
                                                 seconds=f"{seconds:.3f}"))
-            for j in range(next_k, k):
+            for j in range(written["k"], k):
                 if os.path.exists(_pass_path(side, j)):
                     os.unlink(_pass_path(side, j))
+            written.update(k=k, t=now)
         return k, mean, done, seconds
 
     next_k, mean, done, seconds = advance(k0, mean, done, seconds)
@@ -117,7 +139,7 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
         bare._noise = None                          # the Gaussians travel on their own
         scene_h, gs_h = farm.put(bare), farm.put(gs)
         key = f"{header['scene_hash']}/{method}/{variant}/{header['resolution']}"
-        args = [(key, scene_h, gs_h, method, variant, farm.task_cpus, k, n, seed)
+        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed)
                 for k, n in todo]
         bar = tqdm(total=total, initial=total - len(todo), unit="pass", disable=quiet,
                    file=sys.stderr, desc=os.path.basename(out))
@@ -125,10 +147,8 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
             for _, res in farm.map(render_pass, args):
                 t = time.perf_counter()
                 k = res["k"]
-                os.makedirs(side, exist_ok=True)
-                imageio.write_exr(_pass_path(side, k), res["image"],
-                                  dict(header, **{"pass": k, "pass_spp_rendered": res["n"],
-                                                  "seconds": f"{res['seconds']:.3f}"}))
+                save_pass(side, k, res["image"], dict(header, **{
+                    "pass": k, "pass_spp_rendered": res["n"], "seconds": res["seconds"]}))
                 have[k] = (res["image"], res["seconds"])
                 stats["rendered"] += 1
                 stats["builds"] += bool(res["built"])
