@@ -571,9 +571,10 @@ def _parse_shot(raw, path, sc):
 
 
 def example_scene(name: str) -> str:
-    """Path of a shipped example scene (``validation/scenes/NAME.toml``)."""
+    """Path of a shipped example scene (``mi_shellnoise/scenes/NAME.toml``, package data; in a
+    checkout also ``validation/scenes/NAME.toml``, a link to that folder)."""
     from importlib import resources
-    return str(resources.files("validation") / "scenes" / f"{name}.toml")
+    return str(resources.files("mi_shellnoise") / "scenes" / f"{name}.toml")
 
 
 def default_scene() -> Scene:
