@@ -70,6 +70,13 @@ def to_srgb8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
     return out
 
 
+def heat(err: np.ndarray, vmax: float, cmap: str = "magma") -> np.ndarray:
+    """8-bit RGB false colour of a scalar map in [0, vmax] (error maps)."""
+    from matplotlib import colormaps
+    v = np.clip(np.nan_to_num(np.asarray(err, np.float64)) / max(vmax, 1e-30), 0, 1)
+    return np.round(colormaps[cmap](v)[..., :3] * 255).astype(np.uint8)
+
+
 def write_png(path: str, img: np.ndarray, linear: bool = True) -> None:
     """PNG of a linear float image (sRGB-encoded) or, with ``linear=False``, of uint8 RGB."""
     from PIL import Image

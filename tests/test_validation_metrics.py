@@ -85,11 +85,13 @@ def test_error_maps_shapes_and_zero():
 
 def test_exr_round_trip_and_png(tmp_path):
     a = _img(3)
+    from mi_shellnoise import imageio
     images.write_exr(tmp_path / "a.exr", a)
-    assert np.array_equal(images.read_exr(tmp_path / "a.exr"), a)
-    s = images.srgb8(np.array([[[0.0, 1.0, np.nan]]]))
+    back, hdr = imageio.read_exr(tmp_path / "a.exr")          # the one reader of the project
+    assert np.array_equal(back, a) and isinstance(hdr, dict)
+    s = imageio.to_srgb8(np.array([[[0.0, 1.0, np.nan]]]))
     assert s[0, 0].tolist() == [255, 0, 255]
-    assert images.srgb8(np.array([[[0.0, 1.0, 0.5]]]))[0, 0].tolist() == [0, 255, 188]
-    g = images.grid([images.srgb8(a)] * 3, ["a", "b", "c"], columns=2, scale=2)
+    assert imageio.to_srgb8(np.array([[[0.0, 1.0, 0.5]]]))[0, 0].tolist() == [0, 255, 188]
+    g = images.grid([imageio.to_srgb8(a)] * 3, ["a", "b", "c"], columns=2, scale=2)
     images.write_png(tmp_path / "g.png", g)
     assert g.shape[1] == 2 * (80 + 2) + 2

@@ -1,4 +1,7 @@
-"""Image files of the suite: linear EXR for data, sRGB PNG for viewing, labelled grids."""
+"""Image files of the suite: linear EXR for data, sRGB PNG for viewing, labelled grids.
+
+Reading, the sRGB encoding and false colour are ``mi_shellnoise.imageio``'s (one image stack:
+``imageio.read_exr`` returns (image, header) everywhere); this module adds the suite's grids."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -15,32 +18,6 @@ def write_exr(path, img: np.ndarray) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with OpenEXR.File(hdr, chans) as f:
         f.write(str(path))
-
-
-def read_exr(path) -> np.ndarray:
-    """(H, W, 3) float32 from an RGB EXR."""
-    import OpenEXR
-    with OpenEXR.File(str(path), separate_channels=True) as f:
-        ch = f.channels()
-        return np.stack([np.asarray(ch[c].pixels, np.float32) for c in "RGB"], -1)
-
-
-def srgb8(img: np.ndarray) -> np.ndarray:
-    """Linear radiance -> 8-bit sRGB (clipped to [0, 1]; non-finite pixels shown magenta)."""
-    img = np.asarray(img, np.float64)
-    bad = ~np.all(np.isfinite(img), -1)
-    x = np.clip(np.nan_to_num(img, nan=0.0, posinf=1.0, neginf=0.0), 0, 1)
-    x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
-    out = np.round(x * 255).astype(np.uint8)
-    out[bad] = (255, 0, 255)
-    return out
-
-
-def heat(err: np.ndarray, vmax: float, cmap: str = "magma") -> np.ndarray:
-    """8-bit RGB false colour of a scalar map in [0, vmax]."""
-    from matplotlib import colormaps
-    v = np.clip(np.nan_to_num(np.asarray(err, np.float64)) / max(vmax, 1e-30), 0, 1)
-    return np.round(colormaps[cmap](v)[..., :3] * 255).astype(np.uint8)
 
 
 def write_png(path, rgb8: np.ndarray) -> None:

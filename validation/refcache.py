@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mi_shellnoise import imageio
+
 from . import images
 
 _MODEL_FILES = ("gaussian.py", "oracle.py")
@@ -113,7 +115,7 @@ class RefCache:
         d = self.root / key
         try:
             meta = json.loads((d / "meta.json").read_text())
-            a, b = images.read_exr(d / "a.exr"), images.read_exr(d / "b.exr")
+            a, b = (imageio.read_exr(d / f)[0][..., :3] for f in ("a.exr", "b.exr"))
         except (OSError, ValueError, KeyError):
             return None
         return Reference(key, a, b, int(meta["spp"]), float(meta["seconds"]),

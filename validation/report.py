@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mi_shellnoise import imageio
+
 from . import images, metrics
 
 PLOT_METRICS = ("flip", "rmse", "de_mean", "de_p95", "dssim")
@@ -104,23 +106,23 @@ def case_images(case, out: Path) -> dict:
     d = out / "images" / slug
     ref = case["reference"]["image"]
     images.write_exr(d / "reference.exr", ref)
-    images.write_png(d / "reference.png", images.srgb8(ref))
-    cells, labels, maps, mlabels = [images.srgb8(ref)], ["reference"], [], []
+    images.write_png(d / "reference.png", imageio.to_srgb8(ref))
+    cells, labels, maps, mlabels = [imageio.to_srgb8(ref)], ["reference"], [], []
     files = {"reference": f"images/{slug}/reference.png"}
     for m, i in best_points(case).items():
         p = case["points"][i]
         images.write_exr(d / f"{m}.exr", p["image"])
-        images.write_png(d / f"{m}.png", images.srgb8(p["image"]))
+        images.write_png(d / f"{m}.png", imageio.to_srgb8(p["image"]))
         em = metrics.error_maps(ref, p["image"])
-        images.write_png(d / f"{m}_flip.png", images.heat(em["flip"], 1.0))
-        images.write_png(d / f"{m}_de.png", images.heat(em["de"], 10.0, "inferno"))
-        cells.append(images.srgb8(p["image"]))
+        images.write_png(d / f"{m}_flip.png", imageio.heat(em["flip"], 1.0))
+        images.write_png(d / f"{m}_de.png", imageio.heat(em["de"], 10.0, "inferno"))
+        cells.append(imageio.to_srgb8(p["image"]))
         labels.append(f"{m} {p['metrics']['flip']:.3f}")
-        maps.append(images.heat(em["flip"], 1.0))
+        maps.append(imageio.heat(em["flip"], 1.0))
         mlabels.append(f"FLIP {m}")
         files[m] = f"images/{slug}/{m}.png"
     noise = np.abs(case["reference"]["a"].astype(np.float64) - case["reference"]["b"]).mean(-1) / 2
-    cells_all = cells + [images.heat(noise, max(float(noise.max()), 1e-9), "viridis")] + maps
+    cells_all = cells + [imageio.heat(noise, max(float(noise.max()), 1e-9), "viridis")] + maps
     labels_all = labels + ["ref noise"] + mlabels
     scale = max(GRID_SCALE, -(-192 // ref.shape[1]))
     g = images.grid(cells_all, labels_all, columns=len(cells), scale=scale)

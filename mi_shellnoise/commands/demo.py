@@ -9,14 +9,12 @@ Mitsuba reference of the scene's camera with their difference (``realtime.*``,
 """
 from __future__ import annotations
 
-import importlib
 import os
 import time
 
 import numpy as np
 
 from .. import imageio
-from ..camera import Camera
 from .impulses import export
 from ..model import oracle, spatial
 from ..scene import default_scene, load
@@ -48,19 +46,11 @@ def density_slice(sc, gs, res=256):
 
 
 def kernel_preview(sc, res=128):
-    from ..model import impulses as im
-    kern = sc.kernel() if sc.shell.get("kernel") else None
-    if kern is None:
+    """The kernel alone by the float64 oracle (``preview``: the mass gain rule), or None."""
+    from ..kernel_preview import kernel_preview as setup
+    if not sc.shell.get("kernel"):
         return None
-    imp = im.Impulses(np.array([0]), np.array([0]), np.zeros((1, 3)), np.eye(3)[None],
-                      np.ones((1, 3)), np.ones(1), np.ones((1, 3)))
-    gs = im.to_gaussians(imp, kern, sc.params().truncation)
-    r = kern.extent(gs.truncation)
-    cam = Camera((0.0, -3.2 * r, 0.55 * r), (0.0, 0.0, 0.45 * r), (0, 0, 1), 40.0, (res, res))
-    # a preview, not the model: masses scaled so that the densest Gaussian has an optical
-    # depth of 3 through its centre along its z axis (a / (2 pi sx sy))
-    tau = gs.mass / (2 * np.pi * np.prod(gs.scale[:, :2], 1))
-    gs.mass = gs.mass * 3.0 / tau.max()
+    gs, cam, _ = setup(sc.kernel(), sc.params().truncation, (res, res))
     return oracle.render(gs, cam, background=(0.02, 0.02, 0.02))
 
 

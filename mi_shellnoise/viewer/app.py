@@ -437,7 +437,7 @@ class Viewer:
             if self.ref.image is not None:
                 self._upload("reference", self.ref.image)
             if self.ref_cmp is not None:
-                from validation.images import heat
+                from ..imageio import heat
                 m = self.ref_cmp["flip_map"] if self.show_flip else self.ref_cmp["abs"]
                 vmax = 1.0 if self.show_flip else max(float(np.percentile(m, 99)), 1e-6)
                 self._upload("error", heat(m, vmax))
@@ -478,22 +478,9 @@ class Viewer:
         self._preview_version = self.doc.version
         try:
             from realtime import Renderer
-            from ..model import impulses as imp
-            k = self.doc.scene.kernel()
-            trunc = self.doc.scene.params().truncation
-            gs = imp.to_gaussians(imp.Impulses(np.array([-1]), np.array([0]), np.zeros((1, 3)),
-                                               np.eye(3)[None], np.ones((1, 3)), np.ones(1),
-                                               np.ones((1, 3))), k, trunc)
-            # masses scaled so the strongest Gaussian's peak optical depth (face on) is 3:
-            # the kernel's shape is visible even where one kernel alone is nearly clear
-            sc2 = np.sort(k.scale, axis=1)[:, 1:]
-            tau = k.mass / (2 * np.pi * np.maximum(sc2[:, 0] * sc2[:, 1], 1e-300))
-            self.preview_gain = 3.0 / max(float(tau.max()), 1e-300)
-            gs.mass = gs.mass * self.preview_gain
-            e = k.extent(trunc)
-            zc = float(np.mean(k.offset[:, 2]))
-            cam = Camera((0.0, -3.2 * e, zc + 0.6 * e), (0.0, 0.0, zc), (0.0, 0.0, 1.0), 40.0,
-                         (128, 128))
+            from ..kernel_preview import kernel_preview
+            gs, cam, self.preview_gain = kernel_preview(self.doc.scene.kernel(),
+                                                        self.doc.scene.params().truncation)
             if self.preview is None:
                 self.preview = Renderer(gs, cam, (0.12, 0.12, 0.14), ctx=self.ctx)
             else:
