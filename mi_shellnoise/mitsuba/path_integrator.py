@@ -107,11 +107,10 @@ def scene_noises(scene):
 
 def phase_sample(phase, d, k, t, h):
     """(direction the path continues along, weight = eval / pdf, pdf) of a phase (the
-    ``phase.Phase`` API: ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight)``, ``pdf``)."""
+    ``phase.Phase`` API: ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight, pdf)``)."""
     n = 1 << 22
-    w, weight = phase.sample(d, uniform(k, n), uniform(k, n + 1), t, uniform(k, n + 5),
-                             uniform(k, n + 6), h)
-    return w, weight, phase.pdf(d, w, t, h)
+    return phase.sample(d, uniform(k, n), uniform(k, n + 1), t, uniform(k, n + 5),
+                        uniform(k, n + 6), h)
 
 
 class _NoiseView(ShellNoiseLit):
