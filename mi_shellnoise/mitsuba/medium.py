@@ -340,9 +340,10 @@ def medium_scene(gs, background, scene, shift=(0.0, 0.0, 0.0), noise_only=False)
     backdrop (render.background: seen by camera rays through the noise, lighting nothing) has
     no volpath equivalent: the third entries are a second scene, the same medium absorbing
     only under a constant environment of the backdrop, whose max_depth-1 volpath image is
-    T * background (delta tracking: unbiased), added to the first."""
-    from .lit_integrator import scene_lights
+    T * background (delta tracking: unbiased), added to the first. With the shot (not
+    ``noise_only``): the body, objects and environment too."""
     from .render import medium_box
+    from .shot import shot_entries
     check_volumetric(gs)
     ph = phase_dict(scene.material.phase)
     if ph is None:
