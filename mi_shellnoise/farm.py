@@ -231,6 +231,11 @@ def session(address: str | None = "", workers: int | None = None, task_cpus: int
         kw = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                   configure_logging=True)
         t = time.perf_counter()
+        if not address:
+            # a local cluster started here: Ray runs workers at nice 15 (so that its own
+            # daemons stay responsive); the render is the user's foreground work, as it is
+            # without --farm. A joined cluster keeps its own setting (RAY_worker_niceness).
+            os.environ.setdefault("RAY_worker_niceness", "0")
         if address:
             ray.init(address=address, **kw)
             env = worker_env()

@@ -31,6 +31,7 @@ def cluster():
     """A local Ray cluster of 2 CPUs (2 worker processes) on 127.0.0.1; its GCS address."""
     if ray.is_initialized():
         ray.shutdown()
+    os.environ.setdefault("RAY_worker_niceness", "0")     # as `--farm` starts local clusters
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              logging_level="ERROR", object_store_memory=100 * 2 ** 20,
              _node_ip_address="127.0.0.1")
