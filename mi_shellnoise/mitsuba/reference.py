@@ -48,6 +48,14 @@ def pass_seed(seed: int, k: int) -> int:
     return (int(seed) * 1048576 + int(k)) % (2 ** 32)
 
 
+def centred(gs):
+    """(``gs`` with means relative to the centre of their bounds, that centre): the float64
+    shift of a whole scene, so that kernels far from the origin keep float32 precision."""
+    shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
+    return type(gs)(gs.mean - shift, gs.frame, gs.scale, gs.mass, gs.colour, gs.truncation,
+                    gs.impulse), shift
+
+
 class MethodError(ValueError):
     """A method that cannot honour the scene (one line: what it would drop, what to use)."""
 
@@ -103,10 +111,7 @@ class Renderer:
         self.camera = camera or scene.camera
         gs = scene.noise().gaussians() if gaussians is None else gaussians
         self.gaussians = gs
-        # float64 shift of the whole scene: kernels far from the origin keep float32 precision
-        self.shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
-        local = type(gs)(gs.mean - self.shift, gs.frame, gs.scale, gs.mass, gs.colour,
-                         gs.truncation, gs.impulse)
+        local, self.shift = centred(gs)
         bg = [float(v) for v in scene.background]
         extra = {}
         shot = {} if noise_only else None
