@@ -77,16 +77,20 @@ def _box_corners(lo, hi):
 class Lighting:
     """The lights, environment, material and surfaces of a scene, prepared for the GPU.
 
-    ``layers`` (4..16) and ``size`` (texels per side) are the opacity shadow maps' resolution;
+    ``layers`` (4..16) and ``size`` (texels per side; default: twice the camera's larger side,
+    128 to 1024, so a texel is about half a pixel where light and view agree) are the shadow
+    maps' resolution;
     ``shadows=False`` turns shadow maps off (every light unshadowed)."""
 
-    def __init__(self, scene, layers: int = 16, size: int = 512, shadows: bool = True,
+    def __init__(self, scene, layers: int = 16, size: int | None = None, shadows: bool = True,
                  deep: bool = True):
         if layers not in SHADOW_LAYERS:
             raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
-        if not (16 <= int(size) <= 4096):
+        if size is not None and not (16 <= int(size) <= 4096):
             raise ValueError(f"shadow map size: expected 16 to 4096 texels, got {size!r}")
-        self.layers, self.size, self.shadows = int(layers), int(size), bool(shadows)
+        self.fixed_size = None if size is None else int(size)
+        self.size = self.fixed_size or 512
+        self.layers, self.shadows = int(layers), bool(shadows)
         self.deep = bool(deep)          # deep opacity maps (layers from each texel's first hit)
         self.scene = scene
         self.lights = list(getattr(scene, "lights", []) or [])[:MAX_LIGHTS]
@@ -235,6 +239,7 @@ class Lighting:
         ``r.gauss_buffer`` for the frame), the surfaces. Returns the (H, W, 3) radiance behind
         the noise; binds the per-pixel clip distance for the noise passes."""
         ctx = r.ctx
+        self.size = self.fixed_size or int(np.clip(2 * max(r.camera.width, r.camera.height), 128, 1024))
         self.span = self.depth_span(r)
         frames = self.shadow_frames(r.bounds)
         self.uniforms = {**self.light_uniforms(), **self.frame_uniforms(frames)}
