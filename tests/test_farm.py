@@ -43,7 +43,7 @@ def local_reference(path, res, spp, pass_spp, seed, time_=None):
     sc = scene_mod.load(path).with_camera(resolution=res)
     if time_ is not None:
         sc = sc.with_time(time_)
-    r = reference.Renderer(sc, "auto")
+    r = reference.Reference(sc, "auto")
     img = None
     for k, n in reference.plan_passes(spp, pass_spp):
         img = reference.merge_pass(img, k * pass_spp, r.render(n, reference.pass_seed(seed, k)), n)
@@ -161,7 +161,7 @@ def test_farm_driver_restart_counts(cluster, tmp_path, capsys):
     side = str(out) + ".passes"
     hdr = imageio.read_exr(str(out))[1]
     sc = scene_mod.load(GRASS).with_camera(resolution=(32, 32))
-    r = reference.Renderer(sc, "ea")
+    r = reference.Reference(sc, "ea")
     keep = {k: v for k, v in hdr.items() if k not in ("spp", "passes", "seconds")}
     reference_farm.save_pass(side, 4, r.render(1, reference.pass_seed(5, 4)),
                              dict(keep, **{"pass": 4, "pass_spp_rendered": 1, "seconds": 0.1}))

@@ -162,11 +162,11 @@ def test_method_medium_honours_phase_point_lights_and_background():
     backdrop: the medium used to ignore the phase (x3.3 at g 0.6), leave point lights
     unshifted (x0.09 here) and drop the backdrop; now they agree within noise."""
     from mi_shellnoise import scene as S
-    from mi_shellnoise.mitsuba.reference import Renderer
+    from mi_shellnoise.mitsuba.reference import Reference
     sc = S.loads(MEDIUM_SCENE, "medium.toml")
-    exact = Renderer(sc, "path")
+    exact = Reference(sc, "path")
     assert exact.kernel == "lit"
-    vp = Renderer(sc, "medium")
+    vp = Reference(sc, "medium")
     a = [exact.render(64, s) for s in (1, 2)]
     b = [vp.render(128, s) for s in (3, 4)]
     sa = 0.5 * np.sqrt(np.mean((a[0] - a[1]) ** 2))

@@ -131,12 +131,12 @@ class RealtimeMethod:
 
 class _MitsubaSession:
     def __init__(self, case, method):
-        from mi_shellnoise.mitsuba.reference import Renderer
+        from mi_shellnoise.mitsuba.reference import Reference
         # unlit cases: the noise alone (no body, props or lights), what the realtime methods
         # draw unlit; lit cases: the whole shot, with the integrator the scene needs
         lit = getattr(case, "lit", False)
-        self.r = Renderer(case.scene_obj(), "auto" if lit else method, camera=case.camera,
-                          gaussians=case.gaussians(), noise_only=not lit)
+        self.r = Reference(case.scene_obj(), "auto" if lit else method, camera=case.camera,
+                           gaussians=case.gaussians(), noise_only=not lit)
         self.k = 0
 
     def frame(self, spp=1):

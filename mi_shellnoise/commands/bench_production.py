@@ -3,7 +3,7 @@
 Two renderers of the same shot (default ``validation/scenes/fur_bunny_lit.toml``), at each
 ``--resolution`` (default 256 and 512), on one device (printed first):
 
-* ours: the scene as the project renders it (``mitsuba.reference.Renderer``, method ``auto``:
+* ours: the scene as the project renders it (``mitsuba.reference.Reference``, method ``auto``:
   the noise defined procedurally, inside the shot's surfaces and lights);
 * curves: the baseline a production user picks, the same strands exported as Mitsuba
   ``bsplinecurve`` (``shellnoise export curves``) with Mitsuba's ``hair`` BSDF of the scene's
@@ -80,9 +80,9 @@ def _rel(img, ref):
 # ----------------------------------------------------------------------------- worker
 
 def _ours(sc):
-    from ..mitsuba.reference import Renderer
+    from ..mitsuba.reference import Reference
     t = time.perf_counter()
-    r = Renderer(sc, "auto")
+    r = Reference(sc, "auto")
     setup = time.perf_counter() - t
     tracer = getattr(r.integrator, "tracer", None)
     data = 0

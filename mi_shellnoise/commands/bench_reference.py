@@ -59,7 +59,7 @@ def _rel(img, ref):
 
 class Method:
     """A render function ``render(spp, seed) -> (H, W, 3)`` with a name and its memory: a
-    ``reference.Renderer`` (the methods ``shellnoise reference`` runs) or a Mitsuba scene +
+    ``reference.Reference`` (the methods ``shellnoise reference`` runs) or a Mitsuba scene +
     integrator (the lit baselines under the bench's own light)."""
 
     def __init__(self, name, render, memory):
@@ -153,7 +153,7 @@ def _methods(mi, sc, gs, kernels, args):
     from ..mitsuba import voxels
     from ..mitsuba.data import memory
     from ..mitsuba.ellipsoids import bytes_per_kernel
-    from ..mitsuba.reference import Renderer, centred
+    from ..mitsuba.reference import Reference, centred
     from ..mitsuba.render import medium_box, scene_dict
     cam = sc.camera
     local, shift = centred(gs)
@@ -162,11 +162,11 @@ def _methods(mi, sc, gs, kernels, args):
         return mi.load_dict(scene_dict(cam, 1, shift, extra))
 
     t = time.perf_counter()
-    ea = Renderer(sc, "ea", gaussians=gs, noise_only=True)
+    ea = Reference(sc, "ea", gaussians=gs, noise_only=True)
     t_build = time.perf_counter() - t
     mem = memory(ea.integrator.tracer)
     t = time.perf_counter()
-    vp = Renderer(sc, "volprim", gaussians=gs, noise_only=True)
+    vp = Reference(sc, "volprim", gaussians=gs, noise_only=True)
     t_bvh = time.perf_counter() - t
     ea_m = Method("shellnoise_ea (exact)", ea.render, mem["total_bytes"])
     vp_m = Method("volprim_rf_basic (ellipsoids)", vp.render, bytes_per_kernel() * len(gs))
@@ -290,7 +290,7 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     """Error of shellnoise_ea against the float64 oracle versus spp and seconds, and its
     transmittance at pixel centres against the oracle's (exact: float32 rounding only)."""
     from ..model import oracle
-    from ..mitsuba.reference import Renderer
+    from ..mitsuba.reference import Reference
     sc = scene_mod.load(scene_mod.example_scene("explicit")).with_camera(resolution=(res, res))
     gs = sc.noise().gaussians()
     bg = np.asarray(sc.background, float)
@@ -300,7 +300,7 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     ref16 = oracle.render(gs, sc.camera, bg, spp_grid=4)
     print(f"oracle (float64, 8x8 box grid per pixel) {res}x{res}: {t_or:.1f} s; its grid error "
           f"(4x4 vs 8x8) {_rel(ref16, ref):.4f}")
-    r = Renderer(sc, "ea", gaussians=gs)
+    r = Reference(sc, "ea", gaussians=gs)
     acc, n, total, spp, rows = None, 0, 0.0, 1, []
     while n < max_spp:
         t = time.perf_counter()

@@ -1,4 +1,4 @@
-"""The Mitsuba reference renderer: a prepared scene + integrator per method (``Renderer``) and
+"""The Mitsuba reference renderer: a prepared scene + integrator per method (``Reference``) and
 the progressive, resumable pass loop (``run_passes``) behind ``shellnoise reference``
 (command line: ``mi_shellnoise.commands.reference``).
 
@@ -39,7 +39,7 @@ import numpy as np
 
 from .. import imageio
 
-METHODS = ("auto", "path", "ea", "lit", "volprim", "medium")
+REFERENCE_METHODS = ("auto", "path", "ea", "lit", "volprim", "medium")
 VERSION = "1"
 
 
@@ -88,7 +88,7 @@ def choose_method(scene, method: str, noise_only: bool = False) -> str:
     return method
 
 
-class Renderer:
+class Reference:
     """A prepared Mitsuba scene + integrator for one scene and method; ``render(spp, seed)``
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
 
