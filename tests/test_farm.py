@@ -241,3 +241,15 @@ def test_validate_farm_names_each_case_device(cluster, tmp_path):
         w = c["device"]["worker"]
         assert f"measured on farm worker {w}" in md and "llvmpipe" in c["device"]["gl_renderer"]
     assert "worker process(es) took part" in res["farm"]
+
+
+def test_farm_unreachable_head_one_line(tmp_path, capsys):
+    import socket
+    with socket.socket() as s:                    # a loopback port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t = time.time()
+    rc = cli.main(["reference", GRASS, "-o", str(tmp_path / "x.exr"), "--resolution", "8", "8",
+                   "--spp", "1", "--farm", f"127.0.0.1:{port}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "no Ray head answers there" in err[-1] and time.time() - t < 30
