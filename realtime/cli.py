@@ -10,14 +10,16 @@ from __future__ import annotations
 import json
 import os
 
-from .renderer import METHODS
+from .renderer import FOOTPRINTS, METHODS
 
-KNOBS = ("ns", "lowpass", "weight", "depth_unit", "alpha_cut", "radius", "step", "t_stop", "sort")
-APPLIES = {"instancing": {"ns", "lowpass", "radius"},
-           "oit": {"ns", "lowpass", "weight", "depth_unit"},
-           "hybrid": {"ns", "lowpass", "weight", "depth_unit", "alpha_cut"},
-           "sorted": {"ns", "lowpass", "sort"},
-           "raymarch": {"lowpass", "step", "t_stop"}}
+KNOBS = ("ns", "lowpass", "footprint", "supersample", "weight", "depth_unit", "alpha_cut",
+         "radius", "step", "t_stop", "sort")
+_SPLAT = {"ns", "lowpass", "footprint", "supersample"}
+APPLIES = {"instancing": _SPLAT | {"radius"},
+           "oit": _SPLAT | {"weight", "depth_unit"},
+           "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
+           "sorted": _SPLAT | {"sort"},
+           "raymarch": {"lowpass", "supersample", "step", "t_stop"}}
 
 
 def configure(p):
@@ -29,7 +31,14 @@ def configure(p):
                    help="OIT depth weight: 0 constant, 7-10 McGuire-Bavoil 2013 Eq. 7-10 (default 7)")
     p.add_argument("--depth-unit", type=float, dest="depth_unit",
                    help="world length of the weight functions' depth unit (default 1)")
-    p.add_argument("--lowpass", type=float, help="EWA pixel-filter variance, px^2 (default 0.3)")
+    p.add_argument("--lowpass", type=float,
+                   help="pixel-filter variance override, px^2 (default: the pixel box's 1/12; "
+                        "raymarch 0.3; 0: pixel-centre samples)")
+    p.add_argument("--footprint", choices=FOOTPRINTS,
+                   help="splatting: box (default: the pixel box, each kernel's opacity integral kept), gauss "
+                        "(its Gaussian approximation) or depth (the optical depth filtered, classic EWA)")
+    p.add_argument("--supersample", type=int, metavar="N",
+                   help="render N x N sub-pixels per pixel, box-downsampled (default 1)")
     p.add_argument("--alpha-cut", type=float, dest="alpha_cut",
                    help="hybrid: opacity above which a kernel can be the closest (default 1e-3)")
     p.add_argument("--radius", type=float,
@@ -46,8 +55,8 @@ def configure(p):
                    help="ignore the scene's lights, environment and surfaces (the noise alone)")
     p.add_argument("--shadow-layers", type=int, dest="shadow_layers", default=16,
                    help="opacity shadow map layers per light: 4, 8, 12 or 16 (default 16)")
-    p.add_argument("--shadow-size", type=int, dest="shadow_size", default=None,
-                   help="shadow map texels per side (default: twice the larger image side, 128 to 1024)")
+    p.add_argument("--shadow-size", type=int, dest="shadow_size", default=512,
+                   help="shadow map texels per side (default 512)")
     p.add_argument("--no-shadows", action="store_true", dest="no_shadows",
                    help="lit, but without shadow maps")
     p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")

@@ -12,7 +12,9 @@ from __future__ import annotations
 from . import instancing, oit
 
 
-def render(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, alpha_cut=1e-3):
-    _, ids = instancing.closest_pass(r, timer, alpha_cut, ns, lowpass)
-    accum, aux = oit.accumulate(r, timer, ns, lowpass, weight, depth_unit, skip=ids)
-    return oit.composite(r, timer, accum, aux, ids, ns, lowpass)
+def render(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, alpha_cut=1e-3,
+           footprint="box"):
+    _, ids = instancing.closest_pass(r, timer, alpha_cut, ns, lowpass, footprint=footprint)
+    accum, aux = oit.accumulate(r, timer, ns, lowpass, weight, depth_unit, skip=ids,
+                                footprint=footprint)
+    return oit.composite(r, timer, accum, aux, ids, ns, lowpass, footprint)

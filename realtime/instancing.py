@@ -10,17 +10,18 @@ from __future__ import annotations
 import numpy as np
 
 from . import context
-from .oit import r_lowpass
+from .renderer import filter_uniforms
 
 
-def closest_pass(r, timer, alpha_cut=0.0, ns=0, lowpass=None, name="closest", shape_r=0.0):
+def closest_pass(r, timer, alpha_cut=0.0, ns=0, lowpass=None, name="closest", shape_r=0.0,
+                 footprint="box"):
     """Depth-tested pass: (colour, id, depth) targets; id = kernel + 1, 0 where none."""
     import moderngl
     ctx = r.ctx
     colour, ids, depth = r.target("opaque"), r.target("id", 1, "i4"), r.target("depth", dtype="depth")
     fbo = ctx.framebuffer(color_attachments=[colour, ids], depth_attachment=depth)
     prog = r.program("splat.vert", "closest.frag")
-    u = r.uniforms(ns, r_lowpass(lowpass))
+    u = r.uniforms(ns, **filter_uniforms(lowpass, footprint))
     u.update(alpha_cut=float(alpha_cut), shape_r=float(shape_r))
     context.set_uniforms(prog, u)
 
@@ -38,10 +39,11 @@ def closest_pass(r, timer, alpha_cut=0.0, ns=0, lowpass=None, name="closest", sh
     return colour, ids
 
 
-def render(r, timer, radius=1.0, ns=0, lowpass=None):
+def render(r, timer, radius=1.0, ns=0, lowpass=None, footprint="box"):
     if not radius > 0:
         raise ValueError(f"radius must be > 0, got {radius}")
-    colour, _ = closest_pass(r, timer, 0.0, ns, lowpass, "instancing", shape_r=radius)
-    img = timer.run("readback", lambda: context.read_rgba(colour))
+    colour, _ = closest_pass(r, timer, 0.0, ns, lowpass, "instancing", shape_r=radius,
+                             footprint=footprint)
+    img = r.readback(timer, colour)
     img[..., :3] += np.asarray(r.background, np.float32) * (1.0 - img[..., 3:])
     return img

@@ -10,11 +10,13 @@ approximate. Targets are RGBA32F: at most 3e3 * 1e4 per fragment, no fp16 overfl
 from __future__ import annotations
 
 from . import context
+from .renderer import filter_uniforms
 
 WEIGHTS = (0, 7, 8, 9, 10)
 
 
-def accumulate(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, skip=None):
+def accumulate(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, skip=None,
+               footprint="box"):
     """The accumulation pass into (accum, aux) targets; ``skip``: hybrid's closest-id texture."""
     import moderngl
     if weight not in WEIGHTS:
@@ -24,7 +26,7 @@ def accumulate(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, skip=None
     fbo = ctx.framebuffer(color_attachments=[accum, aux])
     prog = r.program("splat.vert", "oit.frag")
     near, far = r.depth_range()
-    u = r.uniforms(ns, r_lowpass(lowpass))
+    u = r.uniforms(ns, **filter_uniforms(lowpass, footprint))
     u.update(weight_fn=int(weight), depth_unit=float(depth_unit), near=near, far=far,
              use_skip=skip is not None, closest_id=0)
     context.set_uniforms(prog, u)
@@ -45,13 +47,13 @@ def accumulate(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, skip=None
     return accum, aux
 
 
-def composite(r, timer, accum, aux, closest=None, ns=0, lowpass=None):
+def composite(r, timer, accum, aux, closest=None, ns=0, lowpass=None, footprint="box"):
     """Resolve pass (and Eq. 13 when ``closest`` is given); returns the image."""
     ctx = r.ctx
     out = r.target("colour")
     fbo = ctx.framebuffer(color_attachments=[out])
     prog = r.program("fullscreen.vert", "oit_composite.frag")
-    u = r.uniforms(ns, r_lowpass(lowpass))
+    u = r.uniforms(ns, **filter_uniforms(lowpass, footprint))
     u.update(hybrid=closest is not None, accum_tex=0, aux_tex=1, closest_id=2)
     context.set_uniforms(prog, u)
 
@@ -64,14 +66,15 @@ def composite(r, timer, accum, aux, closest=None, ns=0, lowpass=None):
 
     timer.run("composite", draw)
     fbo.release()
-    return timer.run("readback", lambda: context.read_rgba(out))
+    return r.readback(timer, out)
 
 
 def r_lowpass(lowpass):
+    """raymarch's filter variance (its own default, renderer.LOWPASS)."""
     from .renderer import LOWPASS
     return LOWPASS if lowpass is None else float(lowpass)
 
 
-def render(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0):
-    accum, aux = accumulate(r, timer, ns, lowpass, weight, depth_unit)
-    return composite(r, timer, accum, aux, None, ns, lowpass)
+def render(r, timer, ns=0, lowpass=None, weight=7, depth_unit=1.0, footprint="box"):
+    accum, aux = accumulate(r, timer, ns, lowpass, weight, depth_unit, footprint=footprint)
+    return composite(r, timer, accum, aux, None, ns, lowpass, footprint)

@@ -198,7 +198,7 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4):
     timer.passes["raymarch"].update(stats)
     for b in bufs:
         b.release()
-    a = timer.run("readback", lambda: context.read_rgba(acc))
+    a = r.readback(timer, acc)          # box-averaged when supersampled (linear below)
     img = np.empty_like(a)
     img[..., :3] = a[..., :3] + a[..., 3:] * np.asarray(r.background, np.float32)
     img[..., 3] = 1.0 - a[..., 3]

@@ -9,7 +9,9 @@ Image: rgb = radiance with the background composited, a = 1 - transmittance. Met
 are the CLI's ``--method``): ``instancing``, ``oit``, ``hybrid``, ``sorted``, ``raymarch``; each
 is a module of this package with ``render(renderer, timer, **knobs) -> image``. Knobs common to
 the splatting methods: ``ns`` (0: analytic optical depth per kernel; N: Eq. 10 with N samples),
-``lowpass`` (EWA pixel-filter variance in px^2, Eq. 4, docs/MODEL.md s10; 0 turns the filter off).
+``footprint`` and ``lowpass`` (the pixel filter, Eq. 4, docs/MODEL.md s10: :func:`filter_uniforms`). Every method takes
+``supersample`` = N: rendered at N x N the resolution, box-downsampled on the GPU (the pixel
+filter then acts on the sub-pixels, so the two compose into the pixel's box).
 
 Kernels: ``group`` consecutive Gaussians of the Gaussian buffer (binding 0); a ShellNoise's
 impulses are generated and expanded on the GPU (``gpu_impulses``), so a field or kernel edit
@@ -19,14 +21,34 @@ from __future__ import annotations
 
 import importlib
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from . import context, gaussians
+from . import footprint as footprint_mod
 
 METHODS = ("instancing", "oit", "hybrid", "sorted", "raymarch")
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
-LOWPASS = 0.3           # px^2, as 3D Gaussian Splatting's screen-space dilation
+LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
+                        # filtered thickness); the splatting methods use the pixel's own filter
+FOOTPRINTS = ("box", "gauss", "depth")         # shaders' footprint = 2, 1, 0
+
+
+def filter_uniforms(lowpass=None, footprint="box") -> dict:
+    """The splatting methods' pixel filter (realtime/footprint.py).
+
+    ``footprint``: ``"box"`` (default) the pixel's box, each kernel's opacity integral kept;
+    ``"gauss"`` the same with the box's Gaussian approximation; ``"depth"`` the optical depth
+    filtered by that Gaussian (classic EWA: right for faint kernels only). ``lowpass``: the
+    filter's variance in px^2, default the box's 1/12 (an explicit override: the box is then
+    sqrt(12 lowpass) px wide; 0 turns every filter off: pixel-centre point samples)."""
+    if footprint not in FOOTPRINTS:
+        raise ValueError(f"footprint must be one of {', '.join(FOOTPRINTS)}, got {footprint!r}")
+    lp = footprint_mod.PIXEL_VARIANCE if lowpass is None else float(lowpass)
+    if not (lp >= 0 and np.isfinite(lp)):
+        raise ValueError(f"lowpass must be a finite variance >= 0 (px^2), got {lowpass}")
+    return {"lowpass": lp, "footprint": 2 - FOOTPRINTS.index(footprint) if lp > 0 else 0}
 
 
 class Renderer:
@@ -45,6 +67,8 @@ class Renderer:
         self.generator = None
         self.grid = None                # raymarch's cell lists (built on first use)
         self.last_stats: dict = {}
+        self._native = camera           # the output's camera while a supersampled frame renders
+        self._cpu_downsample = False    # a lit supersampled frame: readback keeps the sub-pixels
         self._dummy = self.ctx.buffer(reserve=16)
         if getattr(source, "explicit", None) is not None:       # explicit shell: its Gaussians
             self.set_gaussians(source.explicit)
@@ -55,7 +79,7 @@ class Renderer:
         if shot is not None:
             self.set_shot(shot, **lighting)
 
-    def set_shot(self, scene, layers=16, size=None, shadows=True, deep=True):
+    def set_shot(self, scene, layers=16, size=512, shadows=True, deep=True):
         """Light the noise with a scene's lights, environment and surfaces (lighting.py);
         a scene with none of them renders unlit, exactly as without a shot."""
         from .lighting import Lighting
@@ -138,9 +162,11 @@ class Renderer:
                               else context.program(self.ctx, vert, frag, defines))
         return _PROGRAMS[key]
 
-    def target(self, name, components=4, dtype="f4"):
-        """A render target of the camera's resolution (cached, nearest filtering)."""
-        size = (self.camera.width, self.camera.height)
+    def target(self, name, components=4, dtype="f4", native=False):
+        """A render target of the camera's resolution (cached, nearest filtering); ``native``:
+        of the output's resolution while a supersampled frame renders."""
+        cam = self._native if native else self.camera
+        size = (cam.width, cam.height)
         key = (name, size)
         if key not in self._targets:
             import moderngl
@@ -152,13 +178,14 @@ class Renderer:
             self._targets[key] = tex
         return self._targets[key]
 
-    def uniforms(self, ns=0, lowpass=LOWPASS) -> dict:
+    def uniforms(self, ns=0, lowpass=LOWPASS, footprint=0) -> dict:
         cam = self.camera
         r, u, f = cam.basis()
         return {"cam_o": tuple(map(float, cam.origin)), "cam_r": tuple(r), "cam_u": tuple(u),
                 "cam_f": tuple(f), "cam_tan": float(np.tan(np.radians(cam.fov_y_deg) / 2)),
                 "viewport": (float(cam.width), float(cam.height)), "group": int(self.group),
                 "rc": self.truncation, "lowpass": float(lowpass), "ns": int(ns),
+                "footprint": int(footprint),
                 "background": self.background, "use_clip": self._clip}
 
     def depth_range(self):
@@ -188,38 +215,79 @@ class Renderer:
         vao.release()
 
     # ------------------------------------------------------------------ rendering
-    def render(self, method: str, lit: bool = True, **knobs) -> np.ndarray:
+    def render(self, method: str, lit: bool = True, supersample: int = 1, **knobs) -> np.ndarray:
         """Render one frame: float32 (H, W, 4), top row first; stats in ``last_stats``.
         With a lit shot (``set_shot``) the noise is shaded and composited over the scene's
-        surfaces (``lit=False``: the unlit noise alone, as without a shot)."""
+        surfaces (``lit=False``: the unlit noise alone, as without a shot).
+
+        ``supersample`` = N renders N W x N H pixels (the camera's sub-pixels, each with the
+        method's own pixel filter at that size) and box-downsamples them on the GPU (a lit
+        shot composites its surfaces per sub-pixel first, then averages on the CPU)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}: one of {', '.join(METHODS)}")
+        n = supersample_factor(supersample, self.camera, self.ctx)
         mod = importlib.import_module(f"realtime.{method}")
         timer = context.Timer(self.ctx)
+        cam = self._native = self.camera
+        if n > 1:
+            self.camera = replace(cam, resolution=(cam.width * n, cam.height * n))
         self.ctx.viewport = (0, 0, self.camera.width, self.camera.height)
         t0 = time.perf_counter()
         behind = None
-        if lit and self.lighting is not None:
-            behind = self.lighting.prepare(self, timer)
-            self._clip, self.background = True, (0.0, 0.0, 0.0)
         try:
+            if lit and self.lighting is not None:
+                behind = self.lighting.prepare(self, timer)
+                self._clip, self.background = True, (0.0, 0.0, 0.0)
+                self._cpu_downsample = n > 1       # surfaces composite per sub-pixel
             if self.n_kernels == 0:    # e.g. density 0 everywhere: nothing to draw or sort
-                img = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
+                H, W = (self.camera.height, self.camera.width) if behind is not None else \
+                    (cam.height, cam.width)
+                img = np.zeros((H, W, 4), np.float32)
                 img[..., :3] = self.background
             else:
                 img = mod.render(self, timer, **knobs)
         finally:
             self.lit, self._clip, self.background = False, False, self.scene_background
+            self._cpu_downsample = False
+            self.camera = cam
+            self.ctx.viewport = (0, 0, cam.width, cam.height)
         if behind is not None:         # the noise (over black) over the surfaces
             img[..., :3] += (1.0 - img[..., 3:]) * behind
+            if img.shape[0] != cam.height:
+                img = img.reshape(cam.height, n, cam.width, n, 4).mean((1, 3), dtype=np.float64)
+                img = img.astype(np.float32)
         wall = (time.perf_counter() - t0) * 1e3
         frags = sum(p.get("fragments", 0) for p in timer.passes.values())
         self.last_stats = {"method": method, "kernels": self.n_kernels,
                            "gaussians": self.n_gaussians, "fragments": frags,
-                           "resolution": (self.camera.width, self.camera.height),
+                           "resolution": (cam.width, cam.height), "supersample": n,
                            "wall_ms": wall, "passes": timer.passes, "memory": self.memory(),
-                           "knobs": knobs}
+                           "knobs": dict(knobs, supersample=n) if n > 1 else knobs}
         return img
+
+    def readback(self, timer, tex) -> np.ndarray:
+        """A method's final RGBA target as (H, W, 4) float32, top row first, at the native
+        resolution: a supersampled target is first box-averaged on the GPU (downsample.frag)."""
+        cam = self._native
+        n = tex.size[0] // cam.width
+        if n > 1 and not self._cpu_downsample:
+            out = self.target(f"downsample{tex.components}", native=True)
+            fbo = self.ctx.framebuffer(color_attachments=[out])
+            prog = self.program("fullscreen.vert", "downsample.frag")
+            prog["factor"].value = n
+
+            def draw():
+                import moderngl
+                fbo.use()
+                self.ctx.viewport = (0, 0, cam.width, cam.height)
+                self.ctx.disable(moderngl.BLEND)
+                tex.use(location=0)
+                self.draw_fullscreen(prog)
+
+            timer.run("downsample", draw)
+            fbo.release()
+            tex = out
+        return timer.run("readback", lambda: context.read_rgba(tex))
 
     def memory(self) -> dict:
         """Bytes of every GPU buffer and render target this renderer holds."""
@@ -241,3 +309,22 @@ class Renderer:
         if self.grid is not None:
             self.grid.release()
         self.buffers, self._targets, self.grid = {}, {}, None
+
+
+MAX_SUPERSAMPLE = 16
+
+
+def supersample_factor(n, camera, ctx) -> int:
+    """``supersample`` checked: an integer 1..16 whose sub-pixel image fits a texture."""
+    try:
+        ok = int(n) == n and 1 <= int(n) <= MAX_SUPERSAMPLE
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"supersample must be an integer 1 to {MAX_SUPERSAMPLE}, got {n!r}")
+    n = int(n)
+    big = max(camera.width, camera.height) * n
+    lim = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 16384) or 16384)
+    if big > lim:
+        raise ValueError(f"supersample {n}: {big} pixels exceed this device's texture size {lim}")
+    return n

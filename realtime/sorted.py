@@ -14,14 +14,14 @@ from __future__ import annotations
 import numpy as np
 
 from . import context
-from .oit import r_lowpass
+from .renderer import filter_uniforms
 
 
 def _pow2(n: int) -> int:
     return max(1024, 1 << max(0, int(n - 1).bit_length()))
 
 
-def sort_order(r, timer, lowpass=None, sort="auto"):
+def sort_order(r, timer, sort="auto"):
     """The order buffer (kernel indices, back to front)."""
     if sort == "auto":
         sort = "cpu" if "llvmpipe" in r.ctx.info["GL_RENDERER"] else "gpu"
@@ -34,7 +34,7 @@ def sort_order(r, timer, lowpass=None, sort="auto"):
             r._set_buffer(name, np.zeros(n, np.uint32).tobytes())
     keys, order = r.buffers["keys"], r.buffers["order"]
     cs = r.program("keys.comp")
-    context.set_uniforms(cs, r.uniforms(0, r_lowpass(lowpass)))
+    context.set_uniforms(cs, r.uniforms(0))
     cs["n_kernels"].value = K
 
     def run_keys():
@@ -83,14 +83,15 @@ def bitonic(r, keys, vals, n):
         k *= 2
 
 
-def render(r, timer, ns=0, lowpass=None, sort="auto"):
+def render(r, timer, ns=0, lowpass=None, sort="auto", footprint="box"):
     import moderngl
     ctx = r.ctx
-    order = sort_order(r, timer, lowpass, sort)
+    filt = filter_uniforms(lowpass, footprint)
+    order = sort_order(r, timer, sort)
     out = r.target("colour")
     fbo = ctx.framebuffer(color_attachments=[out])
     prog = r.program("splat.vert", "sorted.frag")
-    context.set_uniforms(prog, r.uniforms(ns, r_lowpass(lowpass)))
+    context.set_uniforms(prog, r.uniforms(ns, **filt))
 
     def draw():
         fbo.use()
@@ -105,6 +106,6 @@ def render(r, timer, ns=0, lowpass=None, sort="auto"):
 
     timer.run("sorted", draw, samples=True)
     fbo.release()
-    img = timer.run("readback", lambda: context.read_rgba(out))
+    img = r.readback(timer, out)
     img[..., 3] = 1.0 - img[..., 3]             # alpha channel held the transmittance
     return img

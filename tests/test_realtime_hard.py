@@ -20,20 +20,24 @@ def all_methods(r, **knobs):
         k = dict(knobs)
         if m == "raymarch":
             k.setdefault("step", 0.01)
+            k.pop("footprint", None)
         out[m] = r.render(m, **k)
         assert np.isfinite(out[m]).all(), m
         assert out[m][..., 3].min() >= 0 and out[m][..., 3].max() <= 1 + 1e-6, m
     return out
 
 
-@pytest.mark.parametrize("lowpass", [0.0, 0.3])
-def test_edge_on_sheets(lowpass):
-    """Sheets whose plane holds the camera: rays inside the sheet saturate to opacity 1."""
+@pytest.mark.parametrize("lowpass,footprint", [(0.0, "box"), (0.3, "depth"), (None, "box"),
+                                               (None, "gauss")])
+def test_edge_on_sheets(lowpass, footprint):
+    """Sheets whose plane holds the camera: rays inside the sheet saturate to opacity 1 (no
+    filter); filtering the optical depth makes the sheet a one-pixel line; the pixel footprint
+    (box, gauss) gives it its pixel-averaged coverage, 0: no ray of positive measure meets it."""
     cam = Camera(origin=(0, 0, 3), resolution=(33, 33))     # odd: a pixel row on the axis
     frames = [np.eye(3), np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0]], float)]
     gs = GaussianSet([[0, 0, -1.0], [0.3, 0, 0]], frames, [[0.3, 0.3, 0], [0.2, 0.2, 0]],
                      [0.05, 0.05], [[1, 0, 0], [0, 1, 0]])
-    imgs = all_methods(Renderer(gs, cam, BG), lowpass=lowpass)
+    imgs = all_methods(Renderer(gs, cam, BG), lowpass=lowpass, footprint=footprint)
     a = imgs["sorted"][..., 3]
     if lowpass == 0:                         # the centre row lies in the xz sheet: opaque
         assert a[16, 12:23].min() > 0.99
@@ -41,8 +45,11 @@ def test_edge_on_sheets(lowpass):
         ref = oracle.render(gs, cam, BG, pixels=pix)
         got = imgs["sorted"][[p[1] for p in pix], [p[0] for p in pix], :3]
         assert np.abs(got - ref).max() < 1e-4
-    else:                                    # filtered: a line of finite opacity, one pixel wide
+    elif footprint == "depth":               # a line of finite opacity, one pixel wide
         assert a[16, 14:22].min() > 0.05 and a[14, 18] < 0.5 * a[16, 18]
+    else:                 # the edge-on sheet adds nothing to the face-on one behind it
+        alone = Renderer(gs.subset([0]), cam, BG).render("sorted", footprint=footprint)[..., 3]
+        assert np.abs(a - alone).max() < 1e-6 and a[12:21, 12:21].min() > 0.01
 
 
 def test_kernels_crossing_and_behind_the_camera():
@@ -68,24 +75,31 @@ def subpixel_set(offset, n=30, sigma_px=0.05):
 
 
 def test_subpixel_kernels_neither_vanish_nor_flicker():
-    """0.05 px kernels: without the filter almost all vanish between pixel centres; with it
-    the image's total optical depth stays within 1 % of the kernels' mass under sub-pixel
-    motion (the filter's Poisson-sum ripple is 2 exp(-2 pi^2 0.3) = 0.5 %)."""
+    """0.05 px kernels: without the filter almost all vanish between pixel centres; filtering
+    the optical depth by 0.3 px^2 keeps the image's total optical depth within 1.5 % of the
+    kernels' mass under sub-pixel motion (the filter's Poisson-sum ripple is
+    2 exp(-2 pi^2 0.3) = 0.5 %); the pixel box (default) keeps their total opacity integral
+    (these are faint: optical depth 0.31, opacity integral 0.93 of the mass) within 3 %."""
     cam = Camera(origin=(0, 0, 4), resolution=(64, 64))
     from scipy.stats import chi2
-    totals, raw = [], []
+    from realtime import footprint as F
+    totals, raw, boxed = [], [], []
     for off in np.linspace(0, 1, 5):
         gs = subpixel_set(off)
         v = gs.mean - np.asarray(cam.origin)
         r2, cos = np.sum(v ** 2, 1), -v[:, 2] / np.linalg.norm(v, axis=1)
         px_area = (2 * np.tan(np.radians(20)) / 64) ** 2 * cos ** 3 * r2   # perpendicular area
         want = np.sum(chi2.cdf(9, 3) * gs.mass / px_area)
+        tau0 = gs.mass / (2 * np.pi * gs.scale[:, 0] ** 2)
+        cover = np.sum(gs.mass / tau0 * F.ein_rc(tau0, gs.truncation) / px_area)
         r = Renderer(gs, cam)
         for m in ("sorted", "oit"):
-            a = r.render(m)[..., 3].astype(np.float64)
+            a = r.render(m, lowpass=0.3, footprint="depth")[..., 3].astype(np.float64)
             totals.append(-np.log1p(-a).sum() / want)
+            boxed.append(r.render(m)[..., 3].astype(np.float64).sum() / cover)
         raw.append(-np.log1p(-r.render("sorted", lowpass=0.0)[..., 3].astype(np.float64)).sum() / want)
     assert np.abs(np.array(totals) - 1).max() < 0.015, totals
+    assert np.abs(np.array(boxed) - 1).max() < 0.03, boxed
     assert min(raw) < 0.5, raw                                 # unfiltered: they vanish
 
 

@@ -54,13 +54,16 @@ def pixel_depth_sum(gs, cam):
 
 
 def test_lowpass_keeps_the_optical_depth(scene):
-    """The EWA filter spreads a kernel's optical depth over pixels but keeps its total (2 %);
-    sub-pixel kernels: tests/test_realtime_hard.py."""
+    """Filtering the optical depth (footprint "depth", classic EWA) spreads a kernel's optical
+    depth over pixels but keeps its total (2 %); the default pixel box keeps the opacity
+    integral instead (tests/test_realtime_footprint.py), sub-pixel kernels:
+    tests/test_realtime_hard.py."""
     gs, cam, ref = scene
     r = Renderer(gs, cam, BG)
     want = pixel_depth_sum(gs, cam)
     tau = lambda img: -np.log(1 - img[..., 3].astype(np.float64)).sum()
-    assert abs(tau(r.render("sorted")) / want - 1) < 0.02
+    for lp in (0.3, None):
+        assert abs(tau(r.render("sorted", footprint="depth", lowpass=lp)) / want - 1) < 0.02
 
 
 @pytest.mark.parametrize("method,knobs", [("oit", {"weight": w}) for w in (0, 7, 8, 9, 10)]
@@ -118,7 +121,9 @@ def test_camera_convention_tiny_kernel_lands_on_projected_pixel():
         gs = GaussianSet([p], [np.eye(3)], [[1e-3] * 3], [1e-5], [[1, 1, 1]])
         px, py, _ = cam.project(p)
         for m in ("sorted", "instancing"):
-            img = Renderer(gs, cam).render(m)
+            # instancing's opaque 1-sigma shape dilated by 0.3 px^2 reaches the pixel centre
+            # nearest the kernel (with the box's 1/12 px^2 it may reach none: a 0.02 px kernel)
+            img = Renderer(gs, cam).render(m, **({"lowpass": 0.3} if m == "instancing" else {}))
             j, i = np.unravel_index(np.argmax(img[..., 3]), img.shape[:2])
             assert (i, j) == (int(px), int(py)), (m, p, (i, j), (px, py))
 

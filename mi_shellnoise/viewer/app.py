@@ -74,7 +74,8 @@ class Viewer:
         self.interactive_scale = 0.5          # drags render at half resolution (1: off)
         self.frame_camera = None              # the camera of the frame on screen
         self.method = method
-        self.knobs = {"ns": 0, "weight": 7, "lowpass": 0.3, "radius": 1.0, "step": 0.0}
+        # lowpass None: each method's own pixel filter (the splatting methods' pixel box)
+        self.knobs = {"ns": 0, "weight": 7, "lowpass": None, "radius": 1.0, "step": 0.0}
         self.lit = True                 # lit preview (the scene's lights and surfaces)
         self.live = Live(self.doc, self.camera(), ctx=self.ctx)
         self.frame = None
@@ -150,14 +151,15 @@ class Viewer:
     def knobs_for(self, method=None) -> dict:
         m = method or self.method
         k = {}
+        if self.knobs["lowpass"] is not None:
+            k["lowpass"] = float(self.knobs["lowpass"])
         if m in ("oit", "hybrid", "sorted", "instancing"):
-            k["ns"], k["lowpass"] = int(self.knobs["ns"]), float(self.knobs["lowpass"])
+            k["ns"] = int(self.knobs["ns"])
         if m in ("oit", "hybrid"):
             k["weight"] = int(self.knobs["weight"])
         if m == "instancing":
             k["radius"] = float(self.knobs["radius"])
         if m == "raymarch":
-            k["lowpass"] = float(self.knobs["lowpass"])
             if self.knobs["step"] > 0:
                 k["step"] = float(self.knobs["step"])
         return k
@@ -486,7 +488,7 @@ class Viewer:
             else:
                 self.preview.set_gaussians(gs)
                 self.preview.set_camera(cam)
-            img = self.preview.render("sorted", lowpass=0.3)
+            img = self.preview.render("sorted")
             self._upload("kernel", imageio.to_srgb8(img[..., :3]))    # drawn by ImGui: sRGB8
         except Exception as ex:  # noqa: BLE001 - the preview must never stop the viewer
             self.status = f"kernel preview: {ex}"
@@ -718,7 +720,12 @@ class App:
             ch, x = im.drag_float("step (0: auto)", float(v.knobs["step"]), 1e-4, 0.0, 1.0, "%.4f")
             if ch:
                 v.set_method(v.method, step=max(0.0, x))
-        ch, lp = im.slider_float("low-pass (px^2)", float(v.knobs["lowpass"]), 0.0, 2.0)
+        lp0 = v.knobs["lowpass"]
+        if lp0 is None:                      # the method's default filter variance
+            from realtime.renderer import LOWPASS
+            from realtime.footprint import PIXEL_VARIANCE
+            lp0 = LOWPASS if v.method == "raymarch" else PIXEL_VARIANCE
+        ch, lp = im.slider_float("pixel filter (px^2)", float(lp0), 0.0, 2.0)
         if ch:
             v.set_method(v.method, lowpass=lp)
         if v.method == "instancing":

@@ -83,7 +83,7 @@ def main(argv=None) -> int:
         print(json.dumps(headless(a.scene, a.method, a.frames, json.loads(a.headless_json))))
         return 0
     from .app import Viewer  # noqa: F401  (fail early without the viewer's extras)
-    knobs = {"ns": 0, "lowpass": 0.3}
+    knobs = {"ns": 0}
     if a.method in ("oit", "hybrid"):
         knobs["weight"] = 7
     if a.method == "raymarch":

@@ -14,9 +14,14 @@ uniform float cam_tan;     // tan(fov_y / 2)
 uniform vec2 viewport;     // (W, H) pixels
 uniform int group;         // Gaussians per kernel (consecutive in gs[])
 uniform float rc;          // truncation radius r_c (Mahalanobis)
-uniform float lowpass;     // EWA pixel-filter variance in px^2 (Eq. 4, docs/MODEL.md s10); 0: off
+uniform float lowpass;     // pixel-filter variance in px^2 (Eq. 4, docs/MODEL.md s10); 0: off
+uniform int footprint;     // pixel footprint (footprint.py): 2 box, 1 Gaussian, 0 optical depth only
 uniform int ns;            // samples per kernel ray (Eq. 10); 0: analytic optical depth
 
+// Programs are compiled per kernel size: KG = group (Gaussians per kernel).
+#ifndef KG
+#define KG MAX_GAUSSIANS
+#endif
 const float PI = 3.14159265358979;
 const float TAU_CAP = 1e4;         // exp(-1e4) = 0 in float32: caps keep sums finite
 
@@ -28,7 +33,8 @@ vec3 ray_dir(vec2 p) {
 }
 // gl_FragCoord is bottom-up: pixel (i, j) of the top-first image has centre (i+.5, H-j-.5).
 #ifdef FRAGMENT
-vec3 frag_ray() { return ray_dir(vec2(gl_FragCoord.x, viewport.y - gl_FragCoord.y)); }
+vec2 frag_pos() { return vec2(gl_FragCoord.x, viewport.y - gl_FragCoord.y); }   // image coords
+vec3 frag_ray() { return ray_dir(frag_pos()); }
 // Opaque surfaces in front of the noise (realtime/lighting.py): every ray is integrated only up
 // to the distance of the surface this pixel sees (R32F at unit 15, rendered by surface.frag).
 uniform bool use_clip;
@@ -69,6 +75,166 @@ float erf_diff(float u0, float u1) {      // erf(u1) - erf(u0), u0 <= u1, no tai
 }
 float opacity(float tau) { return tau < 1e-4 ? tau * (1.0 - 0.5 * tau) : 1.0 - exp(-tau); }
 
+// ---- Pixel footprint (realtime/footprint.py is the float64 twin and the derivation) ----
+// Ein(x) = int_0^x (1 - e^-t) / t dt: 2 pi P Ein(tau0) is the opacity integral of a Gaussian of
+// peak optical depth tau0 and projected area factor P. Series below 1, A&S 5.1.54 above.
+float ein(float x) {
+    if (x < 1.0) {
+        float term = x, s = x;
+        for (int n = 2; n < 12; ++n) { term *= -x * float(n - 1) / float(n * n); s += term; }
+        return s;
+    }
+    float p = (((x + 8.5733287401) * x + 18.0590169730) * x + 8.6347608925) * x + 0.2677737343;
+    float q = (((x + 9.5733223454) * x + 25.6329561486) * x + 21.0996530827) * x + 3.9584969228;
+    return p / q * exp(-x) / x + log(x) + 0.5772156649;
+}
+float ein_inv(float y) {               // Ein^-1, three Newton steps from a two-sided start
+    if (!(y > 0.0)) return 0.0;
+    float x = y < 1.0 ? y * (1.0 + 0.25 * y + 0.0625 * y * y) : exp(y - 0.5772156649);
+    for (int i = 0; i < 3; ++i) {
+        float dfdx = x < 1e-4 ? 1.0 - 0.5 * x : (1.0 - exp(-x)) / x;
+        x = max(x - (ein(x) - y) / max(dfdx, 1e-30), 0.5 * x);
+    }
+    return x;
+}
+// sqrt(det) of the projected covariance R diag(s)^2 R^T along d, dR = R^T d (finite for sheets)
+float projected_area(vec3 s, vec3 dR) {
+    return length(vec3(dR.x * s.y * s.z, dR.y * s.x * s.z, dR.z * s.x * s.y));
+}
+// Fraction of a 3D Gaussian's mass within Mahalanobis radius rc (chi-square, 3 dof).
+float mass_in_rc() { return erf_s(rc / sqrt(2.0)) - sqrt(2.0 / PI) * rc * exp(-0.5 * rc * rc); }
+// Opacity integral over 2 pi P of a Gaussian truncated at rc, of peak optical depth x: the disc
+// rc of the untruncated profile, Ein(x) - Ein(x e^-U), U = rc^2 / 2, times mc / (1 - e^-U)
+// (faint kernels: exactly their truncated mass mc x). Its inverse by Newton from Ein's.
+float ein_rc(float x) {
+    float q = exp(-0.5 * rc * rc);
+    return mass_in_rc() / (1.0 - q) * (ein(x) - ein(x * q));
+}
+float ein_rc_inv(float y) {
+    if (!(y > 0.0)) return 0.0;
+    float q = exp(-0.5 * rc * rc), K = mass_in_rc() / (1.0 - q);
+    float x = max(ein_inv(y / K), 1e-30);
+    for (int i = 0; i < 4; ++i) {
+        float d = K * ((1.0 - exp(-x)) - (1.0 - exp(-x * q))) / x;
+        x = clamp(x - (ein_rc(x) - y) / max(d, 1e-30), 0.5 * x, 4.0 * x);
+    }
+    return x;
+}
+// One Gaussian seen along d (unit), lengths in units of L (float32 range): peak optical depth
+// tau0 and projected area factor P unfiltered, tau1 and Pf filtered, with tau1 the peak that
+// keeps the opacity integral A = 2 pi P ein_rc(tau0) (coverage-preserving filter, c = tau1 / (rho tau0)).
+struct Peaks { float tau0; float P; float tau1; float Pf; };
+Peaks gauss_peaks(Gauss g, vec3 d, float L) {
+    float a = g.mean_mass.w / (L * L);
+    vec3 dR = d * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+    vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w) / L, sf = dilated_scale(g) / L;
+    Peaks r;
+    r.P = projected_area(s, dR);
+    r.Pf = projected_area(sf, dR);
+    r.tau0 = r.P > a / (2.0 * PI * TAU_CAP) ? a / (2.0 * PI * r.P) : TAU_CAP;
+    r.tau1 = r.P < r.Pf ? ein_rc_inv(r.P / r.Pf * ein_rc(r.tau0)) : r.tau0;
+    return r;
+}
+// A Gaussian's opacity as a Gaussian of its peak opacity and opacity integral, in the plane
+// across d (basis e1, e2): peak a0, covariance S = (xx, xy, yy), centre c (units of L).
+struct Blob { float a0; vec3 S; vec2 c; };
+Blob opacity_blob(Gauss g, vec3 s, float tau, vec3 e1, vec3 e2, float L) {
+    mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+    vec3 u = (e1 * R) * s / L, v = (e2 * R) * s / L;
+    float a0 = opacity(tau * erf_s(rc / sqrt(2.0)));      // the centre line, truncated
+    float k = a0 > 0.0 ? ein_rc(tau) / a0 : 1.0;          // area of alpha over area of tau
+    vec3 m = (g.mean_mass.xyz - cam_o) / L;
+    return Blob(a0, k * vec3(dot(u, u), dot(u, v), dot(v, v)), vec2(dot(m, e1), dot(m, e2)));
+}
+float blob_overlap(Blob p, Blob q) {      // integral of alpha_p alpha_q over the plane
+    vec3 S = p.S + q.S;
+    float det = S.x * S.z - S.y * S.y;
+    if (!(det > 0.0) || !(p.a0 * q.a0 > 0.0)) return 0.0;
+    float dp = max(p.S.x * p.S.z - p.S.y * p.S.y, 0.0), dq = max(q.S.x * q.S.z - q.S.y * q.S.y, 0.0);
+    vec2 dc = p.c - q.c;
+    float e = (S.z * dc.x * dc.x - 2.0 * S.y * dc.x * dc.y + S.x * dc.y * dc.y) / det;
+    return p.a0 * q.a0 * 2.0 * PI * sqrt(dp * dq / det) * exp(-0.5 * e);
+}
+// The pixel box's shape (footprint 2). screen_footprint: a Gaussian's projected centre
+// (image px, top-left origin) and std devs (px) along x and y of an axis-aligned stand-in for
+// its projected covariance (affine at the centre, EWA's Jacobian): the marginals times
+// (1 - r^2)^(1/4), r their correlation, so that sx sy = sqrt(det) and the coverage is kept.
+// z < 0: no box (crossing or behind the camera plane, or wider than 8 px: box = Gaussian).
+vec4 screen_footprint(Gauss g) {
+    vec3 m = g.mean_mass.xyz - cam_o;
+    mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+    vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w);
+    float z = dot(m, cam_f), ext = rc * length(s * (cam_f * R));
+    if (footprint < 2 || !(lowpass > 0.0) || !(z - ext > 1e-5 * length(m)))
+        return vec4(0.0, 0.0, -1.0, -1.0);
+    float k = viewport.y / (2.0 * cam_tan);             // px per unit of x/z (and y/z)
+    float xr = dot(m, cam_r) / z, yu = dot(m, cam_u) / z;
+    vec3 jx = (k / z) * (cam_r - xr * cam_f), jy = (k / z) * (cam_u - yu * cam_f);
+    vec3 ax = s * (jx * R), ay = s * (jy * R);
+    vec2 sig = vec2(length(ax), length(ay));
+    if (min(sig.x, sig.y) > 8.0) return vec4(0.0, 0.0, -1.0, -1.0);
+    float r = sig.x * sig.y > 0.0 ? clamp(dot(ax, ay) / (sig.x * sig.y), -1.0, 1.0) : 0.0;
+    return vec4(0.5 * viewport.x + k * xr, 0.5 * viewport.y - k * yu, sig * sqrt(sqrt(1.0 - r * r)));
+}
+// Per axis: the box of variance lowpass (width sqrt(12 lowpass)) convolved with N(0, sig^2),
+// over its Gaussian approximation N(0, sig^2 + lowpass), at offset d from the centre.
+float box_ratio(float d, float sig) {
+    float w = sqrt(12.0 * lowpass), v = sig * sig + lowpass;
+    float k = 1.0 / (sqrt(2.0) * max(sig, 1e-4 * w));
+    float box = 0.5 * erf_diff((d - 0.5 * w) * k, (d + 0.5 * w) * k) / w;
+    float gau = exp(-0.5 * d * d / v) * inversesqrt(2.0 * PI * v);
+    return gau > 1e-30 ? box / gau : 0.0;
+}
+// Factor turning a Gaussian's filtered optical depth at image point p into its box-filtered one.
+float box_factor(vec2 p, vec4 fp) {
+    if (fp.z < 0.0) return 1.0;
+    return box_ratio(p.x - fp.x, fp.z) * box_ratio(p.y - fp.y, fp.w);
+}
+// Mass factors of kernel k's Gaussians under the pixel filter (footprint >= 1), seen along the
+// ray to the kernel's centre: each Gaussian's c (its opacity integral kept), times the kernel's
+// f = (A - O) / (A - O'), A = sum A_i, O and O' the pairwise overlaps of the Gaussians' opacity
+// blobs unfiltered and filtered (1 - prod(1 - alpha_i) to second order): the kernel's opacity
+// integral kept, not only its Gaussians' (a fur strand's root and tip overlap by 8 %).
+void kernel_footprint(int k, out float cs[KG]) {
+    for (int i = 0; i < KG; ++i) cs[i] = 1.0;
+    if (footprint == 0) return;
+    vec3 c = vec3(0.0);
+    float w = 0.0, L = 0.0;
+    for (int i = 0; i < KG; ++i) {
+        Gauss g = gs[k * KG + i];
+        vec3 sf = dilated_scale(g);
+        c += max(g.mean_mass.w, 0.0) * g.mean_mass.xyz;
+        w += max(g.mean_mass.w, 0.0);
+        L = max(L, max(sf.x, max(sf.y, sf.z)));
+    }
+    vec3 m = (w > 0.0 ? c / w : gs[k * KG].mean_mass.xyz) - cam_o;
+    if (!(dot(m, m) > 0.0) || !(L > 0.0)) return;
+    vec3 d = normalize(m);
+    Peaks pk[KG];
+    for (int i = 0; i < KG; ++i) {
+        pk[i] = gauss_peaks(gs[k * KG + i], d, L);
+        float a = gs[k * KG + i].mean_mass.w / (L * L);
+        if (pk[i].Pf > 0.0 && a > 0.0) cs[i] = pk[i].tau1 * 2.0 * PI * pk[i].Pf / a;
+    }
+#if KG > 1
+    vec3 e1 = normalize(cross(d, abs(d.y) < 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
+    vec3 e2 = cross(d, e1);
+    Blob b0[KG], b1[KG];
+    float A = 0.0;
+    for (int i = 0; i < KG; ++i) {
+        Gauss g = gs[k * KG + i];
+        b0[i] = opacity_blob(g, vec3(g.c0.w, g.c1.w, g.c2.w), pk[i].tau0, e1, e2, L);
+        b1[i] = opacity_blob(g, dilated_scale(g), pk[i].tau1, e1, e2, L);
+        A += g.mean_mass.w > 0.0 ? 2.0 * PI * pk[i].P * ein_rc(pk[i].tau0) : 0.0;
+    }
+    float O0 = 0.0, O1 = 0.0;
+    for (int i = 0; i < KG; ++i)
+        for (int j = i + 1; j < KG; ++j) { O0 += blob_overlap(b0[i], b0[j]); O1 += blob_overlap(b1[i], b1[j]); }
+    float f = A > 0.0 ? clamp((A - O0) / max(A - O1, 0.1 * A), 0.25, 4.0) : 1.0;
+    for (int i = 0; i < KG; ++i) cs[i] *= f;
+#endif
+}
+
 // One truncated Gaussian along o + t d (|d| = 1), t >= 0: the closed form of docs/MODEL.md s3 in
 // the Gaussian's whitened frame, exponent by Lagrange's identity |o' x d'|^2 / |d'|^2.
 struct Seg { float tc; float sig; float half_len; float line; };  // centre, width, support, mass
@@ -86,10 +252,11 @@ Seg seg_whitened(vec3 qo, vec3 qd, float a, float sprod) {
     r.line = a * exp(-0.5 * e2) / (2.0 * PI * sqrt(qd2) * sprod);
     return r;
 }
-Seg gauss_seg(Gauss g, vec3 o, vec3 d) {
+Seg gauss_seg(Gauss g, vec3 o, vec3 d, float cscale) {   // cscale: kernel_footprint's factor
     vec3 s = dilated_scale(g);
     mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
-    return seg_whitened(((o - g.mean_mass.xyz) * R) / s, (d * R) / s, g.mean_mass.w, s.x * s.y * s.z);
+    return seg_whitened(((o - g.mean_mass.xyz) * R) / s, (d * R) / s,
+                        g.mean_mass.w * cscale, s.x * s.y * s.z);
 }
 float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (clamped to support)
     // relative to the centre: a thin sheet's support (~1e-7 t_c) survives float32 rounding
@@ -105,9 +272,6 @@ float seg_tau(Seg r, float t0, float t1) {    // optical depth over [t0, t1] (cl
 // alpha, optical depth tau and its tau-weighted depth t (Eq. 10's K~(d, p_j)); e2 / te: the
 // smallest squared Mahalanobis distance of the ray to a Gaussian centre, and that Gaussian's
 // depth (instancing's opaque shape). Programs are compiled per kernel size: KG = group.
-#ifndef KG
-#define KG MAX_GAUSSIANS
-#endif
 struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; vec3 ce; };  // ce: colour at e2
 
 // From the kernel's Gaussians along the ray (sg) and their colours. ns = 0: analytic, exact
@@ -171,12 +335,15 @@ KEval kernel_from_segs(Seg sg[KG], vec3 col[KG]) {
 }
 
 // The same from the Gaussian buffer (full-screen passes: hybrid's resolve).
-KEval kernel_eval(int k, vec3 o, vec3 d) {
+KEval kernel_eval(int k, vec3 o, vec3 d, vec2 p) {    // p: image point of the ray (box)
     Seg sg[KG];
     vec3 col[KG];
+    float cs[KG];
+    kernel_footprint(k, cs);
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
-        sg[i] = gauss_seg(g, o, d);
+        sg[i] = gauss_seg(g, o, d, cs[i]);
+        sg[i].line *= box_factor(p, screen_footprint(g));
         col[i] = g.mean_mass.w > 0.0 ? g.colour.rgb : vec3(0.0);
     }
     return kernel_from_segs(sg, col);

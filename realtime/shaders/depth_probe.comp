@@ -6,6 +6,8 @@ layout(local_size_x = 1) in;
 // mode 0: per item (x, u0, u1, -): out = (erf_s(x), erfc_pos(|x|), erf_diff(u0, u1), 0)
 // mode 1: per item a ray (o, t0 | d, t1) against Gaussian gs[i]: out = (tau(t0, t1), t_c,
 //         half-width of support, line mass) of gauss_seg + seg_tau
+// mode 2: per item (x, y, -, -): out = (ein(x), ein_inv(y), ein_rc(x), ein_rc_inv(y)), the pixel
+//         footprint's functions (realtime/footprint.py is their float64 twin)
 layout(std430, binding = 1) readonly buffer In { vec4 args[]; };
 layout(std430, binding = 2) writeonly buffer Out { vec4 res[]; };
 uniform int mode;
@@ -16,9 +18,12 @@ void main() {
     if (mode == 0) {
         vec4 a = args[i];
         res[i] = vec4(erf_s(a.x), erfc_pos(abs(a.x)), erf_diff(a.y, a.z), 0.0);
+    } else if (mode == 2) {
+        vec4 a = args[i];
+        res[i] = vec4(ein(a.x), ein_inv(a.y), ein_rc(a.x), ein_rc_inv(a.y));
     } else {
         vec4 a = args[2 * i], b = args[2 * i + 1];
-        Seg s = gauss_seg(gs[i], a.xyz, b.xyz);
+        Seg s = gauss_seg(gs[i], a.xyz, b.xyz, 1.0);
         res[i] = vec4(seg_tau(s, a.w, b.w), s.tc, s.half_len, s.line);
     }
 }

@@ -22,7 +22,7 @@ void main() {
     if (hybrid) {
         int f = texelFetch(closest_id, p, 0).r - 1;
         if (f >= 0) {
-            KEval e = kernel_eval(f, cam_o, frag_ray());
+            KEval e = kernel_eval(f, cam_o, frag_ray(), frag_pos());
             L = e.C + (1.0 - e.alpha) * L;
             T *= 1.0 - e.alpha;
         }

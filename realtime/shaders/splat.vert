@@ -14,6 +14,7 @@ out vec3 v_D;                // un-normalised ray direction at this corner
 flat out vec4 v_qo[KG];      // see splat_in.glsl
 out vec3 v_qd[KG];
 flat out vec4 v_col[KG];
+flat out vec4 v_box[KG];     // screen_footprint (common.glsl)
 
 // Silhouette of the ellipsoid {m + A y, |y| <= 1} seen from the camera, in coordinates
 // (x/z, y/z): planes through the camera with normal n are tangent iff n^T (S - m m^T) n = 0,
@@ -30,6 +31,8 @@ void main() {
     vec3 wf[KG], wr[KG], wu[KG];           // S'^-1 R^T of f, r sc.x, u sc.y: qd = wf + x wr + y wu
     int n = 0;
     bool full = false;
+    float cfp[KG];
+    kernel_footprint(k, cfp);
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
         vec3 sd = dilated_scale(g), s3 = rc * sd;
@@ -44,8 +47,10 @@ void main() {
         float mf = dot(m, cam_f);
         float Sff = dot(af, af), ext_f = sqrt(Sff);
         bool behind = mf + ext_f <= 0.0;                               // wholly behind the camera
-        v_qo[i] = vec4((-m * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz)) / sd, behind ? 0.0 : g.mean_mass.w);
+        v_qo[i] = vec4((-m * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz)) / sd,
+                       behind ? 0.0 : g.mean_mass.w * cfp[i]);
         v_col[i] = vec4(g.colour.rgb, sd.x * sd.y * sd.z);
+        v_box[i] = screen_footprint(g);
         if (behind || full) continue;
         if (mf - ext_f <= 1e-5 * length(m)) { full = true; continue; } // crosses the camera plane
         float a = (mf - ext_f) * (mf + ext_f);

@@ -6,15 +6,18 @@ in vec3 v_D;
 flat in vec4 v_qo[KG];     // (S'^-1 R^T (o - mean), mass; 0: behind the camera)
 in vec3 v_qd[KG];          // S'^-1 R^T D
 flat in vec4 v_col[KG];    // (colour, sx sy sz dilated)
+flat in vec4 v_box[KG];    // (projected centre px, marginal sigmas px): the box's shape
 
 vec3 here_dir() { return v_D / length(v_D); }
 
 KEval kernel_here() {
     float L = length(v_D);
+    vec2 p = frag_pos();
     Seg sg[KG];
     vec3 col[KG];
     for (int i = 0; i < KG; ++i) {
         sg[i] = seg_whitened(v_qo[i].xyz, v_qd[i] / L, v_qo[i].w, v_col[i].w);
+        sg[i].line *= box_factor(p, v_box[i]);
         col[i] = v_col[i].rgb;
     }
     return kernel_from_segs(sg, col);

@@ -1,0 +1,208 @@
+"""The pixel footprint (realtime/footprint.py, its GLSL twin in shaders/common.glsl): the
+closed forms against numerical integration in float64, the GLSL functions against them
+(shaders/depth_probe.comp), and rendered footprints against a supersampled oracle."""
+import numpy as np
+import pytest
+from scipy import integrate, special
+
+from realtime import footprint as F
+
+RC = 3.0
+
+
+def ein_quad(x):
+    return integrate.quad(lambda t: -np.expm1(-t) / t, 0, x, limit=400)[0]
+
+
+def truncated_coverage(tau0, rc=RC):
+    """Opacity integral over 2 pi P of a Gaussian truncated at rc (its projected profile
+    tau0 e^-u erf(sqrt(rc^2 / 2 - u)), u = e2 / 2), by quadrature."""
+    U = rc * rc / 2
+    f = lambda u: -np.expm1(-tau0 * np.exp(-u) * special.erf(np.sqrt(max(U - u, 0.0))))
+    return integrate.quad(f, 0, U, limit=400, points=[U - 1e-3])[0]
+
+
+def test_ein_against_quadrature():
+    xs = np.array([1e-7, 1e-3, 0.1, 0.5, 0.999, 1.0, 1.001, 2.0, 4.0, 10.0, 100.0, 1e4])
+    want = np.array([ein_quad(x) for x in xs])
+    assert np.max(np.abs(F.ein(xs) / want - 1)) < 1e-8
+    x = np.geomspace(1e-8, 1e4, 4001)
+    assert np.max(np.abs(F.ein_inv(F.ein(x)) / x - 1)) < 1e-9
+    assert F.ein_inv(0.0) == 0.0
+
+
+def test_truncated_coverage_against_quadrature():
+    """ein_rc, the stated approximation of the truncated Gaussian's opacity integral: within
+    2.5 % for peak optical depths 1e-4 .. 1e4 at r_c = 3 (exact mass for faint kernels)."""
+    for t in (1e-4, 0.01, 0.3, 1.0, 3.0, 10.0, 100.0, 1e4):
+        assert abs(F.ein_rc(t, RC) / truncated_coverage(t) - 1) < 0.025, t
+    assert abs(F.ein_rc(1e-6, RC) / (1e-6 * F.mass_in_rc(RC)) - 1) < 1e-5
+    x = np.geomspace(1e-6, 40, 2001)
+    assert np.max(np.abs(F.ein_rc_inv(F.ein_rc(x, RC), RC) / x - 1)) < 1e-6
+
+
+def test_filtered_gaussian_keeps_the_opacity_integral():
+    """The Gaussian filter's mass factor: a 2D Gaussian of peak tau0, filtered by an isotropic
+    Gaussian (its covariance + b^2, peak rho tau0), scaled by c, has the unfiltered one's
+    opacity integral (numerical 2D integration of the truncated profiles, 2.5 %), while the
+    unscaled one (the optical depth filtered, c = 1) covers 20 % to 2x too much when dense."""
+    for s, b2 in ((0.05, 1 / 12), (0.3, 1 / 12), (1.0, 1 / 12), (0.2, 0.3)):
+        for tau0 in (0.3, 3.0, 30.0):
+            rho = s * s / (s * s + b2)
+            c = F.gauss_scale(tau0, rho, RC)
+            want = truncated_coverage(tau0)
+            got = truncated_coverage(c * rho * tau0) / rho      # area factor of the filtered: P / rho
+            assert abs(got / want - 1) < 0.025, (s, tau0, got, want)
+            if tau0 >= 3 and s <= 0.3:
+                assert truncated_coverage(rho * tau0) / rho / want > 1.2
+    assert F.gauss_scale(5.0, 1.0, RC) == pytest.approx(1.0, rel=1e-9)       # nothing filtered
+    assert F.gauss_scale(0.0, 0.5, RC) == 1.0
+
+
+def test_projected_area_of_sheets_and_volumes():
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        s = rng.uniform(0.1, 2, 3)
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        S = R @ np.diag(s ** 2) @ R.T
+        want = np.sqrt(np.linalg.det(S) * d @ np.linalg.solve(S, d))
+        assert F.projected_area(s, R.T @ d) == pytest.approx(want, rel=1e-10)
+    # a sheet (normal = z) seen at angle theta from its normal: P = sx sy cos(theta)
+    th = 0.3
+    assert F.projected_area([0.2, 0.5, 0.0], [np.sin(th), 0, np.cos(th)]) == pytest.approx(0.1 * np.cos(th))
+    assert F.projected_area([0.2, 0.5, 0.0], [1.0, 0, 0]) == 0.0                # edge-on: no area
+
+
+moderngl = pytest.importorskip("moderngl")
+from realtime import context  # noqa: E402
+
+
+def test_glsl_footprint_functions_match_the_twin():
+    ctx = context.create()
+    x = np.concatenate([np.geomspace(1e-6, 1e4, 600), [0.0, 0.999, 1.0, 1.001]])
+    y = np.concatenate([np.geomspace(1e-6, 9.0, 600), [0.0, 1.0, 2.0, 4.4]])
+    cs = context.compute(ctx, "depth_probe.comp")
+    n = len(x)
+    inp = ctx.buffer(np.stack([x, y, 0 * x, 0 * x], 1).astype(np.float32).tobytes())
+    out = ctx.buffer(reserve=16 * n)
+    ctx.buffer(np.zeros(20, np.float32).tobytes()).bind_to_storage_buffer(0)
+    inp.bind_to_storage_buffer(1)
+    out.bind_to_storage_buffer(2)
+    context.set_uniforms(cs, {"mode": 2, "n_items": n, "rc": RC, "lowpass": 0.0})
+    cs.run(n)
+    got = np.frombuffer(out.read(), np.float32).reshape(n, 4).astype(np.float64)
+    assert np.isfinite(got).all()
+    x32, y32 = x.astype(np.float32).astype(np.float64), y.astype(np.float32).astype(np.float64)
+    rel = lambda a, b: np.abs(a - b) / np.maximum(np.abs(b), 1e-30)
+    assert rel(got[:, 0], F.ein(x32)).max() < 2e-5                    # series / A-S 5.1.54
+    ok = y32 > 0
+    assert rel(got[ok, 1], F.ein_inv(y32[ok])).max() < 1e-4 and got[~ok, 1].max() == 0
+    assert rel(got[:, 2], F.ein_rc(x32, RC)).max() < 1e-3             # Ein(x) - Ein(x q) cancels
+    fine = ok & (y32 < 4.0)                                           # below saturation (4.55)
+    assert rel(got[fine, 3], F.ein_rc_inv(y32[fine], RC)).max() < 2e-3
+
+
+# --------------------------------------------------------------------------- rendered
+
+from mi_shellnoise.camera import Camera  # noqa: E402
+from mi_shellnoise.model import oracle  # noqa: E402
+from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
+from realtime.renderer import METHODS, Renderer  # noqa: E402
+
+BG = (0.2, 0.3, 0.4)
+CAM = Camera(origin=(0.0, 0.0, 4.0), resolution=(26, 26), fov_y_deg=30.0)
+PX = 2 * 4 * np.tan(np.radians(15)) / 26          # world size of a pixel at the kernels
+
+
+def probe_set(seed=4):
+    """16 kernels on a jittered 4x4 grid 6.5 px apart (no overlap: support <= 3 px), 0.03 to
+    1 px, optical depth 0.3 to 30, every third a sheet, random frames: sub-pixel to pixel
+    sized, faint and dense."""
+    rng = np.random.default_rng(seed)
+    g = (np.arange(4) - 1.5) * 6.5 * PX
+    pos = np.array([[x, y, 0.0] for x in g for y in g]) + np.column_stack(
+        [rng.uniform(-0.5, 0.5, (16, 2)) * PX, np.zeros(16)])
+    n = len(pos)
+    Q = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    s = np.exp(rng.uniform(np.log(0.03), np.log(1.0), n))[:, None] * rng.uniform(0.5, 1, (n, 3)) * PX
+    s[::3, 2] = 0.0
+    tau = np.exp(rng.uniform(np.log(0.3), np.log(30), n))
+    mass = tau * 2 * np.pi * s[:, 0] * np.maximum(s[:, 1], 1e-9)
+    return GaussianSet(pos, Q, s, mass, rng.uniform(0.2, 1, (n, 3)))
+
+
+@pytest.fixture(scope="module")
+def probe():
+    gs = probe_set()
+    return gs, oracle.render(gs, CAM, BG, spp_grid=8)          # the box-filtered pixels
+
+
+def test_footprint_against_the_supersampled_oracle(probe):
+    """Sorted splatting of isolated sub-pixel to pixel-sized kernels against the 8x8 box-filtered
+    oracle: the pixel box (default) within 0.006 RMS of radiance, 4x better than pixel-centre
+    point samples and 5x better than filtering the optical depth by 0.3 px^2 (the old default)."""
+    gs, ref = probe
+    r = Renderer(gs, CAM, BG)
+    err = lambda **k: float(np.sqrt(np.mean((r.render("sorted", **k)[..., :3] - ref) ** 2)))
+    box, gauss = err(), err(footprint="gauss")
+    point, old = err(lowpass=0.0), err(lowpass=0.3, footprint="depth")
+    assert box < 0.006 and gauss < 0.006, (box, gauss)          # measured 0.0039 both
+    assert box < point / 4 and box < old / 5, (box, point, old)  # 0.018 and 0.028
+
+
+def test_supersampling_is_the_box_of_sub_pixel_centres(probe):
+    """supersample N without a filter = the oracle's N x N grid per pixel (to float32)."""
+    gs, _ = probe
+    r = Renderer(gs, CAM, BG)
+    ref = oracle.render(gs, CAM, BG, spp_grid=2)
+    img = r.render("sorted", lowpass=0.0, supersample=2)
+    assert img.shape == (26, 26, 4) and r.last_stats["supersample"] == 2
+    assert np.abs(img[..., :3] - ref).max() < 2e-5
+    with pytest.raises(ValueError):
+        r.render("sorted", supersample=0)
+    with pytest.raises(ValueError):
+        r.render("sorted", supersample=2.5)
+
+
+def test_subpixel_kernel_deposits_its_coverage_wherever_it_lies():
+    """A 0.05 px kernel moved across a pixel: the box deposits its opacity integral whatever its
+    sub-pixel position (within 7 %: the filtered Gaussian's truncation cuts the box's corners);
+    the box's Gaussian approximation varies by 2x (it is no partition of unity at 1/12 px^2)."""
+    cam = Camera(origin=(0.0, 0.0, 4.0), resolution=(8, 8), fov_y_deg=30.0)
+    px = 2 * 4 * np.tan(np.radians(15)) / 8
+    s, tau0 = 0.05 * px, 3.0
+    want = 2 * np.pi * s * s * F.ein_rc(tau0, RC) / px ** 2          # px^2 (on axis)
+    sums = {"box": [], "gauss": []}
+    for off in np.linspace(0, 0.5, 6):
+        gs = GaussianSet([[off * px, off * px * 0.6, 0.0]], [np.eye(3)], [[s, s, s]],
+                         [tau0 * 2 * np.pi * s * s], [[1, 1, 1]])
+        r = Renderer(gs, cam)
+        for fp in sums:
+            sums[fp].append(float(r.render("sorted", footprint=fp)[..., 3].astype(np.float64).sum()))
+    box, gauss = np.array(sums["box"]) / want, np.array(sums["gauss"]) / want
+    assert np.abs(box - 1).max() < 0.07, box
+    assert gauss.max() / gauss.min() > 2, gauss
+
+
+@pytest.mark.parametrize("footprint", ["box", "gauss", "depth"])
+def test_no_nan_for_tiny_huge_edge_on_and_flat_splats(footprint):
+    """1e-6 px and 1e4 px kernels, sheets face-on, oblique and exactly edge-on, the camera
+    inside a kernel: every method finite, opacity in [0, 1], natively and supersampled."""
+    cam = Camera(origin=(0.0, 0.0, 3.0), resolution=(17, 15))
+    px = 2 * 3 * np.tan(np.radians(20)) / 15
+    frames = [np.eye(3), np.eye(3), np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0]], float),
+              np.linalg.qr(np.array([[1, 0.3, 0], [0, 1, 0.7], [0.2, 0, 1]]))[0], np.eye(3)]
+    gs = GaussianSet([[0.1, 0, 0], [0.0, 0.2, -1.0], [0.3, 0, 0], [-0.3, -0.2, 0], [0, 0, 2.9]],
+                     frames, [[1e-6 * px] * 3, [1e4 * px] * 3, [0.1, 0.2, 0.0], [0.05, 0.1, 0.0],
+                              [0.5, 0.5, 0.5]],
+                     [1e-14, 1e3, 0.5, 1e-8, 0.01], [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0],
+                                                     [0, 1, 1]])
+    r = Renderer(gs, cam, BG)
+    for m in METHODS:
+        k = {"step": 0.05} if m == "raymarch" else {"footprint": footprint}
+        for n in (1, 2):
+            img = r.render(m, supersample=n, **k)
+            assert np.isfinite(img).all(), (m, n)
+            assert img[..., 3].min() >= 0 and img[..., 3].max() <= 1 + 1e-6, (m, n)
