@@ -218,6 +218,22 @@ def maybe_session(args):
         yield f
 
 
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """A ``HOST:PORT`` head must answer within ``timeout`` s: Ray itself would retry for many
+    minutes before failing."""
+    if "://" in address or ":" not in address:
+        return                             # ray://, "auto", "local": Ray's own handling
+    host, _, port = address.rpartition(":")
+    try:
+        import socket
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except (OSError, ValueError) as e:
+        raise FarmError(f"--farm {address}: no Ray head answers there ({e}); start one with "
+                        "`ray start --head --port PORT`, or give no ADDRESS for a local "
+                        "cluster") from None
+
+
 @contextlib.contextmanager
 def session(address: str | None = "", workers: int | None = None, task_cpus: int = 1):
     """A ``Farm`` on the cluster at ``address`` ('' or None: this machine's, else a new local
@@ -227,10 +243,17 @@ def session(address: str | None = "", workers: int | None = None, task_cpus: int
     process (or by its caller) inherit its environment already (and start seconds sooner)."""
     ray = ray_module()
     started, env = False, None
+    if address:
+        check_reachable(address)
     if not ray.is_initialized():
         kw = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                   configure_logging=True)
         t = time.perf_counter()
+        if not address:
+            # a local cluster started here: Ray runs workers at nice 15 (so that its own
+            # daemons stay responsive); the render is the user's foreground work, as it is
+            # without --farm. A joined cluster keeps its own setting (RAY_worker_niceness).
+            os.environ.setdefault("RAY_worker_niceness", "0")
         if address:
             ray.init(address=address, **kw)
             env = worker_env()

@@ -55,8 +55,8 @@ def configure(p):
                    help="ignore the scene's lights, environment and surfaces (the noise alone)")
     p.add_argument("--shadow-layers", type=int, dest="shadow_layers", default=16,
                    help="opacity shadow map layers per light: 4, 8, 12 or 16 (default 16)")
-    p.add_argument("--shadow-size", type=int, dest="shadow_size", default=512,
-                   help="shadow map texels per side (default 512)")
+    p.add_argument("--shadow-size", type=int, dest="shadow_size", default=None,
+                   help="shadow map texels per side (default: twice the larger image side, 128 to 1024)")
     p.add_argument("--no-shadows", action="store_true", dest="no_shadows",
                    help="lit, but without shadow maps")
     p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")

@@ -36,7 +36,8 @@ from . import context
 
 MAX_LIGHTS = 4
 MAX_SHADOWED = 2
-PHASES = {"isotropic": 0, "hg": 1, "fibre": 2}
+PHASES = {"isotropic": 0, "hg": 1, "fibre": 2, "hair": 3}
+HAIR_LUT = 32          # samples per axis of the hair phase table (sin theta_i, sin theta_o, dphi)
 TYPES = {"directional": 0, "point": 1, "spot": 2, "area": 3}
 SHADOW_LAYERS = (4, 8, 12, 16)
 
@@ -77,16 +78,20 @@ def _box_corners(lo, hi):
 class Lighting:
     """The lights, environment, material and surfaces of a scene, prepared for the GPU.
 
-    ``layers`` (4..16) and ``size`` (texels per side) are the opacity shadow maps' resolution;
+    ``layers`` (4..16) and ``size`` (texels per side; default: twice the camera's larger side,
+    128 to 1024, so a texel is about half a pixel where light and view agree) are the shadow
+    maps' resolution;
     ``shadows=False`` turns shadow maps off (every light unshadowed)."""
 
-    def __init__(self, scene, layers: int = 16, size: int = 512, shadows: bool = True,
+    def __init__(self, scene, layers: int = 16, size: int | None = None, shadows: bool = True,
                  deep: bool = True):
         if layers not in SHADOW_LAYERS:
             raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
-        if not (16 <= int(size) <= 4096):
+        if size is not None and not (16 <= int(size) <= 4096):
             raise ValueError(f"shadow map size: expected 16 to 4096 texels, got {size!r}")
-        self.layers, self.size, self.shadows = int(layers), int(size), bool(shadows)
+        self.fixed_size = None if size is None else int(size)
+        self.size = self.fixed_size or 512
+        self.layers, self.shadows = int(layers), bool(shadows)
         self.deep = bool(deep)          # deep opacity maps (layers from each texel's first hit)
         self.scene = scene
         self.lights = list(getattr(scene, "lights", []) or [])[:MAX_LIGHTS]
@@ -96,8 +101,15 @@ class Lighting:
         self.albedo = tuple(float(a) for a in mat.albedo)
         ph = mat.phase if isinstance(mat.phase, dict) else {"type": str(mat.phase)}
         kind = ph.get("type", "isotropic")
-        self.phase = (PHASES.get(kind, 0), float(ph.get("g", 0.0)),
+        if kind not in PHASES:
+            raise ValueError(f"phase {kind!r}: the realtime lighting knows {', '.join(PHASES)}")
+        self.phase = (PHASES[kind], float(ph.get("g", 0.0)),
                       float(ph.get("beta", ph.get("width", 0.3))))
+        self.hair = None
+        if kind == "hair":
+            from mi_shellnoise.model import fibre
+            self.hair = fibre.HairParams.from_dict({k: v for k, v in ph.items() if k != "type"})
+        self._hair_tex = None
         self.sh = sh9(self.environment) if self.environment is not None else np.zeros((9, 3))
         self._surf_vbo = None
         self._env_cache = None
@@ -217,6 +229,48 @@ class Lighting:
             out["sm_surf"][i] = (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))
         return out
 
+    def hair_table(self, n: int = HAIR_LUT):
+        """The hair phase (model/fibre.py's far field, averaged over the offset h) tabulated on
+        (sin theta_i, sin theta_o, dphi in [0, pi]) at cell centres: (n, n, n, 3) per
+        steradian, and the strand's albedo a(sin theta_i) = int S dw_o (n, 3) from the same
+        table (the environment term). The model is evaluated here, once: the shader only
+        interpolates it."""
+        from mi_shellnoise.model import fibre
+        u = (np.arange(n) + 0.5) / n
+        si, so, dphi = 2 * u - 1, 2 * u - 1, np.pi * u
+        SI, SO, DP = np.meshgrid(si, so, dphi, indexing="ij")
+        ci, co = np.sqrt(1 - SI ** 2), np.sqrt(1 - SO ** 2)
+        t = np.array([0.0, 0.0, 1.0])
+        x, y = fibre.frame(t)
+        wi = ci[..., None] * x + SI[..., None] * t
+        wo = co[..., None] * (np.cos(DP)[..., None] * x + np.sin(DP)[..., None] * y) + SO[..., None] * t
+        S = fibre.far_field(wi.reshape(-1, 3), wo.reshape(-1, 3), np.broadcast_to(t, (n ** 3, 3)),
+                            self.hair, nodes=32).reshape(n, n, n, 3)
+        # dw_o = d(sin theta_o) d(phi_o); dphi in [0, pi] holds half of the symmetric circle
+        a = S.sum((1, 2)) * (2.0 / n) * (np.pi / n) * 2.0
+        return S, a
+
+    def _bind_hair(self, ctx):
+        """The hair table as a 3D texture at unit 0 and its albedo as a 2D one at unit 1 (the
+        shading pass is a compute shader: the fragment passes' units 0-2 are free there)."""
+        import moderngl
+        if self._hair_tex is None:
+            S, a = self.hair_table()
+            n = S.shape[0]
+            lut = np.zeros((n, n, n, 4), np.float32)
+            lut[..., :3] = np.transpose(S, (2, 1, 0, 3))     # texture (x, y, z) = (si, so, dphi)
+            t3 = ctx.texture3d((n, n, n), 4, lut.tobytes(), dtype="f4")
+            alb = np.zeros((1, n, 4), np.float32)
+            alb[0, :, :3] = a
+            t1 = ctx.texture((n, 1), 4, alb.tobytes(), dtype="f4")
+            for t in (t3, t1):
+                t.filter = (moderngl.LINEAR, moderngl.LINEAR)
+                t.repeat_x = t.repeat_y = False
+            t3.repeat_z = False
+            self._hair_tex = (t3, t1)
+        self._hair_tex[0].use(location=0)
+        self._hair_tex[1].use(location=1)
+
     def memory(self) -> dict:
         """Bytes of the shadow maps and the surface vertices."""
         out = {}
@@ -235,6 +289,7 @@ class Lighting:
         ``r.gauss_buffer`` for the frame), the surfaces. Returns the (H, W, 3) radiance behind
         the noise; binds the per-pixel clip distance for the noise passes."""
         ctx = r.ctx
+        self.size = self.fixed_size or int(np.clip(2 * max(r.camera.width, r.camera.height), 128, 1024))
         self.span = self.depth_span(r)
         frames = self.shadow_frames(r.bounds)
         self.uniforms = {**self.light_uniforms(), **self.frame_uniforms(frames)}
@@ -350,6 +405,8 @@ class Lighting:
             r._set_buffer("gaussians_lit", np.zeros(max(n, 1) * 20, np.float32).tobytes())
         cs = r.program("shade.comp")
         context.set_uniforms(cs, {**r.uniforms(), **self.uniforms})
+        if self.hair is not None:
+            self._bind_hair(r.ctx)
         r.buffers["gaussians"].bind_to_storage_buffer(0)
         r.buffers["gaussians_lit"].bind_to_storage_buffer(11)
         context.dispatch(cs, n)

@@ -79,7 +79,7 @@ class Renderer:
         if shot is not None:
             self.set_shot(shot, **lighting)
 
-    def set_shot(self, scene, layers=16, size=512, shadows=True, deep=True):
+    def set_shot(self, scene, layers=16, size=None, shadows=True, deep=True):
         """Light the noise with a scene's lights, environment and surfaces (lighting.py);
         a scene with none of them renders unlit, exactly as without a shot."""
         from .lighting import Lighting

@@ -150,7 +150,7 @@ def test_curve_baseline_scene_renders_the_shot(tmp_path):
     d = curve_baseline.baseline_scene(sc, str(f), spp=16)
     assert d["fur"]["bsdf"] == {**d["fur"]["bsdf"], "type": "hair", "eumelanin": 0.3,
                                 "pheomelanin": 0.1, "longitudinal_roughness": 0.25}
-    assert {"surface_body", "surface_floor", "environment", "light0"} <= set(d)
+    assert {"body", "object_floor", "environment", "light0"} <= set(d)
     img = np.array(mi.render(mi.load_dict(d)))
     assert np.all(np.isfinite(img)) and img.shape == (16, 16, 3)
     no_fur = np.array(mi.render(mi.load_dict({k: v for k, v in d.items() if k != "fur"})))

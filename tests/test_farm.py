@@ -31,6 +31,7 @@ def cluster():
     """A local Ray cluster of 2 CPUs (2 worker processes) on 127.0.0.1; its GCS address."""
     if ray.is_initialized():
         ray.shutdown()
+    os.environ.setdefault("RAY_worker_niceness", "0")     # as `--farm` starts local clusters
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              logging_level="ERROR", object_store_memory=100 * 2 ** 20,
              _node_ip_address="127.0.0.1")
@@ -42,7 +43,7 @@ def local_reference(path, res, spp, pass_spp, seed, time_=None):
     sc = scene_mod.load(path).with_camera(resolution=res)
     if time_ is not None:
         sc = sc.with_time(time_)
-    r = reference.Renderer(sc, "auto")
+    r = reference.Reference(sc, "auto")
     img = None
     for k, n in reference.plan_passes(spp, pass_spp):
         img = reference.merge_pass(img, k * pass_spp, r.render(n, reference.pass_seed(seed, k)), n)
@@ -160,7 +161,7 @@ def test_farm_driver_restart_counts(cluster, tmp_path, capsys):
     side = str(out) + ".passes"
     hdr = imageio.read_exr(str(out))[1]
     sc = scene_mod.load(GRASS).with_camera(resolution=(32, 32))
-    r = reference.Renderer(sc, "ea")
+    r = reference.Reference(sc, "ea")
     keep = {k: v for k, v in hdr.items() if k not in ("spp", "passes", "seconds")}
     reference_farm.save_pass(side, 4, r.render(1, reference.pass_seed(5, 4)),
                              dict(keep, **{"pass": 4, "pass_spp_rendered": 1, "seconds": 0.1}))
@@ -240,3 +241,15 @@ def test_validate_farm_names_each_case_device(cluster, tmp_path):
         w = c["device"]["worker"]
         assert f"measured on farm worker {w}" in md and "llvmpipe" in c["device"]["gl_renderer"]
     assert "worker process(es) took part" in res["farm"]
+
+
+def test_farm_unreachable_head_one_line(tmp_path, capsys):
+    import socket
+    with socket.socket() as s:                    # a loopback port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t = time.time()
+    rc = cli.main(["reference", GRASS, "-o", str(tmp_path / "x.exr"), "--resolution", "8", "8",
+                   "--spp", "1", "--farm", f"127.0.0.1:{port}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "no Ray head answers there" in err[-1] and time.time() - t < 30

@@ -59,7 +59,7 @@ def test_centre_opacity_is_the_exact_depth_through_the_centre():
 def test_volprim_renders_the_centre_opacity():
     """One exported Gaussian seen by Mitsuba's volprim_rf_basic: the pixel on its centre has
     alpha = 1 - exp(-tau_c), the depth the export makes exact for that ray."""
-    from mi_shellnoise.mitsuba.reference import Renderer
+    from mi_shellnoise.mitsuba.reference import Reference
     from mi_shellnoise import scene as S
     gs = G.GaussianSet([[0.0, 0.0, 0.0]], euler_xyz_deg([[20, 30, 0]]), [[0.4, 0.3, 0.2]],
                        [0.05], [[0.9, 0.6, 0.3]], truncation=3.0)
@@ -67,7 +67,7 @@ def test_volprim_renders_the_centre_opacity():
                       "kernels": {"k": [{"scales": [1, 1, 1]}]},
                       "camera": {"origin": [0.0, 0.0, 3.0], "target": [0, 0, 0], "fov_y": 2.0,
                                  "resolution": [5, 5]}})
-    img = Renderer(sc, "volprim", gaussians=gs).render(16, 0)
+    img = Reference(sc, "volprim", gaussians=gs).render(16, 0)
     tau = G.optical_depth(gs, np.array([0, 0, 3.0]), np.array([0, 0, -1.0]), 0, 10)[0]
     want = -np.expm1(-tau) * gs.colour[0]
     assert 0.05 < -np.expm1(-tau) < 0.95

@@ -124,3 +124,58 @@ resolution = [16, 16]
     assert np.abs(imgs[0] - imgs[1]).mean() < 1e-3 * imgs[0].mean() + 1e-6
     with pytest.raises((ValueError, RuntimeError), match="lookup must be"):   # Mitsuba wraps it
         mi.load_dict({"type": "shellnoise", "lookup": "voxels"})
+
+
+MEDIUM_SCENE = """
+[[kernels.puff]]
+scales = [0.12, 0.1, 0.14]
+mass = 0.05
+colour = [0.9, 0.6, 0.4]
+[[impulse]]
+position = [5.0, 0.0, 0.0]
+kernel = "puff"
+[[impulse]]
+position = [5.2, 0.1, 0.05]
+rotation = [0.0, 30.0, 20.0]
+kernel = "puff"
+[[light]]
+type = "point"
+position = [5.6, 0.8, 0.6]
+intensity = [0.6, 0.6, 0.6]
+[material]
+albedo = [0.9, 0.9, 0.9]
+phase = { type = "hg", g = 0.6 }
+[camera]
+origin = [5.1, 0.0, 1.3]
+target = [5.1, 0.05, 0.0]
+fov_y = 30.0
+resolution = [12, 12]
+[render]
+background = [0.2, 0.3, 0.4]
+max_depth = 2
+"""
+
+
+def test_method_medium_honours_phase_point_lights_and_background():
+    """--method medium (volpath + the shellnoise medium) against the exact path / lit kernel
+    on a scene 5 units from the origin with an hg phase (g 0.6), a point light and a
+    backdrop: the medium used to ignore the phase (x3.3 at g 0.6), leave point lights
+    unshifted (x0.09 here) and drop the backdrop; now they agree within noise."""
+    from mi_shellnoise import scene as S
+    from mi_shellnoise.mitsuba.reference import Reference
+    sc = S.loads(MEDIUM_SCENE, "medium.toml")
+    exact = Reference(sc, "path")
+    assert exact.kernel == "lit"
+    vp = Reference(sc, "medium")
+    a = [exact.render(64, s) for s in (1, 2)]
+    b = [vp.render(128, s) for s in (3, 4)]
+    sa = 0.5 * np.sqrt(np.mean((a[0] - a[1]) ** 2))
+    sb = 0.5 * np.sqrt(np.mean((b[0] - b[1]) ** 2))
+    ma, mb = 0.5 * (a[0] + a[1]), 0.5 * (b[0] + b[1])
+    rmse = np.sqrt(np.mean((ma - mb) ** 2))
+    assert rmse < 1.6 * np.hypot(sa, sb), (rmse, sa, sb)
+    assert abs(mb.mean() / ma.mean() - 1) < 0.02
+    corner = ma[0, 0]                              # the backdrop, seen through nothing
+    assert np.allclose(corner, [0.2, 0.3, 0.4], atol=1e-4) and np.allclose(mb[0, 0], corner,
+                                                                          atol=0.02)
+    assert np.abs(ma - corner).max() > 0.05          # the puffs are there

@@ -20,7 +20,7 @@ mi_shellnoise.mitsuba.register()
 from mi_shellnoise import scene as S  # noqa: E402
 from mi_shellnoise.camera import Camera  # noqa: E402
 from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
-from mi_shellnoise.mitsuba.reference import MethodError, Renderer  # noqa: E402
+from mi_shellnoise.mitsuba.reference import MethodError, Reference  # noqa: E402
 from mi_shellnoise.mitsuba.render import medium_box, sensor_dict  # noqa: E402
 
 T4 = mi.ScalarTransform4f
@@ -262,14 +262,14 @@ max_depth = 5
 
 
 def test_user_scene_equals_scene_file_render(tmp_path):
-    """The same shot, once from a scene file (``Renderer``) and once written by a user as
+    """The same shot, once from a scene file (``Reference``) and once written by a user as
     their own ``mi.load_dict`` scene with the noise as a ``shellnoise`` object: equal within
     noise."""
     import trimesh
     trimesh.creation.icosphere(3, 0.45).export(tmp_path / "ball.obj")
     (tmp_path / "ball.toml").write_text(USER_SCENE)
     sc = S.load(str(tmp_path / "ball.toml"))
-    r = Renderer(sc, "auto")
+    r = Reference(sc, "auto")
     assert r.method == "path" and r.kernel == "path"
     a = [r.render(48, s) for s in (70, 71)]
     cam = sc.camera
@@ -300,10 +300,10 @@ def test_methods_refuse_what_they_cannot_honour(tmp_path):
                           ("lit", "cannot render its environment"),
                           ("volprim", "draws the kernels only")):
         with pytest.raises(MethodError, match=match):
-            Renderer(sc, method)
+            Reference(sc, method)
     dark = S.loads(USER_SCENE.replace('file = "ball.obj"', 'shape = "sphere"').split(
         "[environment]")[0], "dark.toml")
     with pytest.raises(MethodError, match="lit: the scene has no"):
-        Renderer(dark, "lit")
-    assert Renderer(dark, "auto").method == "ea"
-    assert Renderer(sc, "ea", noise_only=True).method == "ea"
+        Reference(dark, "lit")
+    assert Reference(dark, "auto").method == "ea"
+    assert Reference(sc, "ea", noise_only=True).method == "ea"

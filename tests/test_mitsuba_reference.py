@@ -16,7 +16,7 @@ def small_scene():
 
 
 def test_resume_equals_uninterrupted(small_scene, tmp_path):
-    r = reference.Renderer(small_scene, "ea")
+    r = reference.Reference(small_scene, "ea")
     hdr = reference.header_of(small_scene, r.method, 3, 2, r.camera)
     full = tmp_path / "full.exr"
     part = tmp_path / "part.exr"

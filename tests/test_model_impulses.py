@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import plane_cells
-from mi_shellnoise.model import impulses as im
+from mi_shellnoise.model import impulses
 from mi_shellnoise.model import profile as pr
 
 
@@ -19,33 +19,33 @@ def digest(imp):
 
 
 def test_count_table_is_a_capped_poisson_cdf():
-    t = im.count_table(2.0)
+    t = impulses.count_table(2.0)
     assert t.dtype == np.uint32 and np.all(np.diff(t.astype(np.int64)) >= 0)
     u = np.random.default_rng(0).integers(0, 2 ** 32, 200000, dtype=np.uint64).astype(np.uint32)
     n = np.searchsorted(t, u, side="right")
-    assert abs(n.mean() - 6.0) < 0.03 and n.max() <= im.MAX_CANDIDATES
+    assert abs(n.mean() - 6.0) < 0.03 and n.max() <= impulses.MAX_CANDIDATES
     with pytest.raises(ValueError):
-        im.count_table(im.MAX_LAMBDA + 1)
+        impulses.count_table(impulses.MAX_LAMBDA + 1)
 
 
 def test_deterministic_across_runs_and_processes(plane):
-    p = im.ShellParams(cell_size=0.1, impulses_per_cell=3.0, seed=9, height=(0, 0.02),
+    p = impulses.ShellParams(cell_size=0.1, impulses_per_cell=3.0, seed=9, height=(0, 0.02),
                        bend_jitter=0.3, scale_jitter=0.2)
-    a, b = im.generate(*plane, p), im.generate(*plane, p)
+    a, b = impulses.generate(*plane, p), impulses.generate(*plane, p)
     assert digest(a) == digest(b)
     code = ("import sys; sys.path.insert(0, 'tests'); from conftest import plane_cells;"
-            "from mi_shellnoise.model import impulses as im; from test_model_impulses import digest;"
-            "p = im.ShellParams(cell_size=0.1, impulses_per_cell=3.0, seed=9, height=(0, 0.02),"
-            " bend_jitter=0.3, scale_jitter=0.2); print(digest(im.generate(*plane_cells(), p)))")
+            "from mi_shellnoise.model import impulses; from test_model_impulses import digest;"
+            "p = impulses.ShellParams(cell_size=0.1, impulses_per_cell=3.0, seed=9, height=(0, 0.02),"
+            " bend_jitter=0.3, scale_jitter=0.2); print(digest(impulses.generate(*plane_cells(), p)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == digest(a)
-    assert digest(im.generate(*plane, im.ShellParams(cell_size=0.1, impulses_per_cell=3.0,
+    assert digest(impulses.generate(*plane, impulses.ShellParams(cell_size=0.1, impulses_per_cell=3.0,
                                                       seed=10))) != digest(a)
 
 
 def test_impulses_per_area_and_inside_own_cell(plane):
     lam = 4.0
-    imp = im.generate(*plane, im.ShellParams(cell_size=0.1, impulses_per_cell=lam, seed=1))
+    imp = impulses.generate(*plane, impulses.ShellParams(cell_size=0.1, impulses_per_cell=lam, seed=1))
     n_area = 40 * 40                          # 4 x 4 of plane in 0.1 cells
     expect = lam * n_area
     # Poisson: sd = sqrt(expect); 5 sd bound with a fixed seed
@@ -58,10 +58,10 @@ def test_impulses_per_area_and_inside_own_cell(plane):
 @pytest.mark.parametrize("d", [0.25, 0.6])
 def test_density_keeps_expected_fraction(d):
     ijk, h, Pl, N, T, f = plane_cells(30)
-    p = im.ShellParams(cell_size=h, impulses_per_cell=4.0, seed=2)
-    full = im.generate(ijk, h, Pl, N, T, f, p)
+    p = impulses.ShellParams(cell_size=h, impulses_per_cell=4.0, seed=2)
+    full = impulses.generate(ijk, h, Pl, N, T, f, p)
     f = dict(f, density=np.full(len(ijk), d))
-    kept = im.generate(ijk, h, Pl, N, T, f, p)
+    kept = impulses.generate(ijk, h, Pl, N, T, f, p)
     # the kept set is the subset with u_3 < d: a binomial, bound 5 sd
     n = len(full)
     assert abs(len(kept) - d * n) < 5 * np.sqrt(n * d * (1 - d))
@@ -71,10 +71,10 @@ def test_density_keeps_expected_fraction(d):
 
 def test_spot_profile_concentrates_impulses_at_cell_centres():
     ijk, h, Pl, N, T, f = plane_cells(30)
-    p = im.ShellParams(cell_size=h, impulses_per_cell=8.0, seed=4)
+    p = impulses.ShellParams(cell_size=h, impulses_per_cell=8.0, seed=4)
     spot = pr.make({"type": "spot", "radius": 0.15, "softness": 0.0})
-    uni = im.generate(ijk, h, Pl, N, T, f, p)
-    sem = im.generate(ijk, h, Pl, N, T, f, p, profile=spot)
+    uni = impulses.generate(ijk, h, Pl, N, T, f, p)
+    sem = impulses.generate(ijk, h, Pl, N, T, f, p, profile=spot)
     # tangent-plane offset from the projected cell centre, in units of h
     def offs(imp):
         return (imp.position[:, :2] - (ijk[imp.cell][:, :2] + 0.5) * h) / h
@@ -90,8 +90,8 @@ def test_spot_profile_concentrates_impulses_at_cell_centres():
 def test_far_from_origin_same_statistics_and_exact_local_positions():
     far = (1e5, -1e5, 1e5)
     ijk, h, Pl, N, T, f = plane_cells(20, far=far)
-    p = im.ShellParams(cell_size=h, impulses_per_cell=4.0, seed=3)
-    imp = im.generate(ijk, h, Pl, N, T, f, p)
+    p = impulses.ShellParams(cell_size=h, impulses_per_cell=4.0, seed=3)
+    imp = impulses.generate(ijk, h, Pl, N, T, f, p)
     assert abs(len(imp) - 4.0 * 1600) < 5 * 80
     local = imp.position - ijk[imp.cell] * h
     assert np.all((local >= -1e-9) & (local < h + 1e-9))
@@ -117,8 +117,8 @@ def test_cells_far_from_origin_store_small_exact_local_points():
 def test_frames_are_rotations_and_bend_tilts_towards_tangent():
     ijk, h, Pl, N, T, f = plane_cells(5)
     f = dict(f, bend=np.full(len(ijk), np.radians(30)))
-    p = im.ShellParams(cell_size=h, impulses_per_cell=3.0, seed=1, spin_jitter=np.pi)
-    imp = im.generate(ijk, h, Pl, N, T, f, p)
+    p = impulses.ShellParams(cell_size=h, impulses_per_cell=3.0, seed=1, spin_jitter=np.pi)
+    imp = impulses.generate(ijk, h, Pl, N, T, f, p)
     R = imp.frame
     assert np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-12)
     up = R[:, :, 2]                            # the kernel's up axis in world space
@@ -128,14 +128,14 @@ def test_frames_are_rotations_and_bend_tilts_towards_tangent():
 def test_to_gaussians_mass_and_means():
     from mi_shellnoise.model.kernel import Kernel
     k = Kernel.from_params([{"offset": (0, 0, 0.01), "scales": (0.01, 0.01, 0.0), "mass": 2.0}])
-    imp = im.Impulses(np.array([0]), np.array([0]), np.array([[1.0, 2, 3]]), np.eye(3)[None],
+    imp = impulses.Impulses(np.array([0]), np.array([0]), np.array([[1.0, 2, 3]]), np.eye(3)[None],
                       np.array([[2.0, 1, 1]]), np.array([-0.5]), np.ones((1, 3)))
-    gs = im.to_gaussians(imp, k)
+    gs = impulses.to_gaussians(imp, k)
     assert np.allclose(gs.mean, [[1, 2, 3.01]]) and gs.mass[0] == pytest.approx(2.0 * 0.5 * 2.0)
     assert gs.flat[0]
 
 
 def test_impulse_cap(monkeypatch):
-    monkeypatch.setattr(im, "MAX_IMPULSES", 100)
+    monkeypatch.setattr(impulses, "MAX_IMPULSES", 100)
     with pytest.raises(ValueError, match="cap"):
-        im.generate(*plane_cells(10), im.ShellParams(cell_size=0.1, impulses_per_cell=4.0))
+        impulses.generate(*plane_cells(10), impulses.ShellParams(cell_size=0.1, impulses_per_cell=4.0))

@@ -176,3 +176,24 @@ def test_viewer_lit_preview_follows_the_light_edit(tmp_path):
     assert "direction = [0.0, 0.0, -1.0]" in doc.text()          # saved with the scene
     unlit = live.render("sorted", doc.scene.camera, lit=False)
     assert unlit[0, 0, :3].max() == 0.0 and unlit[..., 3].max() > 0.0   # the noise alone
+
+
+def test_hair_table_is_the_fibre_models_far_field():
+    """The realtime hair phase is model/fibre.py's far field tabulated (the model written once):
+    a table entry equals the model at that cell's centre; the albedo is its integral and, with
+    no pigment, 1 (the model is energy-conserving)."""
+    from mi_shellnoise.model import fibre
+    from realtime.lighting import Lighting
+    sc = S.loads(SHOT + '[material]\nalbedo = [1, 1, 1]\nphase = { type = "hair", eumelanin = 0.0,'
+                 ' pheomelanin = 0.0 }\n', "hair.toml")
+    L = Lighting(sc)
+    n = 16
+    tab, a = L.hair_table(n)
+    i, j, k = 3, 11, 5
+    si, so, dp = 2 * (i + 0.5) / n - 1, 2 * (j + 0.5) / n - 1, np.pi * (k + 0.5) / n
+    x, y = fibre.frame(np.array([0.0, 0.0, 1.0]))
+    wi = np.sqrt(1 - si * si) * x + si * np.array([0, 0, 1.0])
+    wo = np.sqrt(1 - so * so) * (np.cos(dp) * x + np.sin(dp) * y) + so * np.array([0, 0, 1.0])
+    ref = fibre.far_field(wi[None], wo[None], np.array([[0, 0, 1.0]]), L.hair, nodes=32)[0]
+    assert np.allclose(tab[i, j, k], ref, rtol=1e-9)
+    assert np.allclose(a[2:-2], 1.0, atol=0.06)        # midpoint rule on a 16^2 grid

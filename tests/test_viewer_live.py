@@ -119,3 +119,14 @@ def test_cli_methods_are_the_renderers():
     viewer.configure(p)
     act = next(a for a in p._actions if a.dest == "method")
     assert tuple(act.choices) == tuple(METHODS)
+
+
+def test_every_shell_key_is_handled_by_the_incremental_update():
+    """A key added to the scene's [shell] schema is either a cell key or a parameter key of
+    the live update (never silently ignored), and the editor accepts exactly the schema's."""
+    from mi_shellnoise import scene as S
+    from mi_shellnoise.viewer import edits, live
+    keys = S.SCHEMA["shell"] - {"kernel"}
+    assert set(live.CELL_KEYS) | set(live.PARAM_KEYS) == keys
+    assert not set(live.CELL_KEYS) & set(live.PARAM_KEYS)
+    assert set(edits.SHELL_KEYS) == keys and set(edits.GAUSSIAN_KEYS) == S.GAUSSIAN_KEYS

@@ -37,6 +37,8 @@ class Case:
     scene_file: str | None = None
     description: str = ""
     methods: list | None = None        # None: the suite's methods
+    lit: bool = False                  # the whole shot (lights, environment, surfaces)
+    drop: tuple = ()                   # lit variants: "environment", "lights", "surfaces"
     _scene: object = field(default=None, repr=False)
     _gs: object = field(default=None, repr=False)
 
@@ -55,9 +57,36 @@ class Case:
         if self._scene is None:
             return scene_mod.Scene(camera=self.camera, background=tuple(self.background))
         c = self.camera
-        return self._scene.with_camera(origin=tuple(c.origin), target=tuple(c.target),
-                                       up=tuple(c.up), fov_y_deg=float(c.fov_y_deg),
-                                       resolution=tuple(c.resolution))
+        sc = self._scene.with_camera(origin=tuple(c.origin), target=tuple(c.target),
+                                     up=tuple(c.up), fov_y_deg=float(c.fov_y_deg),
+                                     resolution=tuple(c.resolution))
+        return drop_parts(sc, self.drop) if self.drop else sc
+
+    def shot_key(self) -> str:
+        """What a lit reference depends on beyond the Gaussians and the camera."""
+        if not self.lit:
+            return ""
+        return f"lit:{self._scene.content_hash() if self._scene else ''}:{','.join(self.drop)}"
+
+
+DROPS = ("environment", "lights", "surfaces")
+
+
+def drop_parts(sc, drop):
+    """A copy of scene ``sc`` without the named parts of its shot (lit variants that isolate
+    one term of the lighting: the sun alone, the environment alone, the noise alone)."""
+    import copy
+    bad = set(drop) - set(DROPS)
+    if bad:
+        raise ValueError(f"drop: expected some of {', '.join(DROPS)}, got {sorted(bad)}")
+    sc = copy.copy(sc)
+    if "environment" in drop:
+        sc.environment = None
+    if "lights" in drop:
+        sc.lights = []
+    if "surfaces" in drop:
+        sc.objects, sc._body_visible, sc._body = [], False, None
+    return sc
 
 
 def view_camera(base: Camera, view, resolution) -> Camera:
@@ -101,7 +130,7 @@ def scene_cases(path, views, resolution=None) -> list[Case]:
     for v in views:
         vname = v.get("name", "view") if isinstance(v, dict) else v
         out.append(Case(name, vname, view_camera(sc.camera, v, resolution), tuple(sc.background),
-                        build, str(path), desc, sc))
+                        build, str(path), desc, _scene=sc))
     return out
 
 
@@ -134,5 +163,9 @@ def suite_cases(suite: dict) -> tuple[list[Case], list[dict]]:
         for c in cs:
             c.scene = s.get("name", c.scene)
             c.methods = s.get("methods")
+            c.lit = bool(s.get("lit", False))
+            c.drop = tuple(s.get("drop", ()))
+            if c.drop and not c.lit:
+                problems.append({"scene": c.scene, "error": "drop: only for lit = true"})
         cases.extend(cs)
     return cases, problems

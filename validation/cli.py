@@ -117,8 +117,13 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
     cfg = dict(suite.get("suite", {}))
     reg = registry or methods_mod.registry()
     wanted = dict(suite.get("methods", {}))
+    suite_level = set(wanted)
+    for sc in suite.get("scene", []):              # methods only some scenes sweep (mitsuba_path)
+        for m in sc.get("methods") or {}:
+            wanted.setdefault(m, {})
     if method_names:
         wanted = {m: wanted.get(m, {}) for m in method_names}
+        suite_level = set(wanted)
     status = {}
     for name in wanted:
         m = reg.get(name)
@@ -151,9 +156,11 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
     # the cases: a map of run_one_case (here one after the other, or as farm tasks)
     todo = all_cases if ref is not None else []
     reg_h = runner.put(reg if here or registry is not None else None)
-    work = [(case, avail if case.methods is None else
+    work = [(case, {n: g for n, g in avail.items() if n in suite_level} if case.methods is None else
              {n: g for n, g in case.methods.items() if n in avail}, cfg,
-             str(cache_dir or default_cache()), ref.name, reg_h, runner.threads,
+             str(cache_dir or default_cache()),
+             cfg.get("lit_reference", "mitsuba_path") if case.lit else ref.name, reg_h,
+             runner.threads,
              log if here else None) for case in todo]
     done = {}
     for i, out_i in runner.map(run_one_case, work):

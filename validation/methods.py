@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 SWEEP_SEED = 1 << 20          # reference-family sweep points use seeds the references never use
+SHOT_KNOBS = ("shadow_layers", "shadow_size", "shadows", "shadow_deep")   # lit cases (lighting.py)
 
 
 def _missing(module: str):
@@ -69,16 +70,24 @@ class _RealtimeSession:
         self.method, self.case = method, case
         self.renderers = {}
 
-    def renderer(self, keep: float):
+    def renderer(self, keep: float, shot: tuple = ()):
         if keep not in self.renderers:
             from realtime.renderer import Renderer
             gs = kernel_subset(self.case.gaussians(), keep)
             self.renderers[keep] = Renderer(gs, self.case.camera, self.case.background)
-        return self.renderers[keep]
+        r = self.renderers[keep]
+        if getattr(self.case, "lit", False) and getattr(r, "_shot_knobs", None) != shot:
+            k = dict(shot)                  # lit case: the shot with this point's shadow knobs
+            r.set_shot(self.case.scene_obj(), layers=int(k.get("shadow_layers", 16)),
+                       size=k.get("shadow_size"), shadows=bool(k.get("shadows", True)),
+                       deep=bool(k.get("shadow_deep", True)))
+            r._shot_knobs = shot
+        return r
 
     def frame(self, **knobs):
         knobs = dict(knobs)
-        r = self.renderer(float(knobs.pop("kernels", 1.0)))
+        shot = tuple(sorted((k, knobs.pop(k)) for k in SHOT_KNOBS if k in knobs))
+        r = self.renderer(float(knobs.pop("kernels", 1.0)), shot)
         if "step_rel" in knobs:              # raymarch step as a fraction of its grid's cell
             from realtime import context, raymarch
             from realtime.oit import r_lowpass
@@ -125,10 +134,12 @@ class RealtimeMethod:
 
 class _MitsubaSession:
     def __init__(self, case, method):
-        from mi_shellnoise.mitsuba.reference import Renderer
-        # the noise alone (no body, props or lights): what the realtime methods draw
-        self.r = Renderer(case.scene_obj(), method, camera=case.camera, gaussians=case.gaussians(),
-                          noise_only=True)
+        from mi_shellnoise.mitsuba.reference import Reference
+        # unlit cases: the noise alone (no body, props or lights), what the realtime methods
+        # draw unlit; lit cases: the whole shot, with the integrator the scene needs
+        lit = getattr(case, "lit", False)
+        self.r = Reference(case.scene_obj(), "auto" if lit else method, camera=case.camera,
+                           gaussians=case.gaussians(), noise_only=not lit)
         self.k = 0
 
     def frame(self, spp=1):
@@ -239,5 +250,6 @@ def registry() -> dict:
     out = {n: RealtimeMethod(n) for n in ("instancing", "oit", "hybrid", "sorted", "raymarch")}
     out["mitsuba_ea"] = MitsubaMethod("mitsuba_ea", "ea")
     out["mitsuba_volprim"] = MitsubaMethod("mitsuba_volprim", "volprim")
+    out["mitsuba_path"] = MitsubaMethod("mitsuba_path", "path")    # lit cases' reference
     out["oracle"] = OracleMethod()
     return out

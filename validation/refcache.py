@@ -59,6 +59,7 @@ def case_hash(case) -> str:
     h.update(repr((tuple(map(float, cam.origin)), tuple(map(float, cam.target)),
                    tuple(map(float, cam.up)), float(cam.fov_y_deg), tuple(map(int, cam.resolution)),
                    tuple(map(float, case.background)))).encode())
+    h.update(getattr(case, "shot_key", lambda: "")().encode())   # lit cases: the shot
     return h.hexdigest()
 
 

@@ -155,7 +155,7 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
               if p.get("metrics") and p["metrics"]["flip"] <= target]
         fastest[str(target)] = points[min(ok)[1]]["label"] if ok else None
     check = None
-    if s.get("oracle_check", True):
+    if s.get("oracle_check", True) and not getattr(case, "lit", False):   # oracle: unlit only
         try:
             check = oracle_check(case, ref)
         except Exception as e:

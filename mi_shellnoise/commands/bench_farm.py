@@ -49,7 +49,7 @@ def _farm_run(f, sc, method, out, spp, pass_spp):
 
 def run(args):
     from .. import farm, scene as scene_mod
-    from ..mitsuba.reference import Renderer, choose_method, merge_pass, pass_seed, plan_passes
+    from ..mitsuba.reference import Reference, choose_method, merge_pass, pass_seed, plan_passes
     farm.ray_module()
     path = args.scene or scene_mod.example_scene("grass")
     sc = scene_mod.load(path).with_camera(resolution=tuple(args.resolution))
@@ -71,7 +71,7 @@ def run(args):
     tmp = tempfile.mkdtemp(prefix="shellnoise-bench-farm-")
     out = os.path.join(tmp, "r.exr")
     # one process: the loop of `shellnoise reference`, Dr.Jit on every core
-    r = Renderer(sc, method)
+    r = Reference(sc, method)
     r.render(plan[0][1], pass_seed(0, 0))                     # compile
 
     def one_process():
@@ -84,6 +84,7 @@ def run(args):
 
     import ray
     C = max(args.workers)
+    os.environ.setdefault("RAY_worker_niceness", "0")     # as `--farm` starts local clusters
     t = time.perf_counter()
     ray.init(address="local", num_cpus=C, include_dashboard=False, log_to_driver=False,
              logging_level="ERROR")

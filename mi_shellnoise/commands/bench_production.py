@@ -3,7 +3,7 @@
 Two renderers of the same shot (default ``validation/scenes/fur_bunny_lit.toml``), at each
 ``--resolution`` (default 256 and 512), on one device (printed first):
 
-* ours: the scene as the project renders it (``mitsuba.reference.Renderer``, method ``auto``:
+* ours: the scene as the project renders it (``mitsuba.reference.Reference``, method ``auto``:
   the noise defined procedurally, inside the shot's surfaces and lights);
 * curves: the baseline a production user picks, the same strands exported as Mitsuba
   ``bsplinecurve`` (``shellnoise export curves``) with Mitsuba's ``hair`` BSDF of the scene's
@@ -80,15 +80,14 @@ def _rel(img, ref):
 # ----------------------------------------------------------------------------- worker
 
 def _ours(sc):
-    from ..mitsuba.reference import Renderer
+    from ..mitsuba.reference import Reference
     t = time.perf_counter()
-    r = Renderer(sc, "auto")
+    r = Reference(sc, "auto")
     setup = time.perf_counter() - t
-    tracer = getattr(r.integrator, "tracer", None)
-    data = 0
-    if tracer is not None:
-        from ..mitsuba.data import memory
-        data = int(memory(tracer)["total_bytes"])
+    from ..mitsuba.data import memory
+    holder = getattr(r, "noise", None) or r.integrator      # the scene object, else the plugin
+    tracer = getattr(holder, "tracer", None)
+    data = int(memory(tracer)["total_bytes"]) if tracer is not None else 0
     return (lambda spp, seed: r.render(spp, seed)), setup, data, r.method
 
 
@@ -172,7 +171,11 @@ def worker(args):
         spp = max(1, int(round(budget / out[n]["s_per_spp"])))
         t = time.perf_counter()
         img = r[n](spp, 77)
-        out[n].update(eq_spp=spp, eq_s=time.perf_counter() - t, eq_rel_rmse=_rel(img, ref))
+        # the converged render has noise of its own: with variance ~ 1/spp, the measured
+        # error^2 is err^2 (1 + spp / converged_spp); report err
+        meas = _rel(img, ref)
+        out[n].update(eq_spp=spp, eq_s=time.perf_counter() - t, eq_rel_rmse_measured=meas,
+                      eq_rel_rmse=meas / np.sqrt(1.0 + spp / req["converged_spp"]))
         imageio.write_exr(req["image_file"][n], img, {"spp": str(spp)})
     out["ratio"] = statistics.median(ratios)
     out["ratio_range"] = [min(ratios), max(ratios)]
@@ -264,4 +267,5 @@ def _print_table(rows, args):
           f"BVH; s/spp: median of {args.repeat} renders of {args.timing_spp} spp, the two "
           f"renderers in turn in one process; equal time: the curve baseline's time for "
           f"{args.budget_spp} spp; error: relative RMSE against {args.converged_spp} spp of "
-          f"each renderer itself; peak RSS: each renderer alone in its own process")
+          f"each renderer itself, less that reference's own noise (measured / sqrt(1 + spp / "
+          f"{args.converged_spp})); peak RSS: each renderer alone in its own process")

@@ -58,23 +58,21 @@ def _rel(img, ref):
 
 
 class Method:
-    """A Mitsuba scene + integrator; ``white``/``bg``: composite bg * (1 - alpha) with alpha
-    from a render of ``white`` (volprim_rf_basic adds no background)."""
+    """A render function ``render(spp, seed) -> (H, W, 3)`` with a name and its memory: a
+    ``reference.Reference`` (the methods ``shellnoise reference`` runs) or a Mitsuba scene +
+    integrator (the lit baselines under the bench's own light)."""
 
-    def __init__(self, name, mi, scene, integrator, memory, white=None, bg=None):
-        self.name, self.mi, self.scene, self.integrator = name, mi, scene, integrator
-        self.memory, self.white, self.bg = memory, white, bg
+    def __init__(self, name, render, memory):
+        self.name, self._render, self.memory = name, render, memory
 
-    def _render(self, scene, spp, seed):
-        img = self.mi.render(scene, integrator=self.integrator, spp=int(spp), seed=int(seed))
-        return np.array(img, np.float64)[..., :3]
+    @classmethod
+    def of_scene(cls, name, mi, scene, integrator, memory):
+        def render(spp, seed):
+            return mi.render(scene, integrator=integrator, spp=int(spp), seed=int(seed))
+        return cls(name, render, memory)
 
     def render(self, spp, seed):
-        img = self._render(self.scene, spp, seed)
-        if self.white is not None:
-            alpha = np.clip(self._render(self.white, spp, seed)[..., :1], 0, 1)
-            img = img + (1 - alpha) * np.asarray(self.bg, np.float64)
-        return img
+        return np.array(self._render(spp, seed), np.float64)[..., :3]
 
     def time_spp(self, repeat):
         """Median seconds of one 1-spp pass after a warm-up pass (one pass when slow)."""
@@ -102,18 +100,19 @@ class Method:
         return out
 
 
-def run(args):
-    import mitsuba as mi
+def _mitsuba():
     import drjit as dr
+    import mitsuba as mi
     import mi_shellnoise.mitsuba
     if mi.variant() is None:
         mi.set_variant("llvm_ad_rgb")
     mi_shellnoise.mitsuba.register()
+    return mi, dr
+
+
+def run(args):
+    mi, dr = _mitsuba()
     from .. import scene as scene_mod
-    from ..mitsuba import voxels
-    from ..mitsuba.data import build_tracer, memory
-    from ..mitsuba.ellipsoids import bytes_per_kernel, ellipsoids_dict
-    from ..mitsuba.render import medium_box, scene_dict
     if args.quick:
         args.resolution, args.ref_spp, args.max_spp, args.voxels = 128, 16, 4, 128
     if args.oracle:
@@ -131,99 +130,109 @@ def run(args):
         sn = sc.noise()
         gs = sn.gaussians()
         t_gen = time.perf_counter() - t
-        shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0))
-        local = type(gs)(gs.mean - shift, gs.frame, gs.scale, gs.mass, gs.colour,
-                         gs.truncation, gs.impulse)
         kernels = len(np.unique(gs.impulse))
         flat = bool(np.any(gs.flat))
         print(f"\n== {sc.name or name}: {kernels} kernels, {len(gs)} Gaussians "
               f"({'flat' if flat else 'volumetric'}), generated in {t_gen:.1f} s (numpy)")
-        cam = sc.camera
-        bg = [float(v) for v in sc.background]
-        rays = cam.width * cam.height
-
-        def scene_of(extra):
-            return mi.load_dict(scene_dict(cam, 1, shift, extra))
-
-        t = time.perf_counter()
-        ea = mi.load_dict({"type": "shellnoise_ea", "background": mi.ScalarColor3f(bg)})
-        ea.set_gaussians(local)
-        t_build = time.perf_counter() - t
-        mem = memory(ea.tracer)
-        eye = np.asarray(cam.origin, float) - shift
-        t = time.perf_counter()
-        vp_scene = scene_of({"noise": ellipsoids_dict(local, eye)})
-        t_bvh = time.perf_counter() - t
-        volprim = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,
-                                "srgb_primitives": False})
-        ea_m = Method("shellnoise_ea (exact)", mi, scene_of({}), ea, mem["total_bytes"])
-        white = scene_of({"noise": ellipsoids_dict(local, eye, True)}) if any(bg) else None
-        vp_m = Method("volprim_rf_basic (ellipsoids)", mi, vp_scene, volprim,
-                      bytes_per_kernel() * len(gs), white, bg)
-        # lit family: black background (Mitsuba's volpath sees no backdrop without an
-        # emitter, and an environment emitter would also light the noise)
-        lit = mi.load_dict({"type": "shellnoise_lit",
-                            "albedo": mi.ScalarColor3f(*ALBEDO), "max_depth": 2})
-        lit.set_gaussians(local)
-        lit_m = Method("shellnoise_lit (exact T)", mi, scene_of({"sun": LIGHT}), lit,
-                       mem["total_bytes"])
-        t = time.perf_counter()
-        sig, col, lo, hi = voxels.voxelize(local, args.voxels)
-        t_vox = time.perf_counter() - t
-        het = voxels.heterogeneous_dict(sig, col, lo, hi, ALBEDO)
-        vol_m = Method(f"volpath heterogeneous {args.voxels}^3", mi,
-                       scene_of({"sun": LIGHT, "noise": medium_box(het, lo, hi)}),
-                       mi.load_dict({"type": "volpath", "max_depth": 2}),
-                       voxels.nbytes(args.voxels))
-        lit_family = [lit_m, vol_m]
-        skip_medium = None
+        families, local, shift, scene_of = _methods(mi, sc, gs, kernels, args)
+        if not args.lookup_only:
+            for family, methods in families:
+                _compare(family, methods, sc.camera, args)
         if not flat:
-            med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(*ALBEDO)})
-            med.set_gaussians(local)
-            diag = float(np.linalg.norm(np.subtract(med.bbox_hi, med.bbox_lo)))
-            nulls = med.majorant * diag          # tentative collisions of a crossing ray
-            if nulls > args.max_nulls:
-                skip_medium = (f"volpath shellnoise medium: skipped, global majorant "
-                               f"{med.majorant:.3g} x diagonal {diag:.3g} = {nulls:.3g} "
-                               "tentative collisions per ray (one majorant per ray)")
-        if not flat and skip_medium is None:
-            lit_family.append(Method("volpath shellnoise medium", mi,
-                                     scene_of({"sun": LIGHT, "noise": medium_box(
-                                         med, med.bbox_lo, med.bbox_hi)}),
-                                     mi.load_dict({"type": "volpath", "max_depth": 2}),
-                                     mem["total_bytes"]))
-        print(f"setup: candidate grid {t_build:.2f} s ({mem['entries_per_gaussian']:.1f} "
-              f"entries/Gaussian, {mem['bytes_per_gaussian']:.0f} B/Gaussian, "
-              f"{mem['bytes_per_gaussian'] * len(gs) / kernels:.0f} B/kernel, total "
-              f"{_mb(mem['total_bytes'])}); ellipsoids scene {t_bvh:.2f} s; "
-              f"voxelization {t_vox:.1f} s")
-        if skip_medium:
-            print(skip_medium)
-        for family, methods in () if args.lookup_only else (("emission-absorption", [ea_m, vp_m]), ("lit", lit_family)):
-            exact = methods[0]
-            t = time.perf_counter()
-            a = exact.render(args.ref_spp // 2, 101)
-            b = exact.render(args.ref_spp // 2, 202)
-            t_ref = time.perf_counter() - t
-            ref = 0.5 * (a + b)
-            noise = float(np.sqrt(np.mean((a - b) ** 2)) / 2 / max(ref.mean(), 1e-12))
-            print(f"-- {family}: reference {exact.name} {args.ref_spp} spp in {t_ref:.1f} s, "
-                  f"its own relative RMSE {noise:.4f}")
-            print(f"   {'method':34s} {'s/spp':>8s} {'Mrays/s':>8s} {'memory':>10s}  "
-                  "rel. RMSE vs reference at (spp, s)")
-            base = None
-            for m in methods:
-                s = m.time_spp(args.repeat)
-                base = base or s
-                curve = m.curve(ref, args.max_spp, args.budget)
-                pts = "  ".join(f"({n},{tt:.2f}s) {e:.4f}" for n, tt, e in curve)
-                print(f"   {m.name:34s} {s:8.3f} {rays / s / 1e6:8.3f} {_mb(m.memory):>10s}  "
-                      f"{pts}   [x{s / base:.2f} time of {exact.name.split()[0]}]")
-        if not flat:
+            from ..mitsuba.data import build_tracer
             _lookup(sn, local, len(gs), kernels, args, build_tracer, mi, dr)
         if not args.lookup_only:
-            _effects(mi, local, cam, shift, bg, scene_of, args)
+            _effects(mi, local, sc.camera, shift, [float(v) for v in sc.background], scene_of,
+                     args)
     return 0
+
+
+def _methods(mi, sc, gs, kernels, args):
+    """The compared methods, by family; prints their set-up costs. Returns (families, the
+    Gaussians relative to the scene's shift, the shift, scene_of(extra) -> Mitsuba scene)."""
+    from ..mitsuba import voxels
+    from ..mitsuba.data import memory
+    from ..mitsuba.ellipsoids import bytes_per_kernel
+    from ..mitsuba.reference import Reference, centred
+    from ..mitsuba.render import medium_box, scene_dict
+    cam = sc.camera
+    local, shift = centred(gs)
+
+    def scene_of(extra):
+        return mi.load_dict(scene_dict(cam, 1, shift, extra))
+
+    t = time.perf_counter()
+    ea = Reference(sc, "ea", gaussians=gs, noise_only=True)
+    t_build = time.perf_counter() - t
+    mem = memory(ea.integrator.tracer)
+    t = time.perf_counter()
+    vp = Reference(sc, "volprim", gaussians=gs, noise_only=True)
+    t_bvh = time.perf_counter() - t
+    ea_m = Method("shellnoise_ea (exact)", ea.render, mem["total_bytes"])
+    vp_m = Method("volprim_rf_basic (ellipsoids)", vp.render, bytes_per_kernel() * len(gs))
+    # lit family: black background (Mitsuba's volpath sees no backdrop without an emitter,
+    # and an environment emitter would also light the noise), the bench's own light
+    lit = mi.load_dict({"type": "shellnoise_lit", "albedo": mi.ScalarColor3f(*ALBEDO),
+                        "max_depth": 2})
+    lit.set_gaussians(local)
+    lit_m = Method.of_scene("shellnoise_lit (exact T)", mi, scene_of({"sun": LIGHT}), lit,
+                            mem["total_bytes"])
+    t = time.perf_counter()
+    sig, col, lo, hi = voxels.voxelize(local, args.voxels)
+    t_vox = time.perf_counter() - t
+    het = voxels.heterogeneous_dict(sig, col, lo, hi, ALBEDO)
+    vol_m = Method.of_scene(f"volpath heterogeneous {args.voxels}^3", mi,
+                            scene_of({"sun": LIGHT, "noise": medium_box(het, lo, hi)}),
+                            mi.load_dict({"type": "volpath", "max_depth": 2}),
+                            voxels.nbytes(args.voxels))
+    lit_family = [lit_m, vol_m]
+    skip_medium = None
+    if not np.any(gs.flat):
+        med = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(*ALBEDO)})
+        med.set_gaussians(local)
+        diag = float(np.linalg.norm(np.subtract(med.bbox_hi, med.bbox_lo)))
+        nulls = med.majorant * diag          # tentative collisions of a crossing ray
+        if nulls > args.max_nulls:
+            skip_medium = (f"volpath shellnoise medium: skipped, global majorant "
+                           f"{med.majorant:.3g} x diagonal {diag:.3g} = {nulls:.3g} "
+                           "tentative collisions per ray (one majorant per ray)")
+        else:
+            lit_family.append(Method.of_scene(
+                "volpath shellnoise medium", mi,
+                scene_of({"sun": LIGHT, "noise": medium_box(med, med.bbox_lo, med.bbox_hi)}),
+                mi.load_dict({"type": "volpath", "max_depth": 2}), mem["total_bytes"]))
+    print(f"setup: candidate grid {t_build:.2f} s ({mem['entries_per_gaussian']:.1f} "
+          f"entries/Gaussian, {mem['bytes_per_gaussian']:.0f} B/Gaussian, "
+          f"{mem['bytes_per_gaussian'] * len(gs) / kernels:.0f} B/kernel, total "
+          f"{_mb(mem['total_bytes'])}); ellipsoids scene {t_bvh:.2f} s; "
+          f"voxelization {t_vox:.1f} s")
+    if skip_medium:
+        print(skip_medium)
+    return (("emission-absorption", [ea_m, vp_m]), ("lit", lit_family)), local, shift, scene_of
+
+
+def _compare(family, methods, cam, args):
+    """Speed and error against time of each method, against the first one's converged image."""
+    exact = methods[0]
+    rays = cam.width * cam.height
+    t = time.perf_counter()
+    a = exact.render(args.ref_spp // 2, 101)
+    b = exact.render(args.ref_spp // 2, 202)
+    t_ref = time.perf_counter() - t
+    ref = 0.5 * (a + b)
+    noise = float(np.sqrt(np.mean((a - b) ** 2)) / 2 / max(ref.mean(), 1e-12))
+    print(f"-- {family}: reference {exact.name} {args.ref_spp} spp in {t_ref:.1f} s, "
+          f"its own relative RMSE {noise:.4f}")
+    print(f"   {'method':34s} {'s/spp':>8s} {'Mrays/s':>8s} {'memory':>10s}  "
+          "rel. RMSE vs reference at (spp, s)")
+    base = None
+    for m in methods:
+        s = m.time_spp(args.repeat)
+        base = base or s
+        curve = m.curve(ref, args.max_spp, args.budget)
+        pts = "  ".join(f"({n},{tt:.2f}s) {e:.4f}" for n, tt, e in curve)
+        print(f"   {m.name:34s} {s:8.3f} {rays / s / 1e6:8.3f} {_mb(m.memory):>10s}  "
+              f"{pts}   [x{s / base:.2f} time of {exact.name.split()[0]}]")
 
 
 def _lookup(sn, local, n_gauss, kernels, args, build_tracer, mi, dr):
@@ -272,7 +281,7 @@ def _effects(mi, local, cam, shift, bg, scene_of, args):
         integ = mi.load_dict({"type": "shellnoise_lit", "background": mi.ScalarColor3f(bg),
                               **props})
         integ.set_gaussians(local)
-        m = Method(label, mi, scene_of(extra), integ, 0)
+        m = Method.of_scene(label, mi, scene_of(extra), integ, 0)
         rows.append(f"{label}: {m.time_spp(args.repeat):.3f}")
     print("-- shellnoise_lit s/spp by requested effect: " + "; ".join(rows))
 
@@ -281,7 +290,7 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     """Error of shellnoise_ea against the float64 oracle versus spp and seconds, and its
     transmittance at pixel centres against the oracle's (exact: float32 rounding only)."""
     from ..model import oracle
-    from ..mitsuba.reference import Renderer
+    from ..mitsuba.reference import Reference
     sc = scene_mod.load(scene_mod.example_scene("explicit")).with_camera(resolution=(res, res))
     gs = sc.noise().gaussians()
     bg = np.asarray(sc.background, float)
@@ -291,7 +300,7 @@ def oracle_convergence(mi, dr, scene_mod, res=48, max_spp=1024):
     ref16 = oracle.render(gs, sc.camera, bg, spp_grid=4)
     print(f"oracle (float64, 8x8 box grid per pixel) {res}x{res}: {t_or:.1f} s; its grid error "
           f"(4x4 vs 8x8) {_rel(ref16, ref):.4f}")
-    r = Renderer(sc, "ea", gaussians=gs)
+    r = Reference(sc, "ea", gaussians=gs)
     acc, n, total, spp, rows = None, 0, 0.0, 1, []
     while n < max_spp:
         t = time.perf_counter()
@@ -333,7 +342,7 @@ def slab_anchor(mi, repeat=5):
     cam = Camera(origin=(0, -2.5, 2.0), target=(0, 0, 0), up=(0, 0, 1), resolution=(128, 128))
     ea = mi.load_dict({"type": "shellnoise_ea"})
     ea.set_gaussians(gs)
-    m = Method("shellnoise_ea", mi, mi.load_dict(scene_dict(cam)), ea, 0)
+    m = Method.of_scene("shellnoise_ea", mi, mi.load_dict(scene_dict(cam)), ea, 0)
     s = m.time_spp(repeat)
     img = m.render(4, 0)
     print(f"slab anchor (3k Gaussians, 128x128): shellnoise_ea {s * 1e3:.1f} ms/spp "

@@ -104,7 +104,7 @@ def _render(sc, out, spp):
         print(f"realtime (sorted EWA splatting): {1e3 * statistics.median(times):.0f} ms per "
               f"frame (median of 3, this machine's OpenGL) -> {out}/realtime.png")
     try:
-        from ..mitsuba.reference import Renderer as Reference
+        from ..mitsuba.reference import Reference
     except ImportError as e:
         print(f"skipped the reference: {e}")
         return

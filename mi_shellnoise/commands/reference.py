@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 import time
 
-from ..mitsuba.reference import METHODS, MethodError, Renderer, header_of, run_passes
+from ..mitsuba.reference import REFERENCE_METHODS, MethodError, Reference, header_of, run_passes
 
 
 def configure(p):
@@ -16,7 +16,7 @@ def configure(p):
                    "(default: the scene's render.spp, else 256)")
     p.add_argument("--pass-spp", type=int, default=16, help="samples per progressive pass")
     p.add_argument("--seed", type=int, default=None, help="base seed (default: render.seed or 0)")
-    p.add_argument("--method", choices=METHODS, default="auto",
+    p.add_argument("--method", choices=REFERENCE_METHODS, default="auto",
                    help="auto: path when the scene has lights or an environment, else ea; a "
                    "method that cannot honour the scene stops (exit 2)")
     p.add_argument("--noise-only", action="store_true",
@@ -44,7 +44,7 @@ def run(args) -> int:
     t = time.perf_counter()
     from ..mitsuba import FlatKernelError
     try:
-        r = Renderer(sc, args.method, args.variant, noise_only=args.noise_only)
+        r = Reference(sc, args.method, args.variant, noise_only=args.noise_only)
     except FlatKernelError as e:
         print(f"error: {args.scene}: --method medium: {e}", file=sys.stderr)
         return 2

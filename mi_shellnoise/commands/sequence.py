@@ -75,10 +75,10 @@ def render_frame(scene_h, i: int, t: float, method: str, variant: str, threads: 
     """Task: frame i, the reference of the scene at time t (its passes one after the other,
     merged as ``reference.run_passes`` merges them)."""
     farm_mod.set_threads(threads)
-    from ..mitsuba.reference import Renderer, merge_pass, pass_seed, plan_passes
+    from ..mitsuba.reference import Reference, merge_pass, pass_seed, plan_passes
     sc = farm_mod.get(scene_h).with_time(t)
     t0 = time.perf_counter()
-    r = Renderer(sc, method, variant)
+    r = Reference(sc, method, variant)
     setup = time.perf_counter() - t0
     mean, done, seconds = None, 0, 0.0
     plan = plan_passes(spp, pass_spp)
@@ -117,12 +117,12 @@ def run(args) -> int:
     from tqdm import tqdm
     from .. import imageio, preview
     from .. import scene as scene_mod
-    from ..mitsuba.reference import METHODS, choose_method
+    from ..mitsuba.reference import REFERENCE_METHODS, choose_method
     frames = parse_frames(args.frames)
     if not (args.fps > 0 and np.isfinite(args.fps)):
         raise ValueError(f"--fps: expected a positive number, got {args.fps}")
-    if args.method not in METHODS:
-        raise ValueError(f"--method: expected one of {', '.join(METHODS)}, got {args.method!r}")
+    if args.method not in REFERENCE_METHODS:
+        raise ValueError(f"--method: expected one of {', '.join(REFERENCE_METHODS)}, got {args.method!r}")
     paths = {i: frame_path(args.output, i) for i in frames}
     sc = scene_mod.load(args.scene)
     if args.resolution:

@@ -42,8 +42,9 @@ for Mitsuba's own ``volpath`` / ``prbvolpath``.
    - For ``volpath`` only: ``grid`` (default): n_a from the candidate grid of the Gaussians
      (``Tracer.noise_at``); ``impulses``: from the procedural definition of a scene TOML, the
      impulses of the 27 neighbour cells generated at every lookup (``impulses.DeviceShell``,
-     the Dr.Jit twin of the model's impulses): about 10x less device memory, several times
-     slower per lookup (``shellnoise bench reference --lookup-only``). Or ``set_noise``.
+     the Dr.Jit twin of the model's impulses): about 10x less device memory, and far
+     slower per lookup (lichen: 0.03 against 2.1 M points/s, ``shellnoise bench reference
+     lichen --lookup-only``, 2-core CPU, Dr.Jit LLVM). Or ``set_noise``.
      ``shellnoise_path`` needs the grid (closed forms along rays).
 
 **As a scene object** (the way to put fur and grass in one's own scene). Mitsuba 3.9 lets
@@ -340,9 +341,10 @@ def medium_scene(gs, background, scene, shift=(0.0, 0.0, 0.0), noise_only=False)
     backdrop (render.background: seen by camera rays through the noise, lighting nothing) has
     no volpath equivalent: the third entries are a second scene, the same medium absorbing
     only under a constant environment of the backdrop, whose max_depth-1 volpath image is
-    T * background (delta tracking: unbiased), added to the first."""
-    from .lit_integrator import scene_lights
+    T * background (delta tracking: unbiased), added to the first. With the shot (not
+    ``noise_only``): the body, objects and environment too."""
     from .render import medium_box
+    from .shot import shot_entries
     check_volumetric(gs)
     ph = phase_dict(scene.material.phase)
     if ph is None:

@@ -59,8 +59,9 @@ plain path tracer, tested against ``path``).
 ``needs_offset`` (an offset ``h`` across the strand is drawn once per event and passed to its
 light sample and its scattered direction), ``eval(d, w, t, h)`` (per steradian, a Float or an
 rgb that carries a pigment; propagation convention: light travelled along d, leaves along w),
-``pdf(d, w, t, h)`` and ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight = eval / pdf)``. The
-light sample uses eval(-l, -d) and the MIS weight pdf(d, l): the same for reciprocal phases.
+``pdf(d, w, t, h)`` and ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight, pdf)`` with the
+adjoint weight eval(-w, -d) / pdf. The light sample uses eval(-l, -d) and the MIS weight
+pdf(d, l).
 """
 from __future__ import annotations
 
@@ -106,12 +107,11 @@ def scene_noises(scene):
 
 
 def phase_sample(phase, d, k, t, h):
-    """(direction the path continues along, weight = eval / pdf, pdf) of a phase (the
-    ``phase.Phase`` API: ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight)``, ``pdf``)."""
+    """(direction the path continues along, weight = eval(-w, -d) / pdf, pdf) of a phase
+    (``phase.Phase``'s API: ``sample(d, u1, u2, t, u3, u4, h) -> (w, weight, pdf)``)."""
     n = 1 << 22
-    w, weight = phase.sample(d, uniform(k, n), uniform(k, n + 1), t, uniform(k, n + 5),
-                             uniform(k, n + 6), h)
-    return w, weight, phase.pdf(d, w, t, h)
+    return phase.sample(d, uniform(k, n), uniform(k, n + 1), t, uniform(k, n + 5),
+                        uniform(k, n + 6), h)
 
 
 class _NoiseView(ShellNoiseLit):

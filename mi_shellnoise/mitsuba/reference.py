@@ -1,4 +1,4 @@
-"""The Mitsuba reference renderer: a prepared scene + integrator per method (``Renderer``) and
+"""The Mitsuba reference renderer: a prepared scene + integrator per method (``Reference``) and
 the progressive, resumable pass loop (``run_passes``) behind ``shellnoise reference``
 (command line: ``mi_shellnoise.commands.reference``).
 
@@ -39,13 +39,21 @@ import numpy as np
 
 from .. import imageio
 
-METHODS = ("auto", "path", "ea", "lit", "volprim", "medium")
+REFERENCE_METHODS = ("auto", "path", "ea", "lit", "volprim", "medium")
 VERSION = "1"
 
 
 def pass_seed(seed: int, k: int) -> int:
     """Mitsuba seed of pass k (distinct for every (seed, k) with k < 2^20)."""
     return (int(seed) * 1048576 + int(k)) % (2 ** 32)
+
+
+def centred(gs):
+    """(``gs`` with means relative to the centre of their bounds, that centre): the float64
+    shift of a whole scene, so that kernels far from the origin keep float32 precision."""
+    shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
+    return type(gs)(gs.mean - shift, gs.frame, gs.scale, gs.mass, gs.colour, gs.truncation,
+                    gs.impulse), shift
 
 
 class MethodError(ValueError):
@@ -80,7 +88,7 @@ def choose_method(scene, method: str, noise_only: bool = False) -> str:
     return method
 
 
-class Renderer:
+class Reference:
     """A prepared Mitsuba scene + integrator for one scene and method; ``render(spp, seed)``
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
 
@@ -103,10 +111,7 @@ class Renderer:
         self.camera = camera or scene.camera
         gs = scene.noise().gaussians() if gaussians is None else gaussians
         self.gaussians = gs
-        # float64 shift of the whole scene: kernels far from the origin keep float32 precision
-        self.shift = 0.5 * (gs.mean.min(0) + gs.mean.max(0)) if len(gs) else np.zeros(3)
-        local = type(gs)(gs.mean - self.shift, gs.frame, gs.scale, gs.mass, gs.colour,
-                         gs.truncation, gs.impulse)
+        local, self.shift = centred(gs)
         bg = [float(v) for v in scene.background]
         extra = {}
         shot = {} if noise_only else None

@@ -77,8 +77,8 @@ def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int
     farm_mod.set_threads(threads)
 
     def build():
-        from .reference import Renderer
-        return Renderer(farm_mod.get(scene_h), method, variant, gaussians=farm_mod.get(gs_h))
+        from .reference import Reference
+        return Reference(farm_mod.get(scene_h), method, variant, gaussians=farm_mod.get(gs_h))
 
     t0 = time.perf_counter()
     r, built = farm_mod.worker_cache(key, build)

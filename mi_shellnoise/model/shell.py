@@ -128,17 +128,23 @@ def explicit_bytes(n_gaussians: int) -> int:
     return int(n_gaussians) * 13 * 4
 
 
+def parse_fields(field_specs: dict, mesh=None, base_dir: str = ".") -> dict:
+    """The scene's ``[fields]`` as ``fields.Field`` objects, defaults filled in (fields.KINDS);
+    per-vertex fields checked against ``mesh``'s file vertices when it is given."""
+    vmap = mesh.metadata.get("vertex_map") if mesh is not None else None
+    nsrc = mesh.metadata.get("source_vertices") if mesh is not None else None
+    out = {}
+    for name, (comps, default) in KINDS.items():
+        spec = field_specs.get(name, default)
+        if spec is not None:
+            out[name] = Field(name, spec, comps, base_dir, nsrc, vmap)
+    return out
+
+
 def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, profile,
           base_dir: str = ".", time: float | None = None) -> ShellNoise:
     """Cells over ``mesh`` and fields baked at them: the procedural definition."""
-    vmap = mesh.metadata.get("vertex_map") if mesh is not None else None
-    nsrc = mesh.metadata.get("source_vertices") if mesh is not None else None
-    defs = {}
-    for name, (comps, default) in KINDS.items():
-        spec = field_specs.get(name, default)
-        if spec is None:
-            continue
-        defs[name] = Field(name, spec, comps, base_dir, nsrc, vmap)
+    defs = parse_fields(field_specs, mesh, base_dir)
     if defs["scale"].kind == "constant":      # fail before paying for the cells
         check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
     sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs)

@@ -34,15 +34,14 @@ import tomlkit
 from .. import scene as scene_mod
 from ..camera import Camera
 from ..model import profile as profile_mod
-from ..model.fields import KINDS, Field, FieldError
+from ..model.fields import FieldError
 from ..model.kernel import MAX_GAUSSIANS
-from ..model.shell import CellSizeError, check_cell_size
+from ..model.shell import CellSizeError, check_cell_size, parse_fields
 from ..scene import SceneError
 
 UNDO_DEPTH = 200
-SHELL_KEYS = ("cell_size", "impulses_per_cell", "seed", "height", "weight", "spin_jitter",
-              "bend_jitter", "scale_jitter", "truncation", "profile", "profile_tiles")
-GAUSSIAN_KEYS = ("offset", "rotation", "scales", "mass", "colour")
+SHELL_KEYS = tuple(sorted(scene_mod.SCHEMA["shell"] - {"kernel"}))    # the scene's schema
+GAUSSIAN_KEYS = tuple(sorted(scene_mod.GAUSSIAN_KEYS))
 PAINT_FILE = re.compile(r"^(?P<stem>.+)\.(?P<field>[a-z]+)\.(?P<hash>[0-9a-f]{12})\.npy$")
 
 
@@ -144,9 +143,7 @@ class Document:
         if sc.mesh is not None:
             kern = sc.kernel()
             try:      # fields and profile parse (expressions, files, shapes) without the mesh
-                for name, (comps, _) in KINDS.items():
-                    if name in sc.fields:
-                        Field(name, sc.fields[name], comps, sc.base_dir)
+                parse_fields(sc.fields, None, sc.base_dir)
                 profile_mod.make(sc.shell.get("profile"), sc.base_dir)
             except (FieldError, profile_mod.ProfileError) as e:
                 raise SceneError(f"{self.path}: {e}") from None

@@ -23,12 +23,13 @@ import numpy as np
 
 from .. import scene as scene_mod
 from ..model import profile as profile_mod
-from ..model.fields import KINDS, Field, FieldError
-from ..model.shell import CellSizeError
+from ..model.fields import FieldError
+from ..model.shell import CellSizeError, parse_fields
 
+# shell keys whose change rebuilds the cells; every other one (the schema's, less the kernel,
+# which has its own path) regenerates the impulses only
 CELL_KEYS = ("cell_size", "height", "truncation")
-PARAM_KEYS = ("impulses_per_cell", "seed", "weight", "spin_jitter", "bend_jitter",
-              "scale_jitter", "profile", "profile_tiles")
+PARAM_KEYS = tuple(sorted(scene_mod.SCHEMA["shell"] - {"kernel"} - set(CELL_KEYS)))
 
 
 def _eq(a, b) -> bool:
@@ -40,18 +41,6 @@ def _eq(a, b) -> bool:
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return len(a) == len(b) and all(_eq(x, y) for x, y in zip(a, b))
     return type(a) is type(b) and a == b
-
-
-def field_defs(sc, mesh) -> dict:
-    """The scene's fields as ``model.fields.Field`` objects for ``mesh`` (as ``shell.build``)."""
-    vmap = mesh.metadata.get("vertex_map")
-    nsrc = mesh.metadata.get("source_vertices")
-    out = {}
-    for name, (comps, default) in KINDS.items():
-        spec = sc.fields.get(name, default)
-        if spec is not None:
-            out[name] = Field(name, spec, comps, sc.base_dir, nsrc, vmap)
-    return out
 
 
 class Live:
@@ -115,7 +104,7 @@ class Live:
                     not _eq(old.fields, new.fields):
                 params = new.params()
                 prof = profile_mod.make(new.shell.get("profile"), new.base_dir)
-                defs = field_defs(new, noise.mesh)
+                defs = parse_fields(new.fields, noise.mesh, new.base_dir)
                 trial = type(noise)(params, noise.kernel, prof, cells=noise.cells,
                                     mesh=noise.mesh, field_defs=defs)
                 trial.bake(self._time(new))

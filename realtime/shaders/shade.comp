@@ -16,6 +16,20 @@ uniform int n_items;
 uniform int groups_x;
 uniform vec3 albedo;
 uniform float emission;
+// phase_kind 3, hair: the far field of the fibre model (model/fibre.py, tabulated by lighting.py)
+// at (sin theta_i, sin theta_o, dphi / pi) with wi towards the viewer, wo towards the light, per
+// steradian, rgb (the pigment's absorption included); its albedo a(sin theta_i) for the
+// environment term.
+layout(binding = 0) uniform sampler3D hair_lut;
+layout(binding = 1) uniform sampler2D hair_albedo;
+
+vec3 hair_phase(vec3 wi, vec3 wo, vec3 t) {
+    float si = clamp(dot(wi, t), -1.0, 1.0), so = clamp(dot(wo, t), -1.0, 1.0);
+    vec3 pi_ = wi - si * t, po = wo - so * t;
+    float li = length(pi_), lo = length(po);
+    float c = (li > 1e-6 && lo > 1e-6) ? clamp(dot(pi_, po) / (li * lo), -1.0, 1.0) : 1.0;
+    return texture(hair_lut, vec3(0.5 * si + 0.5, 0.5 * so + 0.5, acos(c) / PI)).rgb;
+}
 
 float centre_tau(Gauss g, vec3 d) {            // optical depth of the line through the mean
     vec3 s = max(vec3(g.c0.w, g.c1.w, g.c2.w), vec3(1e-7 * max(g.c0.w, max(g.c1.w, g.c2.w))));
@@ -54,11 +68,15 @@ void main() {
             vec3 n = g.c2.xyz;                           // the sheet's normal (scale 0 axis)
             V = min(V * exp(min(0.5 * tl, 80.0)), 1.0) * sheet_factor(tc, tl, dot(v, n) * dot(wl, n) < 0.0);
         }
-        Ls += E * V * phase_eval(-wl, -v, axis);
+        Ls += E * V * (phase_kind == 3 ? hair_phase(-v, wl, axis) : vec3(phase_eval(-wl, -v, axis)));
     }
     if (has_env) {
         vec3 k = phase_kind == 1 ? vec3(1.0, phase_g, phase_g * phase_g) : vec3(1.0, 0.0, 0.0);
-        Ls += sh_eval(v, k);
+        vec3 amb = sh_eval(v, k);
+        if (phase_kind == 3)               // isotropic environment through the strand's albedo
+            amb = sh_eval(v, vec3(1.0, 0.0, 0.0))
+                  * texture(hair_albedo, vec2(0.5 * clamp(dot(-v, axis), -1.0, 1.0) + 0.5, 0.5)).rgb;
+        Ls += amb;
     }
     GaussOut o;
     o.mean_mass = g.mean_mass; o.c0 = g.c0; o.c1 = g.c1; o.c2 = g.c2;
