@@ -254,6 +254,8 @@ def session(address: str | None = "", workers: int | None = None, task_cpus: int
             # daemons stay responsive); the render is the user's foreground work, as it is
             # without --farm. A joined cluster keeps its own setting (RAY_worker_niceness).
             os.environ.setdefault("RAY_worker_niceness", "0")
+            # and sends no usage statistics out of a render farm (Ray's default is to send)
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         if address:
             ray.init(address=address, **kw)
             env = worker_env()

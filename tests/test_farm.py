@@ -32,6 +32,7 @@ def cluster():
     if ray.is_initialized():
         ray.shutdown()
     os.environ.setdefault("RAY_worker_niceness", "0")     # as `--farm` starts local clusters
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              logging_level="ERROR", object_store_memory=100 * 2 ** 20,
              _node_ip_address="127.0.0.1")

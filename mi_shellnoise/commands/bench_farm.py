@@ -85,6 +85,7 @@ def run(args):
     import ray
     C = max(args.workers)
     os.environ.setdefault("RAY_worker_niceness", "0")     # as `--farm` starts local clusters
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     t = time.perf_counter()
     ray.init(address="local", num_cpus=C, include_dashboard=False, log_to_driver=False,
              logging_level="ERROR")
