@@ -252,33 +252,16 @@ class Scene:
             if name not in kernels:
                 kernels[name] = self.kernel(name)
             kern = kernels[name]
+            if "position" not in e:
+                raise SceneError(f"{self.path}: {key}.position: required")
             try:
-                if "axes" in e:
-                    frame = np.asarray(e["axes"], np.float64).T
-                    if frame.shape != (3, 3) or abs(np.linalg.det(frame)) < 1e-12:
-                        raise ValueError("axes: expected 3 independent column vectors")
-                    frame = frame / np.linalg.norm(frame, axis=0, keepdims=True)
-                else:
-                    frame = euler_xyz_deg(np.asarray(e.get("rotation", (0, 0, 0)), float)[None])[0]
-                sc = np.broadcast_to(np.asarray(e.get("scale", 1.0), np.float64), (3,))
-                pos = np.asarray(e["position"], np.float64).reshape(3)
-                w = float(e.get("weight", 1.0))
-                tint = np.broadcast_to(np.asarray(e.get("tint", 1.0), np.float64), (3,))
-            except KeyError as k:
-                raise SceneError(f"{self.path}: {key}.{k.args[0]}: required") from None
-            except (ValueError, TypeError) as err:
+                imp = imp_mod.explicit(e["position"], e.get("scale", 1.0), e.get("weight", 1.0),
+                                       e.get("tint", 1.0), e.get("rotation", (0, 0, 0)),
+                                       e.get("axes"), candidate=i)
+            except ValueError as err:          # "name: what was expected"
+                raise SceneError(f"{self.path}: {key}.{err}") from None
+            except TypeError as err:
                 raise SceneError(f"{self.path}: {key}: {err}") from None
-            for name, v in (("position", pos), ("scale", sc), ("tint", tint)):
-                if not np.all(np.isfinite(v)):
-                    raise SceneError(f"{self.path}: {key}.{name}: expected finite numbers, got "
-                                     f"{v.tolist()}")
-            if np.any(sc <= 0):
-                raise SceneError(f"{self.path}: {key}.scale: expected positive numbers, got "
-                                 f"{sc.tolist()}")
-            if not math.isfinite(w):
-                raise SceneError(f"{self.path}: {key}.weight: expected a finite number, got {w}")
-            imp = imp_mod.Impulses(np.array([-1]), np.array([i]), pos[None], frame[None],
-                                   sc[None].copy(), np.array([w]), tint[None].copy())
             sets.append(imp_mod.to_gaussians(imp, kern, trunc))
         if from_file is not None:
             sets.append(from_file)

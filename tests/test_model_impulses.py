@@ -139,3 +139,21 @@ def test_impulse_cap(monkeypatch):
     monkeypatch.setattr(impulses, "MAX_IMPULSES", 100)
     with pytest.raises(ValueError, match="cap"):
         impulses.generate(*plane_cells(10), impulses.ShellParams(cell_size=0.1, impulses_per_cell=4.0))
+
+
+def test_explicit_impulse_frames_and_refusals():
+    """An explicit impulse: axes are directions (normalized), rotation is Euler XYZ; its
+    Gaussians are the generated impulses' (to_gaussians)."""
+    from mi_shellnoise.model.kernel import Kernel, euler_xyz_deg
+    k = Kernel.from_params([{"offset": (0, 0, 0.1), "scales": (0.02, 0.01, 0.03), "mass": 1.0}])
+    a = impulses.explicit((1, 2, 3), scale=(2, 1, 1), axes=[[3, 0, 0], [0, 0, 2], [0, -1, 0]])
+    assert np.allclose(a.frame[0], [[1, 0, 0], [0, 0, -1], [0, 1, 0]])
+    b = impulses.explicit((1, 2, 3), scale=(2, 1, 1), rotation=(90, 0, 0))
+    assert np.allclose(a.frame, b.frame) and np.allclose(b.frame[0], euler_xyz_deg([[90, 0, 0]])[0])
+    gs = impulses.to_gaussians(b, k)
+    assert np.allclose(gs.mean, [[1, 2 - 0.1, 3]]) and gs.mass[0] == pytest.approx(2.0)
+    for kw, match in (({"axes": [[1, 0, 0], [2, 0, 0], [0, 0, 1]]}, "axes: expected 3 independent"),
+                      ({"scale": (1, 0, 1)}, "scale: expected positive"),
+                      ({"weight": float("nan")}, "weight: expected finite")):
+        with pytest.raises(ValueError, match=match):
+            impulses.explicit((0, 0, 0), **kw)

@@ -206,6 +206,35 @@ def _generate_chunk(ijk, h, P_local, N, T, fields, p: ShellParams, table, prof,
                     np.asarray(fields["tint"], np.float64)[ci])
 
 
+def explicit(position, scale=1.0, weight=1.0, tint=1.0, rotation=(0.0, 0.0, 0.0), axes=None,
+             candidate: int = 0) -> Impulses:
+    """One explicit impulse (a scene's ``[[impulse]]``, docs/MODEL.md s8): at ``position``,
+    framed by ``axes`` (3 column vectors, normalized: their lengths are not a scale) or by
+    Euler XYZ ``rotation`` in degrees, with per-axis ``scale``, ``weight`` and ``tint``; its
+    Gaussians come from ``to_gaussians`` as for generated impulses. Raises ValueError naming
+    the bad argument."""
+    from .kernel import euler_xyz_deg
+    if axes is not None:
+        frame = np.asarray(axes, np.float64).T
+        if frame.shape != (3, 3) or not np.all(np.isfinite(frame)) or \
+                abs(np.linalg.det(frame)) < 1e-12:
+            raise ValueError("axes: expected 3 independent column vectors")
+        frame = frame / np.linalg.norm(frame, axis=0, keepdims=True)
+    else:
+        frame = euler_xyz_deg(np.asarray(rotation, np.float64)[None])[0]
+    pos = np.asarray(position, np.float64).reshape(3)
+    sc = np.broadcast_to(np.asarray(scale, np.float64), (3,)).copy()
+    tint = np.broadcast_to(np.asarray(tint, np.float64), (3,)).copy()
+    w = float(weight)
+    for name, v in (("position", pos), ("scale", sc), ("tint", tint), ("weight", np.array(w))):
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{name}: expected finite numbers, got {np.atleast_1d(v).tolist()}")
+    if np.any(sc <= 0):
+        raise ValueError(f"scale: expected positive numbers, got {sc.tolist()}")
+    return Impulses(np.array([-1]), np.array([int(candidate)]), pos[None], frame[None], sc[None],
+                    np.array([w]), tint[None])
+
+
 def to_gaussians(imp: Impulses, kernel, truncation: float = 3.0) -> GaussianSet:
     """World-space Gaussians of the impulses (step 3): one row per (impulse, Gaussian)."""
     G = len(kernel)
