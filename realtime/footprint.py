@@ -9,7 +9,7 @@ first convolve the kernel with the pixel. Two parts:
    projected 2D Gaussian; convolving that with the pixel box, approximated by the Gaussian of
    the same variance (1/12 px^2 per axis, ``PIXEL_VARIANCE``), is dilating each 3D axis
    ``s -> sqrt(s^2 + sigma^2)`` with sigma the world size of sqrt(1/12) px at the Gaussian's
-   depth (MODEL.md Eq. 4; the old default was a tuned 0.3 px^2).
+   depth (Eq. 4, docs/MODEL.md s10; the old default was a tuned 0.3 px^2).
 
 2. **Coverage, not optical depth.** Filtering the optical depth tau and taking 1 - exp(-tau)
    is exact only for faint kernels: for a sub-pixel kernel of peak optical depth tau0 the
