@@ -12,13 +12,13 @@ import os
 
 from .renderer import FOOTPRINTS, METHODS
 
-KNOBS = ("ns", "lowpass", "footprint", "supersample", "weight", "depth_unit", "alpha_cut",
+KNOBS = ("ns", "lowpass", "footprint", "supersample", "msaa", "weight", "depth_unit", "alpha_cut",
          "radius", "step", "t_stop", "sort")
 _SPLAT = {"ns", "lowpass", "footprint", "supersample"}
 APPLIES = {"instancing": _SPLAT | {"radius"},
            "oit": _SPLAT | {"weight", "depth_unit"},
            "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
-           "sorted": _SPLAT | {"sort"},
+           "sorted": _SPLAT | {"sort", "msaa"},
            "raymarch": {"lowpass", "supersample", "step", "t_stop"}}
 
 
@@ -35,10 +35,13 @@ def configure(p):
                    help="pixel-filter variance override, px^2 (default: the pixel box's 1/12; "
                         "raymarch 0.3; 0: pixel-centre samples)")
     p.add_argument("--footprint", choices=FOOTPRINTS,
-                   help="splatting: box (default: the pixel box, each kernel's opacity integral kept), gauss "
-                        "(its Gaussian approximation) or depth (the optical depth filtered, classic EWA)")
+                   help="splatting: box (default: the pixel box, each kernel's opacity integral "
+                        "kept), gauss (its Gaussian approximation) or depth (the optical depth "
+                        "filtered, classic EWA)")
     p.add_argument("--supersample", type=int, metavar="N",
                    help="render N x N sub-pixels per pixel, box-downsampled (default 1)")
+    p.add_argument("--msaa", type=int, choices=(0, 4),
+                   help="sorted: 4 = sub-pixel coverage masks on 4x MSAA samples (default 0)")
     p.add_argument("--alpha-cut", type=float, dest="alpha_cut",
                    help="hybrid: opacity above which a kernel can be the closest (default 1e-3)")
     p.add_argument("--radius", type=float,

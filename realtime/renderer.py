@@ -162,9 +162,9 @@ class Renderer:
                               else context.program(self.ctx, vert, frag, defines))
         return _PROGRAMS[key]
 
-    def target(self, name, components=4, dtype="f4", native=False):
+    def target(self, name, components=4, dtype="f4", native=False, samples=0):
         """A render target of the camera's resolution (cached, nearest filtering); ``native``:
-        of the output's resolution while a supersampled frame renders."""
+        of the output's resolution while a supersampled frame renders; ``samples``: MSAA."""
         cam = self._native if native else self.camera
         size = (cam.width, cam.height)
         key = (name, size)
@@ -173,8 +173,9 @@ class Renderer:
             if dtype == "depth":
                 tex = self.ctx.depth_texture(size)
             else:
-                tex = self.ctx.texture(size, components, dtype=dtype)
-            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                tex = self.ctx.texture(size, components, dtype=dtype, samples=samples)
+            if not samples:
+                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._targets[key] = tex
         return self._targets[key]
 
@@ -298,7 +299,8 @@ class Renderer:
             out.update(self.lighting.memory())
         for (name, size), tex in self._targets.items():
             bpc = {"f4": 4, "i4": 4, "f2": 2, "f1": 1}.get(getattr(tex, "dtype", "f4"), 4)
-            out[f"target:{name}"] = size[0] * size[1] * max(tex.components, 1) * bpc
+            out[f"target:{name}"] = size[0] * size[1] * max(tex.components, 1) * bpc * max(
+                getattr(tex, "samples", 0), 1)
         return out
 
     def release(self):

@@ -83,15 +83,17 @@ def bitonic(r, keys, vals, n):
         k *= 2
 
 
-def render(r, timer, ns=0, lowpass=None, sort="auto", footprint="box"):
+def render(r, timer, ns=0, lowpass=None, sort="auto", footprint="box", msaa=0):
     import moderngl
+    if msaa not in (0, 4):
+        raise ValueError(f"msaa must be 0 (off) or 4 (sub-pixel coverage masks), got {msaa!r}")
     ctx = r.ctx
     filt = filter_uniforms(lowpass, footprint)
     order = sort_order(r, timer, sort)
-    out = r.target("colour")
+    out = r.target("colour_ms", samples=4) if msaa else r.target("colour")
     fbo = ctx.framebuffer(color_attachments=[out])
     prog = r.program("splat.vert", "sorted.frag")
-    context.set_uniforms(prog, r.uniforms(ns, **filt))
+    context.set_uniforms(prog, dict(r.uniforms(ns, **filt), msaa=int(msaa)))
 
     def draw():
         fbo.use()
@@ -106,6 +108,27 @@ def render(r, timer, ns=0, lowpass=None, sort="auto", footprint="box"):
 
     timer.run("sorted", draw, samples=True)
     fbo.release()
+    if msaa:
+        out = resolve(r, timer, out, msaa)
     img = r.readback(timer, out)
     img[..., 3] = 1.0 - img[..., 3]             # alpha channel held the transmittance
     return img
+
+
+def resolve(r, timer, ms, samples):
+    """The mean of each pixel's MSAA samples (shaders/resolve.frag) into a plain target."""
+    out = r.target("colour")
+    fbo = r.ctx.framebuffer(color_attachments=[out])
+    prog = r.program("fullscreen.vert", "resolve.frag")
+    prog["samples"].value = int(samples)
+
+    def draw():
+        import moderngl
+        fbo.use()
+        r.ctx.disable(moderngl.BLEND)
+        ms.use(location=0)
+        r.draw_fullscreen(prog)
+
+    timer.run("resolve", draw)
+    fbo.release()
+    return out

@@ -206,3 +206,30 @@ def test_no_nan_for_tiny_huge_edge_on_and_flat_splats(footprint):
             img = r.render(m, supersample=n, **k)
             assert np.isfinite(img).all(), (m, n)
             assert img[..., 3].min() >= 0 and img[..., 3].max() <= 1 + 1e-6, (m, n)
+
+
+def test_coverage_masks_keep_isolated_kernels_and_share_overlapping_ones(probe):
+    """sorted msaa=4 (sub-pixel coverage masks): on isolated kernels as accurate as without
+    (0.006 against the 8x8 oracle); on 60 sub-pixel kernels stacked on one spot of a pixel
+    (the pixel's transmittance is 1 - their shared coverage, not the product of each one's
+    pixel-averaged transmittance) 4x closer to the 16x16 oracle than without masks."""
+    gs, ref = probe
+    r = Renderer(gs, CAM, BG)
+    img = r.render("sorted", msaa=4)
+    assert np.isfinite(img).all() and np.sqrt(np.mean((img[..., :3] - ref) ** 2)) < 0.006
+    cam = Camera(origin=(0.0, 0.0, 4.0), resolution=(4, 4), fov_y_deg=30.0)
+    px = 2 * 4 * np.tan(np.radians(15)) / 4
+    n, s = 60, 0.08 * px
+    rng = np.random.default_rng(1)
+    # pixel (1, 1), a quarter pixel from its top-left corner, stacked in depth
+    pos = np.column_stack([[-0.75 * px, 0.75 * px] + rng.normal(0, 0.03 * px, (n, 2)),
+                           np.linspace(0, -0.5, n)])
+    stack = GaussianSet(pos, np.tile(np.eye(3), (n, 1, 1)), np.full((n, 3), s),
+                        np.full(n, 1.0 * 2 * np.pi * s * s), np.ones((n, 3)))
+    want = oracle.render(stack, cam, BG, pixels=[(0, 1), (1, 1)], spp_grid=16)
+    rs = Renderer(stack, cam, BG)
+    got = {k: rs.render("sorted", msaa=k)[1, :2, :3] for k in (0, 4)}
+    err = {k: np.abs(v - want).max() for k, v in got.items()}
+    assert err[4] < 0.1 and err[4] < 0.25 * err[0], err        # measured 0.061 against 0.52
+    with pytest.raises(ValueError):
+        rs.render("sorted", msaa=2)

@@ -23,6 +23,45 @@ KEval kernel_here() {
     return kernel_from_segs(sg, col);
 }
 
+// Sub-pixel coverage (4x MSAA): the kernel's samples. Each of the 4 samples (the standard
+// pattern, window coordinates) weighs the kernel's Gaussians there (box_footprint's centre and
+// axis-aligned std devs, blurred by a quarter pixel's box: variance 1/48 px^2); the kernel takes
+// the samples within half the largest weight, at least ceil(4 alpha) of them, and the opacity
+// on each becomes 4 alpha / n (the pixel's average kept). A kernel with no box footprint (wide,
+// or crossing the camera plane) takes all four. Returns the mask; alpha is updated in place.
+#ifdef FRAGMENT
+int coverage_mask(inout float alpha) {
+    const vec2 S[4] = vec2[4](vec2(0.375, 0.125), vec2(0.875, 0.375), vec2(0.125, 0.625),
+                              vec2(0.625, 0.875));
+    vec2 c = floor(gl_FragCoord.xy);
+    float w[4] = float[4](0.0, 0.0, 0.0, 0.0);
+    for (int i = 0; i < KG; ++i) {
+        vec4 fp = v_box[i];
+        if (fp.z < 0.0) return 15;
+        if (!(v_qo[i].w > 0.0)) continue;
+        vec2 mu = vec2(fp.x, viewport.y - fp.y);                 // window coordinates
+        vec2 v = fp.zw * fp.zw + lowpass * 0.25;
+        for (int s = 0; s < 4; ++s) {
+            vec2 d = c + S[s] - mu;
+            w[s] += v_qo[i].w * exp(-0.5 * dot(d * d, 1.0 / v)) * inversesqrt(v.x * v.y);
+        }
+    }
+    float wmax = max(max(w[0], w[1]), max(w[2], w[3]));
+    if (!(wmax > 0.0)) return 15;
+    int need = int(ceil(4.0 * alpha - 1e-4)), mask = 0, n = 0;
+    for (int s = 0; s < 4; ++s) if (w[s] >= 0.5 * wmax) { mask |= 1 << s; ++n; }
+    while (n < need) {                            // the next heaviest samples
+        int best = -1;
+        for (int s = 0; s < 4; ++s)
+            if ((mask & (1 << s)) == 0 && (best < 0 || w[s] > w[best])) best = s;
+        mask |= 1 << best;
+        ++n;
+    }
+    alpha = min(4.0 * alpha / float(n), 1.0);
+    return mask;
+}
+#endif
+
 // Instancing's opaque shape only (no optical depth, no exp): the Gaussian whose centre the ray
 // passes closest to in sigmas (e2), in front of the camera; its depth te and colour ce.
 KEval kernel_shape_here() {
