@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from .renderer import METHODS
+from .renderer import METHOD_KNOBS, METHODS
 
 DEFAULT_SCENES = ("fur_bunny", "grass")
 
@@ -125,7 +125,8 @@ def run(args) -> int:
             for W, H in res:
                 cam = sc.with_camera(resolution=(W, H)).camera
                 r = Renderer(noise, cam, sc.background)
-                knobs = {m: {"ns": args.ns} for m in args.methods if m != "raymarch" and args.ns}
+                knobs = {m: {"ns": args.ns} for m in args.methods
+                         if "ns" in METHOD_KNOBS[m] and args.ns}
                 res_m = run_methods(r, args.methods, args.repeat, 1, knobs=knobs,
                                     max_frame_s=args.max_frame_s)
                 base_ms = res_m.get("instancing", {}).get("median_ms")

@@ -10,16 +10,10 @@ from __future__ import annotations
 import json
 import os
 
-from .renderer import FOOTPRINTS, METHODS
+from .renderer import FOOTPRINTS, METHOD_KNOBS, METHODS
 
-KNOBS = ("ns", "lowpass", "footprint", "supersample", "msaa", "weight", "depth_unit", "alpha_cut",
-         "radius", "step", "t_stop", "sort")
-_SPLAT = {"ns", "lowpass", "footprint", "supersample"}
-APPLIES = {"instancing": _SPLAT | {"radius"},
-           "oit": _SPLAT | {"weight", "depth_unit"},
-           "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
-           "sorted": _SPLAT | {"sort", "msaa"},
-           "raymarch": {"lowpass", "supersample", "step", "t_stop"}}
+APPLIES = METHOD_KNOBS
+KNOBS = tuple(sorted(set().union(*METHOD_KNOBS.values())))
 
 
 def configure(p):

@@ -29,6 +29,14 @@ from . import context, gaussians
 from . import footprint as footprint_mod
 
 METHODS = ("instancing", "oit", "hybrid", "sorted", "raymarch")
+# the knobs each method's render() takes (every other knob is refused by the command line and
+# never sent by the viewer): the one table of them
+_SPLAT = frozenset({"ns", "lowpass", "footprint", "supersample"})
+METHOD_KNOBS = {"instancing": _SPLAT | {"radius"},
+                "oit": _SPLAT | {"weight", "depth_unit"},
+                "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
+                "sorted": _SPLAT | {"sort", "msaa"},
+                "raymarch": frozenset({"lowpass", "supersample", "step", "t_stop"})}
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
 LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
                         # filtered thickness); the splatting methods use the pixel's own filter

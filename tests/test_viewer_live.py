@@ -130,3 +130,22 @@ def test_every_shell_key_is_handled_by_the_incremental_update():
     assert set(live.CELL_KEYS) | set(live.PARAM_KEYS) == keys
     assert not set(live.CELL_KEYS) & set(live.PARAM_KEYS)
     assert set(edits.SHELL_KEYS) == keys and set(edits.GAUSSIAN_KEYS) == S.GAUSSIAN_KEYS
+
+
+def test_one_table_of_method_knobs():
+    """The viewer sends each method only the knobs it takes (realtime.renderer.METHOD_KNOBS,
+    which the command line checks too), and each render accepts what it is sent."""
+    pytest.importorskip("imgui_bundle")
+    from realtime import cli
+    from realtime.renderer import METHOD_KNOBS, METHODS
+    from mi_shellnoise.viewer import app
+    assert cli.APPLIES is METHOD_KNOBS and set(METHOD_KNOBS) == set(METHODS)
+    v = object.__new__(app.Viewer)
+    v.method, v.knobs = "oit", {"ns": 2, "weight": 8, "lowpass": 0.1, "radius": 1.5, "step": 0.0}
+    sent = {m: v.knobs_for(m) for m in METHODS}
+    for m, k in sent.items():
+        assert set(k) <= METHOD_KNOBS[m], m
+    assert sent["oit"] == {"ns": 2, "weight": 8, "lowpass": 0.1}
+    assert sent["instancing"]["radius"] == 1.5 and "step" not in sent["raymarch"]
+    v.knobs["step"] = 0.01
+    assert v.knobs_for("raymarch") == {"lowpass": 0.1, "step": 0.01}

@@ -149,19 +149,11 @@ class Viewer:
         self.touch()
 
     def knobs_for(self, method=None) -> dict:
-        m = method or self.method
-        k = {}
-        if self.knobs["lowpass"] is not None:
-            k["lowpass"] = float(self.knobs["lowpass"])
-        if m in ("oit", "hybrid", "sorted", "instancing"):
-            k["ns"] = int(self.knobs["ns"])
-        if m in ("oit", "hybrid"):
-            k["weight"] = int(self.knobs["weight"])
-        if m == "instancing":
-            k["radius"] = float(self.knobs["radius"])
-        if m == "raymarch":
-            if self.knobs["step"] > 0:
-                k["step"] = float(self.knobs["step"])
+        from realtime.renderer import METHOD_KNOBS
+        applies = METHOD_KNOBS[method or self.method]
+        kind = {"ns": int, "weight": int, "lowpass": float, "radius": float, "step": float}
+        k = {name: kind.get(name, lambda x: x)(v) for name, v in self.knobs.items() if name in applies
+             and v is not None and not (name == "step" and v <= 0)}    # None, step 0: defaults
         return k
 
     def reset_view(self):
