@@ -54,6 +54,9 @@ def configure(p):
                    help="opacity shadow map layers per light: 4, 8, 12 or 16 (default 16)")
     p.add_argument("--shadow-size", type=int, dest="shadow_size", default=None,
                    help="shadow map texels per side (default: twice the larger image side, 128 to 1024)")
+    p.add_argument("--env-shadows", type=int, dest="env_shadows", default=0,
+                   help="environment occlusion from N shadowed directions, 0 to 8 (default 0: "
+                        "the environment unshadowed)")
     p.add_argument("--no-shadows", action="store_true", dest="no_shadows",
                    help="lit, but without shadow maps")
     p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")
@@ -83,7 +86,7 @@ def run(args) -> int:
     try:
         if not args.unlit:
             r.set_shot(sc, layers=args.shadow_layers, size=args.shadow_size,
-                       shadows=not args.no_shadows)
+                       shadows=not args.no_shadows, env_shadows=args.env_shadows)
         img = r.render(args.method, **knobs)
     except ValueError as e:
         raise scene_mod.SceneError(str(e)) from None

@@ -3,7 +3,8 @@
 A scene with emitters or surfaces (``[[light]]``, ``[environment]``, ``[body]``,
 ``[[object]]``: ``mi_shellnoise.shot``) is rendered in four steps, the same for every method:
 
-1. Shadow maps, per shadowed light (the first ``MAX_SHADOWED`` lights): an opacity shadow map
+1. Shadow maps, per shadowed light (the first ``MAX_LIGHT_SHADOWS`` lights, then up to
+   ``MAX_ENV_SHADOWS`` directions of the environment, tiles of one atlas): an opacity shadow map
    of the noise (Kim and Neumann 2001; ``layers`` planes across the casters' depth range in
    the light's orthographic frame, each texel holding the closed-form optical depth of the
    texel-filtered noise along its light ray up to each plane: shaders/osm.vert/.frag) and a
@@ -26,7 +27,9 @@ Approximations, each measured by the validation suite against the lit reference:
 scattering only (no multiple scattering between Gaussians); lighting constant over each
 Gaussian (evaluated at its mean); shadows quantised to the map's texels and layers; area lights
 as point lights at their centroid (cosine falloff); environment light unshadowed; surfaces
-diffuse (a plastic or conductor BSDF is drawn with its diffuse reflectance).
+diffuse (a plastic or conductor BSDF is drawn with its diffuse reflectance). The environment is
+unshadowed by default; ``env_shadows = K`` scales its SH terms by the fraction of K directions'
+light (weighted by the phase or the cosine and the radiance) that their shadow maps let through.
 """
 from __future__ import annotations
 
@@ -35,7 +38,9 @@ import numpy as np
 from . import context
 
 MAX_LIGHTS = 4
-MAX_SHADOWED = 2
+MAX_LIGHT_SHADOWS = 2   # lights with shadow maps (the first ones)
+MAX_ENV_SHADOWS = 8     # environment directions with shadow maps
+MAX_SHADOWED = MAX_LIGHT_SHADOWS + MAX_ENV_SHADOWS   # shadow map tiles (lighting.glsl)
 PHASES = {"isotropic": 0, "hg": 1, "fibre": 2, "hair": 3}
 HAIR_LUT = 32          # samples per axis of the hair phase table (sin theta_i, sin theta_o, dphi)
 TYPES = {"directional": 0, "point": 1, "spot": 2, "area": 3}
@@ -84,7 +89,7 @@ class Lighting:
     ``shadows=False`` turns shadow maps off (every light unshadowed)."""
 
     def __init__(self, scene, layers: int = 16, size: int | None = None, shadows: bool = True,
-                 deep: bool = True):
+                 deep: bool = True, env_shadows: int = 0):
         if layers not in SHADOW_LAYERS:
             raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
         if size is not None and not (16 <= int(size) <= 4096):
@@ -93,6 +98,10 @@ class Lighting:
         self.size = self.fixed_size or 512
         self.layers, self.shadows = int(layers), bool(shadows)
         self.deep = bool(deep)          # deep opacity maps (layers from each texel's first hit)
+        if not (0 <= int(env_shadows) <= MAX_ENV_SHADOWS):
+            raise ValueError(f"environment shadows: expected 0 to {MAX_ENV_SHADOWS} directions, "
+                             f"got {env_shadows!r}")
+        self.env_shadows = int(env_shadows)
         self.scene = scene
         self.lights = list(getattr(scene, "lights", []) or [])[:MAX_LIGHTS]
         self.environment = getattr(scene, "environment", None)
@@ -184,22 +193,43 @@ class Lighting:
         return np.min([b[0] for b in bs], 0), np.max([b[1] for b in bs], 0)
 
     # ------------------------------------------------------------------ shadow maps
+    def env_directions(self):
+        """Up to ``env_shadows`` directions towards the environment (a spherical Fibonacci
+        set) and its SH radiance's luminance from each: the occlusion of the environment is
+        estimated from their shadow maps."""
+        k = self.env_shadows if (self.environment is not None and self.shadows) else 0
+        if k == 0:
+            return np.zeros((0, 3)), np.zeros(0)
+        i = np.arange(k) + 0.5
+        z = 1.0 - 2.0 * i / k
+        phi = np.pi * (1.0 + 5 ** 0.5) * i
+        rr = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+        d = np.stack([rr * np.cos(phi), z, rr * np.sin(phi)], 1)       # y up first
+        L = np.maximum(sh_basis(d) @ self.sh, 0.0)
+        return d, L @ np.array([0.2126, 0.7152, 0.0722])
+
     def shadow_frames(self, noise_bounds):
-        """Per shadowed light: its orthographic frame over the casters (noise + non-plane
-        surfaces), as uniforms."""
+        """Per shadow-map tile (the first ``MAX_LIGHT_SHADOWS`` lights, then the environment
+        directions): its orthographic frame over the casters (noise + non-plane surfaces; a
+        plane's depth is kept in the surface depth range), as uniforms."""
         lo, hi = [np.asarray(b, float) for b in noise_bounds]
         sb = self.surface_bounds(casters_only=True)
         if sb is not None:
             lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
         corners = _box_corners(lo, hi)
-        frames = []
-        for L in self.lights[:MAX_SHADOWED] if self.shadows else []:
+        ab = self.surface_bounds()
+        everything = corners if ab is None else np.concatenate([corners, _box_corners(*ab)])
+        dirs = []
+        for L in self.lights[:MAX_LIGHT_SHADOWS] if self.shadows else []:
             if L.type == "directional":
-                d = np.asarray(L.direction, float)
+                dirs.append(np.asarray(L.direction, float))
             else:                                   # towards the casters' centre (approximate)
                 src = np.asarray(L.position if L.type != "area" else
                                  L.surface.vertices.mean(0), float)
-                d = 0.5 * (lo + hi) - src
+                dirs.append(0.5 * (lo + hi) - src)
+        dirs += [-w for w in self.env_directions()[0]]
+        frames = []
+        for d in dirs:
             r, u, d = _frame(d)
             pr, pu, pd = corners @ r, corners @ u, corners @ d
             pad = 0.02 * max(np.ptp(pr), np.ptp(pu), 1e-9)
@@ -209,16 +239,22 @@ class Lighting:
             dz = (s1 - s0) / self.layers
             if self.deep:             # layers of the noise's own depth span after the first hit
                 dz = min(self.span, s1 - s0) / (self.layers - 1)
+            ed = everything @ d
             frames.append({"r": r, "u": u, "d": d, "box": box, "texel": texel,
-                           "s_start": s0, "dz": dz, "s_lo": s0, "s_hi": s1})
+                           "s_start": s0, "dz": dz, "s_lo": min(s0, ed.min() - texel),
+                           "s_hi": max(s1, ed.max() + texel)})
         return frames
 
     def frame_uniforms(self, frames) -> dict:
         n = MAX_SHADOWED
-        out = {"n_shadowed": len(frames), "sm_r": np.zeros((n, 3), np.float32),
-               "sm_u": np.zeros((n, 3), np.float32), "sm_d": np.zeros((n, 3), np.float32),
-               "sm_box": np.zeros((n, 4), np.float32), "sm_depth": np.zeros((n, 4), np.float32),
-               "sm_surf": np.zeros((n, 2), np.float32)}
+        dirs, lum = self.env_directions()
+        n_light = len(frames) - len(dirs)
+        out = {"n_shadowed": n_light, "n_env": len(dirs), "n_tiles": max(len(frames), 1),
+               "sm_r": np.zeros((n, 3), np.float32), "sm_u": np.zeros((n, 3), np.float32),
+               "sm_d": np.zeros((n, 3), np.float32), "sm_box": np.zeros((n, 4), np.float32),
+               "sm_depth": np.zeros((n, 4), np.float32), "sm_surf": np.zeros((n, 2), np.float32),
+               "env_dir": np.zeros((8, 3), np.float32), "env_lum": np.zeros(8, np.float32)}
+        out["env_dir"][:len(dirs)], out["env_lum"][:len(dirs)] = dirs, lum
         for i, f in enumerate(frames):
             u0, v0, u1, v1 = f["box"]
             out["sm_r"][i], out["sm_u"][i], out["sm_d"][i] = f["r"], f["u"], f["d"]
@@ -272,13 +308,10 @@ class Lighting:
         self._hair_tex[1].use(location=1)
 
     def memory(self) -> dict:
-        """Bytes of the shadow maps and the surface vertices."""
+        """Bytes of the shadow map atlases and the surface vertices."""
         out = {}
-        for key, val in self._maps.items():
-            if key[0] == "first":
-                out[f"shadow{key[2]}_first"] = key[3] ** 2 * 4
-            else:
-                out[f"shadow{key[1]}"] = len(val[0]) * key[2] ** 2 * 16 + key[2] ** 2 * 4
+        for (_, n, size, layers), (texs, _, _) in self._maps.items():
+            out["shadow_maps"] = n * size * size * (16 * len(texs) + 4 + 4)
         if self._surf_vbo is not None:
             out["surfaces"] = self._surf_vbo[0].size
         return out
@@ -293,9 +326,11 @@ class Lighting:
         self.span = self.depth_span(r)
         frames = self.shadow_frames(r.bounds)
         self.uniforms = {**self.light_uniforms(), **self.frame_uniforms(frames)}
-        maps = [timer.run(f"shadow_{i}", lambda f=f, i=i: self._shadow_pass(r, f, i))
-                for i, f in enumerate(frames)]
-        self._bind_maps(r, maps)
+        atlas = self._atlas(r, max(len(frames), 1))
+        self._clear(r, atlas)
+        for i, f in enumerate(frames):
+            timer.run(f"shadow_{i}", lambda f=f, i=i: self._shadow_pass(r, f, i, atlas))
+        self._bind_maps(atlas)
         timer.run("shade", lambda: self._shade(r))
         return timer.run("surfaces", lambda: self._surfaces(r))
 
@@ -315,89 +350,88 @@ class Lighting:
     def _osm_tex(self):
         return -(-self.layers // 4)
 
-    def _shadow_pass(self, r, f, i):
+    def _atlas(self, r, n):
+        """The shadow map atlases for n tiles of size x size: OSM layer textures (RGBA32F, 4
+        layers each), the first-hit depths (R32F) and the surface depths."""
         import moderngl
         ctx = r.ctx
-        size = (self.size, self.size)
-        key = (id(ctx), i, self.size, self.layers)
+        key = (id(ctx), n, self.size, self.layers)
         if key not in self._maps:
+            self._maps.clear()                     # one atlas at a time
+            size = (n * self.size, self.size)
             texs = [ctx.texture(size, 4, dtype="f4") for _ in range(self._osm_tex())]
+            first = ctx.texture(size, 1, dtype="f4")
             depth = ctx.depth_texture(size)
             for t in texs:
                 t.filter = (moderngl.LINEAR, moderngl.LINEAR)
-                t.repeat_x = t.repeat_y = False
-            depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            first.filter = depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
             depth.compare_func = ""                  # read depths, not comparisons
-            depth.repeat_x = depth.repeat_y = False
-            self._maps[key] = (texs, depth)
-        texs, depth = self._maps[key]
-        fkey = ("first", id(ctx), i, self.size)
-        if fkey not in self._maps:
-            ft = ctx.texture(size, 1, dtype="f4")
-            ft.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            ft.repeat_x = ft.repeat_y = False
-            self._maps[fkey] = ft
-        first = self._maps[fkey]
+            for t in texs + [first, depth]:
+                t.repeat_x = t.repeat_y = False
+            self._maps[key] = (texs, first, depth)
+        return self._maps[key]
+
+    def _clear(self, r, atlas):
+        texs, first, depth = atlas
+        for att, val in ((texs, 0.0), ([first], 3.4e38)):
+            fbo = r.ctx.framebuffer(color_attachments=att)
+            fbo.clear(val, val, val, val)
+            fbo.release()
+        fbo = r.ctx.framebuffer(depth_attachment=depth)
+        fbo.clear(depth=1.0)
+        fbo.release()
+
+    def _shadow_pass(self, r, f, i, atlas):
+        """Tile i of the atlases: the noise's deep opacity map and the surfaces' depths."""
+        import moderngl
+        ctx = r.ctx
+        texs, first, depth = atlas
         u0, v0, u1, v1 = f["box"]
         common = {"o_r": tuple(f["r"]), "o_u": tuple(f["u"]), "o_d": tuple(f["d"]),
                   "o_box": (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0))}
-        ctx.viewport = (0, 0, *size)
-        # noise: additive optical depth at the layer boundaries
-        fbo = ctx.framebuffer(color_attachments=texs)
-        fbo.use()
-        fbo.clear(0.0, 0.0, 0.0, 0.0)
+        view = (i * self.size, 0, self.size, self.size)
         if r.n_kernels:
             prog = r.program("osm.vert", "osm.frag", {"OSM_LAYERS": self.layers})
             u = {**r.uniforms(), **common, "o_sigma": 0.5 * f["texel"],
                  "s_start": f["s_start"], "dz": f["dz"]}
             ctx.enable(moderngl.BLEND)
             ctx.disable(moderngl.DEPTH_TEST)
+            ctx.blend_func = (moderngl.ONE, moderngl.ONE)
             if self.deep:                      # pass 1: first-hit depth (MIN blending)
                 ffbo = ctx.framebuffer(color_attachments=[first])
                 ffbo.use()
-                ffbo.clear(3.4e38, 3.4e38, 3.4e38, 3.4e38)
+                ctx.viewport = view
                 context.set_uniforms(prog, {**u, "osm_pass": 1})
-                ctx.blend_func = (moderngl.ONE, moderngl.ONE)
                 ctx.blend_equation = moderngl.MIN
                 r.draw_splats(prog, gauss=r.buffers["gaussians"])
                 ffbo.release()
-                fbo.use()
                 first.use(location=2)
+            fbo = ctx.framebuffer(color_attachments=texs)
+            fbo.use()
+            ctx.viewport = view
             context.set_uniforms(prog, {**u, "osm_pass": 2 if self.deep else 0})
-            ctx.blend_func = (moderngl.ONE, moderngl.ONE)
             ctx.blend_equation = moderngl.FUNC_ADD
             r.draw_splats(prog, gauss=r.buffers["gaussians"])
             ctx.disable(moderngl.BLEND)
-        fbo.release()
-        # surfaces: depth only
-        dfbo = ctx.framebuffer(depth_attachment=depth)
-        dfbo.use()
-        dfbo.clear(depth=1.0)
+            fbo.release()
         vbo = self.surface_vbo(ctx)
-        if vbo is not None:
+        if vbo is not None:                    # surfaces: depth only
+            dfbo = ctx.framebuffer(depth_attachment=depth)
+            dfbo.use()
+            ctx.viewport = view
             prog = self._surface_program(r)
             context.set_uniforms(prog, {**r.uniforms(), **common, "light_view": True,
                                         "o_depth": (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))})
             self._draw_surfaces(r, prog, vbo, depth_only=True)
-        dfbo.release()
+            dfbo.release()
         ctx.viewport = (0, 0, r.camera.width, r.camera.height)
-        return texs, depth, first
 
-    def _bind_maps(self, r, maps):
-        n = self._osm_tex()
-        self._dummy_tex(r)
-        for i in range(MAX_SHADOWED):
-            texs, depth, first = (maps[i] if i < len(maps) else
-                                  ([self._dummy] * n, self._dummy_depth, self._dummy_depth))
-            for j in range(4):                      # OSM_TEX = 4 slots per light in the shader
-                (texs[j] if j < len(texs) else self._dummy).use(location=3 + i * 4 + j)
-            depth.use(location=11 + i)
-            first.use(location=13 + i)
-
-    def _dummy_tex(self, r):
-        if getattr(self, "_dummy", None) is None:
-            self._dummy = r.ctx.texture((1, 1), 4, np.zeros(4, np.float32).tobytes(), dtype="f4")
-            self._dummy_depth = r.ctx.texture((1, 1), 1, np.ones(1, np.float32).tobytes(), dtype="f4")
+    def _bind_maps(self, atlas):
+        texs, first, depth = atlas
+        for j in range(4):                          # OSM_TEX = 4 atlases in the shader
+            texs[min(j, len(texs) - 1)].use(location=3 + j)
+        depth.use(location=7)
+        first.use(location=8)
 
     def _shade(self, r):
         n = r.n_gaussians

@@ -197,3 +197,26 @@ def test_hair_table_is_the_fibre_models_far_field():
     ref = fibre.far_field(wi[None], wo[None], np.array([[0, 0, 1.0]]), L.hair, nodes=32)[0]
     assert np.allclose(tab[i, j, k], ref, rtol=1e-9)
     assert np.allclose(a[2:-2], 1.0, atol=0.06)        # midpoint rule on a 16^2 grid
+
+
+def test_environment_occlusion_by_env_shadows():
+    """An opaque slab of noise over a wall lit by a constant environment: unshadowed, the wall
+    receives pi L everywhere; with env_shadows the wall behind the slab loses the directions
+    the slab covers, the wall far from it keeps (nearly) all."""
+    n = 21
+    xy = np.stack(np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n)), -1).reshape(-1, 2)
+    mean = np.concatenate([xy, np.full((len(xy), 1), -0.7)], 1)
+    gs = GaussianSet(mean, np.tile(np.eye(3), (len(mean), 1, 1)), np.full((len(mean), 3), 0.1),
+                     np.full(len(mean), 0.2), np.ones((len(mean), 3)))       # tau ~ 19: opaque
+    text = SHOT.replace("[0.0, 0.0, 4.0]", "[0.0, 0.0, 6.0]").replace("fov_y = 30.0", "fov_y = 90.0") \
+        + FLOOR.format(z=-1.0, rho=0.5) + '[environment]\ntype = "constant"\nradiance = [1, 1, 1]\n' \
+        + "[material]\nalbedo = [0, 0, 0]\n"
+    sc = S.loads(text, "shot.toml")
+    out = {}
+    for k in (0, 8):
+        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
+        out[k] = r.lighting.prepare(r, context.Timer(r.ctx))
+    lit = 0.5                                      # rho / pi x pi L
+    assert np.allclose(out[0], lit, rtol=1e-3)     # the SH term alone: no occlusion
+    assert out[8][14:18, 14:18].mean() < 0.35 * lit
+    assert out[8][0, 0].mean() > 0.8 * lit

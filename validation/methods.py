@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 SWEEP_SEED = 1 << 20          # reference-family sweep points use seeds the references never use
-SHOT_KNOBS = ("shadow_layers", "shadow_size", "shadows", "shadow_deep")   # lit cases (lighting.py)
+SHOT_KNOBS = ("shadow_layers", "shadow_size", "shadows", "shadow_deep", "env_shadows")   # lit cases (lighting.py)
 
 
 def _missing(module: str):
@@ -80,7 +80,8 @@ class _RealtimeSession:
             k = dict(shot)                  # lit case: the shot with this point's shadow knobs
             r.set_shot(self.case.scene_obj(), layers=int(k.get("shadow_layers", 16)),
                        size=k.get("shadow_size"), shadows=bool(k.get("shadows", True)),
-                       deep=bool(k.get("shadow_deep", True)))
+                       deep=bool(k.get("shadow_deep", True)),
+                       env_shadows=int(k.get("env_shadows", 0)))
             r._shot_knobs = shot
         return r
 

@@ -11,10 +11,10 @@
 #define MAX_LIGHTS 4
 #endif
 #ifndef MAX_SHADOWED
-#define MAX_SHADOWED 2        // lights with shadow maps (the first ones of the list)
+#define MAX_SHADOWED 10       // shadow map tiles: the first 2 lights, then up to 8 environment directions
 #endif
 #ifndef OSM_TEX
-#define OSM_TEX 4             // RGBA32F textures per opacity shadow map: 4 layers each
+#define OSM_TEX 4             // RGBA32F atlases of the opacity maps: 4 layers each
 #endif
 
 uniform int n_lights;
@@ -25,22 +25,28 @@ uniform vec4 light_b[MAX_LIGHTS];
 uniform vec3 sh_env[9];          // environment radiance, real SH l <= 2 (rgb per coefficient)
 uniform bool has_env;
 
-// Shadow map frame of light l: ortho along sm_d (the direction light travels), axes sm_r, sm_u;
-// sm_box = (u0, v0, 1/(u1-u0), 1/(v1-v0)); sm_depth = (s_start, layer thickness, layers, bias).
+// Shadow maps are tiles of atlases (tile l at x in [l, l + 1) / n_tiles): tile l's frame is
+// ortho along sm_d (the direction light travels), axes sm_r, sm_u; sm_box = (u0, v0,
+// 1/(u1-u0), 1/(v1-v0)); sm_depth = (s_start, layer thickness, layers, bias). Tiles 0 ..
+// n_shadowed - 1 belong to the first lights, the next n_env to environment directions.
 uniform int n_shadowed;
+uniform int n_tiles;
 uniform vec3 sm_r[MAX_SHADOWED];
 uniform vec3 sm_u[MAX_SHADOWED];
 uniform vec3 sm_d[MAX_SHADOWED];
 uniform vec4 sm_box[MAX_SHADOWED];
 uniform vec4 sm_depth[MAX_SHADOWED];
 uniform vec2 sm_surf[MAX_SHADOWED];   // surface depth map: (s_lo, 1 / (s_hi - s_lo))
-layout(binding = 3) uniform sampler2D osm_tex[MAX_SHADOWED * OSM_TEX];
-#if MAX_SHADOWED * OSM_TEX != 8
-#error "units 3..10 hold the opacity maps, 11..12 the surface depth maps (lighting.py _bind_maps)"
-#endif
-layout(binding = 11) uniform sampler2D surf_depth[MAX_SHADOWED];
-layout(binding = 13) uniform sampler2D sm_first[MAX_SHADOWED];   // deep maps: first-hit depth
+layout(binding = 3) uniform sampler2D osm_atlas[OSM_TEX];
+layout(binding = 7) uniform sampler2D surf_atlas;
+layout(binding = 8) uniform sampler2D first_atlas;   // deep maps: first-hit light depth
 uniform bool sm_deep;
+// Environment occlusion: n_env directions towards the environment (env_dir) with the
+// environment's radiance luminance from there (env_lum); the SH term is scaled by the
+// weighted fraction of them that the noise and the surfaces leave visible.
+uniform int n_env;
+uniform vec3 env_dir[8];
+uniform float env_lum[8];
 
 // Phase (propagation convention as the Mitsuba reference: light travels along d_in, leaves
 // along w_out): 0 isotropic, 1 Henyey-Greenstein (g), 2 fibre (lobe width beta about axis t).
@@ -102,13 +108,18 @@ vec3 light_at(int l, vec3 x, out vec3 wl, out float dist) {
 
 // Transmittance of the noise from x towards shadowed light l (opacity shadow map: optical
 // depth at layer boundaries s_start + (j+1) dz, linear in between, bilinear across texels).
-float osm_layer(int l, int j, vec2 uv) {
-    // sampler arrays may only be indexed by dynamically uniform values (l is): select t in a
-    // loop of constant bounds; explicit LOD, since the branch is not uniform
+vec2 tile_uv(int l, vec2 uv) {       // inside the tile, half a texel from its borders
+    vec2 h = 0.5 / vec2(textureSize(first_atlas, 0)) * vec2(float(n_tiles), 1.0);
+    uv = clamp(uv, h, 1.0 - h);
+    return vec2((float(l) + uv.x) / float(n_tiles), uv.y);
+}
+float osm_layer(int j, vec2 uv) {
+    // sampler arrays may only be indexed by constants or dynamically uniform values: select
+    // the atlas in a loop of constant bounds; explicit LOD, since the branch is not uniform
     int t = j / 4, c = j - 4 * t;
     float r = 0.0;
     for (int i = 0; i < OSM_TEX; ++i) {
-        if (i == t) r = textureLod(osm_tex[l * OSM_TEX + i], uv, 0.0)[c];
+        if (i == t) r = textureLod(osm_atlas[i], uv, 0.0)[c];
     }
     return r;
 }
@@ -118,31 +129,49 @@ vec2 sm_uv(int l, vec3 x) {
 float noise_T(int l, vec3 x) {
     vec2 uv = sm_uv(l, x);
     if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
+    vec2 a = tile_uv(l, uv);
     int nl = int(sm_depth[l].z);
-    float s0 = sm_deep ? textureLod(sm_first[l], uv, 0.0).r : sm_depth[l].x;
+    float s0 = sm_deep ? textureLod(first_atlas, a, 0.0).r : sm_depth[l].x;
     if (s0 > 1e37) return 1.0;                                   // no noise in this texel
     float f = (dot(x, sm_d[l]) - s0) / sm_depth[l].y - 1.0;      // layer-boundary index
     if (f < -1.0) return 1.0;
     int j = int(floor(f));
     float w = f - float(j);
-    float t0 = j < 0 ? 0.0 : osm_layer(l, min(j, nl - 1), uv);
-    float t1 = osm_layer(l, clamp(j + 1, 0, nl - 1), uv);
+    float t0 = j < 0 ? 0.0 : osm_layer(min(j, nl - 1), a);
+    float t1 = osm_layer(clamp(j + 1, 0, nl - 1), a);
     return exp(-max(mix(t0, t1, clamp(w, 0.0, 1.0)), 0.0));
 }
-// Opaque surfaces between x and shadowed light l (depth map, 2x2 percentage-closer filter).
+// Opaque surfaces between x and the light of tile l (depth map, 2x2 percentage-closer filter).
 float surface_V(int l, vec3 x) {
     vec2 uv = sm_uv(l, x);
     if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
     float s = (dot(x, sm_d[l]) - sm_surf[l].x) * sm_surf[l].y;
-    vec2 ts = 1.0 / vec2(textureSize(surf_depth[l], 0));
+    vec2 ts = vec2(float(n_tiles), 1.0) / vec2(textureSize(surf_atlas, 0));
     float v = 0.0;
     for (int i = 0; i < 4; ++i) {
         vec2 o = (vec2(i & 1, i >> 1) - 0.5) * ts;
-        float m = textureLod(surf_depth[l], uv + o, 0.0).r;    // 1: no surface in this texel
+        float m = textureLod(surf_atlas, tile_uv(l, uv + o), 0.0).r;  // 1: no surface here
         v += m >= 1.0 || s <= m + sm_depth[l].w ? 0.25 : 0.0;
     }
     return v;
 }
 float shadow(int l, vec3 x) {
     return l < n_shadowed ? noise_T(l, x) * surface_V(l, x) : 1.0;
+}
+// The fraction of the environment's light, weighted by w(direction) (a phase or a cosine, times
+// the radiance's luminance there), that reaches x past the noise and the surfaces.
+// A receiving surface (normal n != 0) looks up from above itself by ``offset`` scaled with the
+// slope towards the light (normal-offset shadows: no acne at grazing light).
+vec3 lookup_point(vec3 x, vec3 n, float offset, vec3 wl) {
+    return x + n * offset * min(1.0 / max(abs(dot(n, wl)), 0.1), 10.0);
+}
+float env_visible(vec3 x, vec3 n, float offset, float w[8]) {
+    float num = 0.0, den = 0.0;
+    for (int k = 0; k < n_env; ++k) {
+        int l = n_shadowed + k;
+        vec3 y = lookup_point(x, n, offset, env_dir[k]);
+        num += w[k] * noise_T(l, y) * surface_V(l, y);
+        den += w[k];
+    }
+    return den > 0.0 ? num / den : 1.0;
 }

@@ -76,6 +76,16 @@ void main() {
         if (phase_kind == 3)               // isotropic environment through the strand's albedo
             amb = sh_eval(v, vec3(1.0, 0.0, 0.0))
                   * texture(hair_albedo, vec2(0.5 * clamp(dot(-v, axis), -1.0, 1.0) + 0.5, 0.5)).rgb;
+        if (n_env > 0) {                   // occlusion of the environment (env_shadows)
+            float w[8];
+            for (int k = 0; k < 8; ++k) {
+                vec3 wk = env_dir[min(k, 7)];
+                float p = phase_kind == 3 ? dot(hair_phase(-v, wk, axis), vec3(0.2126, 0.7152, 0.0722))
+                                          : phase_eval(-wk, -v, axis);
+                w[k] = k < n_env ? p * env_lum[k] : 0.0;
+            }
+            amb *= env_visible(mu, vec3(0.0), 0.0, w);
+        }
         Ls += amb;
     }
     GaussOut o;

@@ -25,9 +25,18 @@ void main() {
         float d;
         vec3 Li = light_at(l, v_pos, wl, d);
         float c = dot(n, wl);
-        if (c > 0.0 && any(greaterThan(Li, vec3(0.0)))) E += Li * c * shadow(l, v_pos + n * normal_offset);
+        if (c > 0.0 && any(greaterThan(Li, vec3(0.0)))) E += Li * c * shadow(l, lookup_point(v_pos, n, normal_offset, wl));
     }
-    if (has_env) E += sh_eval(n, vec3(PI, 2.0 * PI / 3.0, PI / 4.0));
+    if (has_env) {
+        vec3 Ee = sh_eval(n, vec3(PI, 2.0 * PI / 3.0, PI / 4.0));
+        if (n_env > 0) {                   // occlusion of the environment (env_shadows)
+            float w[8];
+            for (int k = 0; k < 8; ++k)
+                w[k] = k < n_env ? max(dot(n, env_dir[k]), 0.0) * env_lum[k] : 0.0;
+            Ee *= env_visible(v_pos, n, normal_offset, w);
+        }
+        E += Ee;
+    }
     colour = vec4(v_rho / PI * E, 1.0);
     dist = length(v_pos - cam_o);
 }
