@@ -71,12 +71,16 @@ def run_farm(args, sc, spp: int, seed: int) -> int:
     from ..mitsuba.reference import choose_method
     from ..mitsuba.reference_farm import run_farm_passes
     farm.ray_module()                      # the one-line error before any work without Ray
-    method = choose_method(sc, args.method)
-    hdr = header_of(sc, method, seed, args.pass_spp, sc.camera)
+    noise_only = bool(getattr(args, "noise_only", False))
+    method = choose_method(sc, args.method, noise_only)
+    # the header of the one-process command, so that either can --resume the other
+    hdr = header_of(sc, method + ("/noise-only" if noise_only else ""), seed, args.pass_spp,
+                    sc.camera)
     t = time.perf_counter()
     with farm.session(args.farm, args.farm_workers, args.task_cpus) as f:
         res = run_farm_passes(f, sc, method, args.variant, args.output, spp, args.pass_spp,
-                              seed, hdr, args.resume, args.quiet, png=args.png)
+                              seed, hdr, args.resume, args.quiet, png=args.png,
+                              noise_only=noise_only)
         summary = f.summary()
     wall = time.perf_counter() - t
     print(f"{args.output}: {res['spp']} spp in {res['passes']} passes, method {method}: "

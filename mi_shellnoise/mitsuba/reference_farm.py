@@ -72,13 +72,14 @@ def load_sidecar(side: str, header: dict, plan: dict) -> dict:
 
 
 def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int,
-                k: int, n: int, seed: int) -> dict:
+                k: int, n: int, seed: int, noise_only: bool = False) -> dict:
     """Task: pass k (n spp) on this worker's tracer, built on its first pass."""
     farm_mod.set_threads(threads)
 
     def build():
         from .reference import Reference
-        return Reference(farm_mod.get(scene_h), method, variant, gaussians=farm_mod.get(gs_h))
+        return Reference(farm_mod.get(scene_h), method, variant, gaussians=farm_mod.get(gs_h),
+                         noise_only=noise_only)
 
     t0 = time.perf_counter()
     r, built = farm_mod.worker_cache(key, build)
@@ -93,7 +94,8 @@ def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int
 
 def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, pass_spp: int,
                     seed: int, header: dict, resume: bool = False, quiet: bool = False,
-                    png: str | None = None, write_every: float = 5.0) -> dict:
+                    png: str | None = None, write_every: float = 5.0,
+                    noise_only: bool = False) -> dict:
     """``run_passes`` on a farm (``method``: resolved, not ``auto``); see the module doc."""
     import copy
     from tqdm import tqdm
@@ -138,8 +140,8 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
         bare = copy.copy(scene)
         bare._noise = None                          # the Gaussians travel on their own
         scene_h, gs_h = farm.put(bare), farm.put(gs)
-        key = f"{header['scene_hash']}/{method}/{variant}/{header['resolution']}"
-        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed)
+        key = f"{header['scene_hash']}/{header['method']}/{variant}/{header['resolution']}"
+        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed, noise_only)
                 for k, n in todo]
         bar = tqdm(total=total, initial=total - len(todo), unit="pass", disable=quiet,
                    file=sys.stderr, desc=os.path.basename(out))
