@@ -140,6 +140,8 @@ def run(args) -> int:
         farm_mod.ray_module()            # the one-line error before any work without Ray
     wall = time.perf_counter()
     bare = sc.with_time(t0)              # no cached noise: each frame builds its own
+    if bare.path != "<memory>":          # workers may run in another folder
+        bare.path = os.path.abspath(bare.path)
     with farm_mod.maybe_session(args) as f:
         bar = tqdm(total=len(frames), initial=len(frames) - len(todo), unit="frame",
                    disable=args.quiet, file=sys.stderr, desc=os.path.basename(args.scene))

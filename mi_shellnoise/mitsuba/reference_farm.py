@@ -139,6 +139,8 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
         gs = scene.noise().gaussians()
         bare = copy.copy(scene)
         bare._noise = None                          # the Gaussians travel on their own
+        if bare.path != "<memory>":                 # workers may run in another folder
+            bare.path = os.path.abspath(bare.path)
         scene_h, gs_h = farm.put(bare), farm.put(gs)
         key = f"{header['scene_hash']}/{header['method']}/{variant}/{header['resolution']}"
         args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed, noise_only)
