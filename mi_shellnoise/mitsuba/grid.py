@@ -8,7 +8,8 @@ segment: the grid decides only which Gaussians are evaluated, never what they co
 Storage is sparse, in bricks of 8^3 cells: ``brick_slot`` (one uint32 per brick of the dense
 brick grid: the brick's slot among the occupied ones, or EMPTY) and, per occupied brick, CSR
 ``offsets`` of its 512 cells into ``items`` (uint32 record indices); a shell's empty space
-costs 4 bytes per 512 cells.
+costs 4 bytes per 512 cells, and the walk crosses an empty brick in one step (``advance``:
+``brick_exit`` lands where stepping cell by cell would; exact, since its cells list nothing).
 Cells are cubes; the default side is ``cell_factor`` (0.6) times the median bounding-box side
 of the Gaussians, enlarged when the dense grid would exceed
 ``max_cells``.
@@ -138,8 +139,29 @@ class CandidateGrid:
         m = dr.mask_t(mi.Vector3f)(mx, my, mz)
         return dr.select(m, cell + step, cell), dr.select(m, t_next + t_step, t_next)
 
-    def cell_range(self, cell, active=True):
-        """[start, end) of the candidate list of ``cell`` (Vector3i, inside the grid)."""
+    @staticmethod
+    def brick_exit(cell, t_next, t_step, step):
+        """The walk's state once it leaves the current brick of 8^3 cells: (cell, t_next, t_far)
+        with t_far the ray distance where it leaves. In an empty brick every cell's candidate
+        list is empty, so jumping there is exact: it is where repeated ``dda_advance`` would
+        arrive (per axis, the faces crossed before t_far; the exit axis steps into the next
+        brick), without visiting the empty cells one by one."""
+        loc = cell & 7
+        n = dr.select(step > 0, 7 - loc, loc)                 # faces left inside the brick
+        moving = t_step < dr.inf
+        nf = mi.Vector3f(n)
+        T = dr.select(moving, t_next + nf * dr.select(moving, t_step, 0.0), dr.inf)
+        t_far = dr.min(T)
+        before = dr.select(moving, dr.ceil((t_far - t_next) / dr.select(moving, t_step, 1.0)),
+                           0.0)
+        k = dr.select(T <= t_far, nf + 1.0, dr.clip(before, 0.0, nf))
+        ki = mi.Vector3i(k)
+        t_new = dr.select(ki > 0, t_next + k * dr.select(moving, t_step, 0.0), t_next)
+        return cell + step * ki, t_new, t_far
+
+    def cell_range(self, cell, active=True, occupancy=False):
+        """[start, end) of the candidate list of ``cell`` (Vector3i, inside the grid); with
+        ``occupancy``, also whether its brick holds any candidates."""
         b = cell >> 3
         slot = dr.gather(mi.UInt32, self.brick_slot,
                          mi.UInt32(b.x + self.d_rb.x * (b.y + self.d_rb.y * b.z)), active)
@@ -148,7 +170,17 @@ class CandidateGrid:
         gi = slot * (BRICK ** 3) + mi.UInt32(loc.x + BRICK * (loc.y + BRICK * loc.z))
         start = dr.gather(mi.UInt32, self.offsets, gi, occ)
         end = dr.gather(mi.UInt32, self.offsets, gi + 1, occ)
+        if occupancy:
+            return dr.select(occ, start, 0), dr.select(occ, end, 0), occ
         return dr.select(occ, start, 0), dr.select(occ, end, 0)
+
+    def advance(self, occupied, cell, t_next, t_step, step, t_exit):
+        """One step of the walk with empty-space skipping: (segment end, cell, t_next). In an
+        occupied brick the next cell (``dda_advance``); in an empty one the brick's exit."""
+        c1, n1 = self.dda_advance(cell, t_next, t_step, step)
+        c2, n2, t_far = self.brick_exit(cell, t_next, t_step, step)
+        t_out = dr.minimum(dr.select(occupied, dr.min(t_next), t_far), t_exit)
+        return t_out, dr.select(occupied, c1, c2), dr.select(occupied, n1, n2)
 
     def in_grid(self, cell):
         return dr.all((cell >= 0) & (cell < self.d_res))

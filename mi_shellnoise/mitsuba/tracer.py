@@ -162,11 +162,11 @@ class Tracer:
         act = mi.Bool(active) & (t < t_exit)
 
         def body(act, t, cell, t_next, A):
-            start, end = g.cell_range(cell, act)
-            t_out = dr.minimum(dr.min(t_next), t_exit)
+            start, end, occ = g.cell_range(cell, act, occupancy=True)
+            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
             A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act, skip),
                            TAU_MAX)
-            cell, t_next = g.dda_advance(cell, t_next, t_step, step)
+            cell = cell_n
             act &= (t_out < t_exit) & (A < A_STOP) & g.in_grid(cell)
             return act, t_out, cell, t_next, A
         _, _, _, _, A = dr.while_loop((act, t, cell, t_next, mi.Float(0.0)),
@@ -185,8 +185,8 @@ class Tracer:
         zu = mi.UInt32(0)
 
         def body(act, t, cell, t_next, A, Wsum, n, picks):
-            start, end = g.cell_range(cell, act)
-            t_out = dr.minimum(dr.min(t_next), t_exit)
+            start, end, occ = g.cell_range(cell, act, occupancy=True)
+            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w
@@ -196,7 +196,7 @@ class Tracer:
                 new.append((chosen | pick, dr.select(pick, start, s0), dr.select(pick, end, s1),
                             dr.select(pick, t, ta), dr.select(pick, t_out, tb)))
             A = dr.minimum(A + tau, TAU_MAX)
-            cell, t_next = g.dda_advance(cell, t_next, t_step, step)
+            cell, t_next = cell_n, t_next_n
             act &= (t_out < t_exit) & (A < A_STOP) & g.in_grid(cell)
             return act, t_out, cell, t_next, A, Wsum, n + 1, new
         picks = [(mi.Bool(False), zu, zu, z, z) for _ in range(events)]

@@ -1,0 +1,67 @@
+"""Candidate grid walk: the empty-brick skip lands exactly where stepping cell by cell does, and
+walks with it give the closed-form optical depths of the float64 model."""
+import numpy as np
+
+import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM before the LLVM backend starts)
+import drjit as dr
+import mitsuba as mi
+
+mi.set_variant("llvm_ad_rgb")
+
+from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
+from mi_shellnoise.mitsuba.data import build_tracer  # noqa: E402
+from mi_shellnoise.mitsuba.grid import CandidateGrid  # noqa: E402
+
+
+def two_clusters(seed=0):
+    """Gaussians in two small clusters at opposite corners: most bricks between are empty."""
+    rng = np.random.default_rng(seed)
+    n = 60
+    centres = np.where(rng.random((n, 1)) < 0.5, -3.0, 3.0) + rng.normal(0, 0.2, (n, 3))
+    return GaussianSet(centres, np.linalg.qr(rng.normal(size=(n, 3, 3)))[0],
+                       rng.uniform(0.02, 0.08, (n, 3)), rng.uniform(0.01, 0.05, n),
+                       rng.uniform(0, 1, (n, 3)))
+
+
+def test_brick_exit_is_where_cell_steps_leave_the_brick():
+    gs = two_clusters()
+    g = CandidateGrid(gs)
+    rng = np.random.default_rng(1)
+    m = 400
+    o = rng.uniform(-3, 3, (m, 3))
+    d = rng.normal(size=(m, 3))
+    d[:20, 1:] = 0.0                                 # axis-aligned rays too
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    O, D = mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32))
+    t, t_exit, cell, t_next, t_step, step = g.dda_start(O, D, mi.Float(np.inf))
+    c2, n2, t_far = g.brick_exit(cell, t_next, t_step, step)
+    c, tn = mi.Vector3i(cell), mi.Vector3f(t_next)
+    brick = cell >> 3
+    last = mi.Float(t)
+    for _ in range(8 * 3 + 1):                       # at most 22 steps leave a brick
+        inside = dr.all((c >> 3) == brick)
+        last = dr.select(inside, dr.min(tn), last)   # the end of the brick's last cell
+        c1, n1 = g.dda_advance(c, tn, t_step, step)
+        c = dr.select(inside, c1, c)
+        tn = dr.select(inside, n1, tn)
+    assert np.array_equal(np.array(c), np.array(c2))
+    assert np.allclose(np.array(tn), np.array(n2), rtol=1e-5)
+    assert np.allclose(np.array(last), np.array(t_far), rtol=1e-5)
+
+
+def test_walk_depth_matches_the_model_across_empty_space():
+    from mi_shellnoise.model.gaussian import optical_depth
+    gs = two_clusters(2)
+    tr = build_tracer(gs)
+    rng = np.random.default_rng(3)
+    m = 300
+    o = np.tile([[-5.0, -5.0, -5.0]], (m, 1)) + rng.normal(0, 0.3, (m, 3))
+    tgt = np.where(rng.random((m, 1)) < 0.5, -3.0, 3.0) + rng.normal(0, 0.3, (m, 3))
+    tgt[m // 2:] = 3.0 + rng.normal(0, 0.2, (m - m // 2, 3))   # through both clusters
+    d = tgt - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    A = np.array(tr.depth(mi.Point3f(*o.T.astype(np.float32)),
+                          mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf)))
+    ref = np.array([optical_depth(gs, o[i], d[i], 0.0, np.inf).sum() for i in range(m)])
+    assert ref.max() > 0.5 and np.sum(ref > 1e-3) > m // 4
+    assert np.allclose(A, ref, rtol=2e-4, atol=1e-5)
