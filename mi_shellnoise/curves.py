@@ -21,7 +21,6 @@ polyline's ends.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,18 +137,11 @@ def write(path: str, curves: Curves, kind: str = "bspline") -> dict:
     fmt = np.full(len(P), row, object)
     fmt[start[1:-1] - 1] = row + "\n"                    # blank line after each curve but the last
     vals = np.concatenate([P, R[:, None]], axis=1).ravel()
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".curves.", dir=d)
-    try:
-        with os.fdopen(fd, "w") as f:
-            step = 1 << 16                                  # rows per chunk (bounded memory)
-            for i in range(0, len(P), step):
-                f.write("".join(fmt[i:i + step]) % tuple(vals[4 * i:4 * (i + step)]))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from . import files
+    with files.atomic_path(path) as tmp, open(tmp, "w") as f:
+        step = 1 << 16                                  # rows per chunk (bounded memory)
+        for i in range(0, len(P), step):
+            f.write("".join(fmt[i:i + step]) % tuple(vals[4 * i:4 * (i + step)]))
     return {"curves": len(curves), "control_points": len(P),
             "segments": int(len(P) - (3 if kind == "bspline" else 1) * len(curves)),
             "bytes": os.path.getsize(path), "kind": kind}

@@ -30,8 +30,10 @@ class GaussianFileError(ValueError):
     """A message naming the file, the array and what was expected."""
 
 
-def write(path: str, gs: GaussianSet, camera: Camera | None = None, background=None) -> None:
-    """Write ``gs`` (and the camera and background, when given) to ``path``."""
+def write(path: str, gs: GaussianSet, camera: Camera | None = None, background=None,
+          inputs=()) -> None:
+    """Write ``gs`` (and the camera and background, when given) to ``path`` (atomically;
+    refused where ``path`` is one of ``inputs``: ``files.check_outputs``)."""
     from .imageio import save_npz
     arrays = dict(means=gs.mean, covariances=gs.covariance(), masses=gs.mass, colours=gs.colour,
                   impulse=np.asarray(gs.impulse, np.int64), flat=gs.flat,
@@ -44,17 +46,50 @@ def write(path: str, gs: GaussianSet, camera: Camera | None = None, background=N
                       resolution=np.asarray(camera.resolution, np.int64))
     if background is not None:
         arrays["background"] = np.asarray(background, float).reshape(3)
-    save_npz(path, **arrays)
+    save_npz(path, inputs, **arrays)
 
 
 def _open(path: str, where: str) -> dict:
+    """Every array of the file, each header checked before it is read (``files.load_npz``:
+    a regular file, numeric types, sizes the file holds, no pickles)."""
+    from . import files
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: np.asarray(z[k]) for k in z.files}
-    except FileNotFoundError:
-        raise GaussianFileError(f"{where}: not found") from None
-    except (ValueError, OSError) as e:
-        raise GaussianFileError(f"{where}: cannot read as a numeric .npz ({e})") from None
+        return files.load_npz(path, where, (), optional=None)
+    except files.FileError as e:
+        raise GaussianFileError(str(e)) from None
+
+
+def check_covariances(cov: np.ndarray, where: str) -> None:
+    """Each covariance must be symmetric and positive semi-definite with at most one zero
+    eigenvalue (a sheet), its sigmas in ``SCALE_RANGE``: nothing is symmetrised or clipped,
+    so a damaged file is refused rather than rendered as something else."""
+    from .scene import SCALE_RANGE
+    if not len(cov):
+        return
+    big = np.maximum(np.abs(cov).max((1, 2)), 1e-300)
+    asym = np.abs(cov - np.swapaxes(cov, 1, 2)).max((1, 2)) > 1e-9 * big
+    if asym.any():
+        i = int(np.argmax(asym))
+        raise GaussianFileError(f"{where}: covariances[{i}] is not symmetric "
+                                f"({np.round(cov[i], 12).tolist()}); expected a symmetric "
+                                "positive semi-definite 3x3 matrix")
+    w = np.linalg.eigvalsh(cov)                       # ascending
+    top = np.maximum(w[:, 2], 1e-300)
+    for mask, what in ((w[:, 0] < -1e-12 * top, "is indefinite (a negative eigenvalue)"),
+                       (w[:, 1] <= 1e-14 * top, "has rank < 2 (a line or a point)")):
+        if mask.any():
+            i = int(np.argmax(mask))
+            raise GaussianFileError(f"{where}: covariances[{i}] {what}, eigenvalues "
+                                    f"{w[i].tolist()}; expected a symmetric positive "
+                                    "semi-definite 3x3 matrix with at most one zero eigenvalue")
+    sig = np.sqrt(np.clip(w, 0, None))
+    sheet = w[:, 0] <= 1e-14 * top
+    lo, hi = SCALE_RANGE
+    bad = (sig[:, 2] > hi) | (sig[:, 1] < lo) | (~sheet & (sig[:, 0] < lo))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise GaussianFileError(f"{where}: covariances[{i}]: sigmas {sig[i].tolist()}, "
+                                f"expected in [{lo:g}, {hi:g}] (or one exactly 0: a sheet)")
 
 
 def read(path: str, truncation: float | None = None, where: str | None = None) -> GaussianSet:
@@ -73,13 +108,20 @@ def read(path: str, truncation: float | None = None, where: str | None = None) -
         raise GaussianFileError(f"{where}: {', '.join(REQUIRED)} must be numeric") from None
     n = len(arrs["means"]) if arrs["means"].ndim else 0
     shapes = {"means": (n, 3), "covariances": (n, 3, 3), "masses": (n,), "colours": (n, 3)}
+    from .scene import MAX_COORD, MAX_MASS, MAX_RADIANCE
+    ranges = {"means": (-MAX_COORD, MAX_COORD), "covariances": (-MAX_COORD ** 2, MAX_COORD ** 2),
+              "masses": (0.0, MAX_MASS), "colours": (0.0, MAX_RADIANCE)}
     for k, s in shapes.items():
         if arrs[k].shape != s:
             raise GaussianFileError(f"{where}: {k} has shape {arrs[k].shape}, expected {s}")
-        if not np.all(np.isfinite(arrs[k])):
-            raise GaussianFileError(f"{where}: {k} has non-finite values")
-    if np.any(arrs["masses"] < 0):
-        raise GaussianFileError(f"{where}: masses must be >= 0")
+        a, (lo, hi) = arrs[k], ranges[k]
+        bad = ~(np.isfinite(a) & (a >= lo) & (a <= hi))
+        if bad.any():
+            i = int(np.argwhere(bad)[0][0])
+            what = "non-finite values" if not np.all(np.isfinite(a[i])) else "values"
+            raise GaussianFileError(f"{where}: {k}[{i}] has {what} {np.asarray(a[i]).tolist()}"
+                                    f"; expected finite numbers in [{lo:g}, {hi:g}]")
+    check_covariances(arrs["covariances"], where)
     impulse = flat = None
     if "impulse" in z:
         impulse = z["impulse"]

@@ -1,5 +1,6 @@
-"""Image and array files, written atomically (temporary file in the same folder, then rename):
-an interrupted write never leaves a half-written file behind.
+"""Image and array files, written atomically through ``mi_shellnoise.files`` (temporary file
+beside the output, then rename; the output's checks and permissions are that module's): an
+interrupted write never leaves a half-written file behind.
 
 EXR holds linear float32 RGB(A) with string attributes (spp, seed, scene hash...); PNG is
 sRGB-encoded for viewing (IEC 61966-2-1 piecewise transfer function, non-finite pixels shown
@@ -7,40 +8,47 @@ magenta so that they cannot hide).
 """
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 
 import numpy as np
 
-
-@contextlib.contextmanager
-def atomic_path(path: str, suffix: str = ""):
-    """Yield a temporary path next to ``path``; on success it is renamed to ``path``."""
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=suffix or
-                               os.path.splitext(path)[1], dir=d)
-    os.close(fd)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+from .files import atomic_path, save_npz as _save_npz
 
 
-def write_exr(path: str, img: np.ndarray, header: dict | None = None) -> None:
-    """Linear float32 EXR of an (H, W, 3|4) image; ``header`` values are stored as strings."""
+class ImageBug(RuntimeError):
+    """A renderer produced a non-finite or negative pixel from validated input."""
+
+
+def check_image(img: np.ndarray, what: str = "image") -> None:
+    """Refuse to write a radiance image with a non-finite or negative pixel: scenes are
+    validated so that it cannot happen, so it is a bug, reported as one."""
+    a = np.asarray(img)
+    if a.dtype.kind != "f":
+        return
+    bad = ~np.isfinite(a)
+    neg = a < 0
+    if bad.any() or neg.any():
+        idx = np.argwhere(bad | neg)[0]
+        kind = "non-finite" if bad.any() else "negative"
+        raise ImageBug(f"{what}: {int(bad.sum() + neg.sum())} {kind} pixel values (first at "
+                       f"{tuple(int(i) for i in idx)}: {a[tuple(idx)]!r}); the input was "
+                       "accepted, so this is a bug: please report it with the scene")
+
+
+def write_exr(path: str, img: np.ndarray, header: dict | None = None, check: bool = True,
+              inputs=()) -> None:
+    """Linear float32 EXR of an (H, W, 3|4) image; ``header`` values are stored as strings.
+    ``check``: refuse non-finite or negative pixels (``check_image``)."""
     import OpenEXR
     img = np.asarray(img, np.float32)
+    if check:
+        check_image(img, os.fspath(path))
     names = "RGBA"[: img.shape[-1]]
     chans = {c: np.ascontiguousarray(img[..., k]) for k, c in enumerate(names)}
     hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     for k, v in (header or {}).items():
         hdr[str(k)] = str(v)
-    with atomic_path(path) as tmp:
+    with atomic_path(path, inputs=inputs) as tmp:
         with OpenEXR.File(hdr, chans) as f:
             f.write(tmp)
 
@@ -77,14 +85,17 @@ def heat(err: np.ndarray, vmax: float, cmap: str = "magma") -> np.ndarray:
     return np.round(colormaps[cmap](v)[..., :3] * 255).astype(np.uint8)
 
 
-def write_png(path: str, img: np.ndarray, linear: bool = True) -> None:
-    """PNG of a linear float image (sRGB-encoded) or, with ``linear=False``, of uint8 RGB."""
+def write_png(path: str, img: np.ndarray, linear: bool = True, check: bool = True,
+              inputs=()) -> None:
+    """PNG of a linear float image (sRGB-encoded) or, with ``linear=False``, of uint8 RGB.
+    ``check``: refuse non-finite or negative pixels of a linear image (``check_image``)."""
     from PIL import Image
+    if linear and check:
+        check_image(img, os.fspath(path))
     data = to_srgb8(img) if linear else np.asarray(img, np.uint8)
-    with atomic_path(path) as tmp:
+    with atomic_path(path, inputs=inputs) as tmp:
         Image.fromarray(data).save(tmp, format="PNG")
 
 
-def save_npz(path: str, **arrays) -> None:
-    with atomic_path(path, ".npz") as tmp:
-        np.savez_compressed(tmp, **arrays)
+def save_npz(path: str, inputs=(), **arrays) -> None:
+    _save_npz(path, inputs, **arrays)

@@ -35,7 +35,7 @@ def contact_sheet(path: str, frames: list, labels: list, columns: int | None = N
         x, y = pad + (k % cols) * (w + pad), pad + (k // cols) * (h + bar + pad)
         sheet.paste(Image.fromarray(c).resize((w, h), Image.NEAREST), (x, y + bar))
         draw.text((x + 1, y + 1), str(lab), fill=(0, 0, 0))
-    with imageio.atomic_path(path, ".png") as tmp:
+    with imageio.atomic_path(path) as tmp:
         sheet.save(tmp, format="PNG")
 
 
@@ -51,6 +51,6 @@ def animation(path: str, frames: list, fps: float, min_size: int = 128) -> None:
     if s > 1:
         imgs = [im.resize((w * s, h * s), Image.NEAREST) for im in imgs]
     delay = max(20, int(round(1000.0 / float(fps) / 10.0)) * 10)
-    with imageio.atomic_path(path, ".gif") as tmp:
+    with imageio.atomic_path(path) as tmp:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=delay,
                      loop=0, optimize=False)

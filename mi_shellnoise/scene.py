@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from . import gaussian_file
+from . import files
 from .camera import Camera
 from .model import fibre
 from .model import impulses as imp_mod
@@ -54,6 +55,11 @@ MODEL_VERSION = "1"    # bump when the model's definition changes (reference cac
 
 class SceneError(ValueError):
     """A bad scene: the message names the file, the key and what was expected."""
+
+
+# accepted ranges of numbers (model.limits: beyond them float32 renderers overflow)
+from .model.limits import MAX_COORD, MAX_MASS, MAX_RADIANCE, MAX_WEIGHT, SCALE_RANGE  # noqa: E402
+MAX_SCENE_BYTES = 64 << 20   # a scene file (TOML text)
 
 
 # the schema: table -> allowed keys (a value of dict means a sub-table with its own keys)
@@ -175,7 +181,7 @@ class Scene:
 
     def load_mesh(self):
         m = self.mesh
-        key = "mesh"
+        key = "mesh.file" if "file" in m else f"mesh (shape {m.get('shape')!r})"
         try:
             if "shape" in m:
                 shape = m["shape"]
@@ -187,36 +193,67 @@ class Scene:
                 mesh = meshes.PROCEDURAL[shape](**args)
             elif "file" in m:
                 f = m["file"]
-                path = f if f in ("bunny", "@bunny") else os.path.join(self.base_dir, f)
+                path = f if f in ("bunny", "@bunny") else self.input_path(f, "mesh.file")
                 mesh = meshes.load_mesh(path)
             else:
                 raise SceneError(f"{self.path}: mesh: expected file = \"...\" or shape = "
                                  "\"plane\"|\"sphere\"|\"torus\"")
-        except (meshes.MeshError, TypeError) as e:
-            raise SceneError(f"{self.path}: {key}.file: {e}") from None
+        except (meshes.MeshError, TypeError, ValueError) as e:
+            if isinstance(e, SceneError):
+                raise
+            raise SceneError(f"{self.path}: {key}: {e}") from None
         s = float(m.get("scale", 1.0))
-        if not (math.isfinite(s) and s > 0):
-            raise SceneError(f"{self.path}: mesh.scale: expected a positive number, got {s}")
         R = euler_xyz_deg(np.asarray(m.get("rotate", (0, 0, 0)), float)[None])[0]
         v = (np.asarray(mesh.vertices) * s) @ R.T + np.asarray(m.get("translate", (0, 0, 0)), float)
+        reach = float(np.abs(v).max())
+        if not reach <= MAX_COORD:
+            raise SceneError(f"{self.path}: mesh.scale, mesh.translate: the mesh reaches "
+                             f"|x| = {reach:.3g}; expected vertices within +-{MAX_COORD:g}")
         meta = dict(mesh.metadata)
         mesh = type(mesh)(v, mesh.faces, process=False)
         mesh.metadata.update(meta)
         return mesh
 
+    def input_path(self, name: str, key: str) -> str:
+        """The checked real path of a file this scene names at ``key`` (``files.input_path``:
+        under the scene's folder, the packaged assets or an ``--allow-path`` folder)."""
+        try:
+            return files.input_path(self.base_dir, name, f"{self.path}: {key}")
+        except files.FileError as e:
+            raise SceneError(str(e)) from None
+
+    def input_files(self, missing_ok: bool = True) -> list[str]:
+        """Real paths of every file the scene reads (itself included), each checked by
+        ``input_path`` (inside the sandbox, a regular file): what an output must never
+        overwrite. A file that does not exist yet is left out (``missing_ok``; reading it
+        fails later, naming its key)."""
+        out = [os.path.realpath(self.path)] if self.path != "<memory>" else []
+        for key, f in _file_keys(self.raw):
+            if f in ("bunny", "@bunny") and key.endswith("file"):
+                continue
+            try:
+                out.append(self.input_path(f, key))
+            except SceneError:
+                if not (missing_ok and isinstance(f, str) and not os.path.lexists(
+                        os.path.join(self.base_dir, f))):
+                    raise
+        return out
+
     def noise(self, time: float | None = None) -> ShellNoise:
         """The procedural definition (cells + baked fields), or the explicit Gaussians."""
         if self._noise is not None and time is None:
             return self._noise
+        mesh = None if self.explicit else self.load_mesh()     # errors name mesh.* keys
         try:
             if self.explicit:
                 gs = self.explicit_gaussians()
                 sn = ShellNoise(self.params(), self.kernel() if self.shell.get("kernel") else
                                 _unit_kernel(), np.ones((1, 1), np.float32), explicit=gs)
             else:
+                self._check_cell_index(mesh)
                 prof = profile_mod.make(self.shell.get("profile"), self.base_dir)
                 t = self.render.get("time") if time is None else time
-                sn = build(self.load_mesh(), self.params(), self.kernel(), self.fields, prof,
+                sn = build(mesh, self.params(), self.kernel(), self.fields, prof,
                            self.base_dir, t)
         except (FieldError, CellSizeError, profile_mod.ProfileError) as e:
             raise SceneError(f"{self.path}: {e}") from None
@@ -228,6 +265,16 @@ class Scene:
             self._noise = sn
         return sn
 
+    def _check_cell_index(self, mesh):
+        """Cell indices (x / h) must fit int32 in every port."""
+        h = self.params().cell_size
+        hmax = max((abs(float(v)) for v in self.shell.get("height", (0.0, 0.0))), default=0.0)
+        reach = float(np.abs(np.asarray(mesh.vertices)).max()) + hmax + 2 * h
+        if reach / h >= 2.0 ** 30:
+            raise SceneError(f"{self.path}: shell.cell_size: h = {h:g} with the mesh reaching "
+                             f"|x| = {reach:.3g} gives cell indices beyond 2^30 (int32 in the "
+                             f"renderers); expected h >= {reach / 2.0 ** 30:.3g}")
+
     def explicit_gaussians(self) -> GaussianSet:
         """World Gaussians of [[impulse]] entries (through the model's ``to_gaussians``) and of
         an [impulses] file."""
@@ -235,7 +282,7 @@ class Scene:
         # the scene's truncation; else the file's; else the default
         given = float(self.shell["truncation"]) if "truncation" in self.shell else None
         from_file = None if not self.impulse_file else load_gaussians_npz(
-            os.path.join(self.base_dir, self.impulse_file), given, self.path)
+            self.input_path(self.impulse_file, "impulses.file"), given, self.path)
         trunc = given if given is not None else (from_file.truncation if from_file else
                                                  self.params().truncation)
         kernels = {}                      # each named kernel is built once
@@ -277,11 +324,16 @@ class Scene:
         h = hashlib.sha256()
         h.update(MODEL_VERSION.encode())
         h.update(json.dumps(self.raw, sort_keys=True, default=str).encode())
-        for f in _referenced_files(self.raw):
-            p = os.path.join(self.base_dir, f)
-            if os.path.isfile(p):
-                with open(p, "rb") as fh:
-                    h.update(hashlib.sha256(fh.read()).digest())
+        for key, f in _file_keys(self.raw):
+            try:                 # only what the sandbox lets the scene read, never a FIFO
+                p = files.input_path(self.base_dir, f, key)
+            except files.FileError:
+                continue
+            with files.open_input(p, key) as fh:
+                d = hashlib.sha256()
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    d.update(chunk)
+                h.update(d.digest())
         return h.hexdigest()[:16]
 
     def with_camera(self, **kw) -> "Scene":
@@ -315,16 +367,22 @@ def _unit_kernel() -> Kernel:
 
 
 def _referenced_files(raw):
+    return [f for _, f in _file_keys(raw)]
+
+
+def _file_keys(raw, where=""):
+    """(key, name) of every ``file = "..."`` of a scene's tables, in file order."""
     out = []
     if isinstance(raw, dict):
         for k, v in raw.items():
+            key = f"{where}.{k}" if where else str(k)
             if k == "file" and isinstance(v, str):
-                out.append(v)
+                out.append((key, v))
             else:
-                out += _referenced_files(v)
+                out += _file_keys(v, key)
     elif isinstance(raw, list):
-        for v in raw:
-            out += _referenced_files(v)
+        for i, v in enumerate(raw):
+            out += _file_keys(v, f"{where}[{i}]")
     return out
 
 
@@ -342,17 +400,26 @@ def load_gaussians_npz(path: str, truncation: float | None = None,
 # --------------------------------------------------------------------------- parsing
 
 def load(path: str) -> Scene:
-    """Read and validate a scene file."""
+    """Read and validate a scene file (a regular file of UTF-8 TOML text); every file it
+    names is checked to exist inside the sandbox (``files.input_path``)."""
+    path = os.fspath(path)
+    if not os.path.lexists(path):
+        raise SceneError(f"{path}: scene file not found")
     try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except FileNotFoundError:
-        raise SceneError(f"{path}: scene file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SceneError(f"{path}: not valid TOML: {e}") from None
-    except OSError as e:
-        raise SceneError(f"{path}: cannot read: {e}") from None
-    return from_dict(raw, path)
+        data = files.read_bytes(path, f"{path}: scene file", MAX_SCENE_BYTES)
+    except files.FileError as e:
+        raise SceneError(str(e)) from None
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")) or b"\0" in data[:4096]:
+        raise SceneError(f"{path}: not a scene: binary or UTF-16 data; expected TOML text in "
+                         "UTF-8")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}: not a scene: byte {data[e.start]:#04x} at offset "
+                         f"{e.start} is not UTF-8; expected TOML text in UTF-8") from None
+    sc = loads(text, path)
+    sc.input_files()
+    return sc
 
 
 def loads(text: str, path: str = "<memory>") -> Scene:
@@ -360,6 +427,9 @@ def loads(text: str, path: str = "<memory>") -> Scene:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise SceneError(f"{path}: not a usable scene: arrays or tables nested too deeply "
+                         "for the TOML reader") from None
     return from_dict(raw, path)
 
 
@@ -377,30 +447,87 @@ def _check_keys(path, where, table, allowed):
                              if where else f"{path}: {k}: unknown key{_suggest(k, allowed)}")
 
 
-def _vec(path, key, v, n=3, positive=False, allow_scalar=False):
+# Validation helpers, shared by every section of the format: each raises a one-line
+# SceneError naming the file, the key and the accepted range.
+
+def _rng(lo, hi, lo_open=False):
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+
+def _vec(path, key, v, n=3, positive=False, allow_scalar=False, lo=-math.inf, hi=math.inf):
+    """``n`` finite numbers (a scalar repeated with ``allow_scalar``), each in [lo, hi]
+    (``positive``: > 0)."""
     if allow_scalar and isinstance(v, (int, float)) and not isinstance(v, bool):
         v = [v] * n
     if not isinstance(v, (list, tuple)) or len(v) != n or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-        raise SceneError(f"{path}: {key}: expected {n} numbers, got {v!r}")
-    a = tuple(float(x) for x in v)
+        raise SceneError(f"{path}: {key}: expected {n} numbers, got {_show(v)}")
+    try:
+        a = tuple(float(x) for x in v)
+    except OverflowError:
+        a = (math.inf,)
     if not all(math.isfinite(x) for x in a):
-        raise SceneError(f"{path}: {key}: expected finite numbers, got {list(v)}")
+        raise SceneError(f"{path}: {key}: expected finite numbers"
+                         f"{' in ' + _rng(lo, hi) if math.isfinite(hi) else ''}, got {_show(v)}")
     if positive and not all(x > 0 for x in a):
         raise SceneError(f"{path}: {key}: expected positive numbers, got {list(v)}")
+    if not all(lo <= x <= hi for x in a):
+        raise SceneError(f"{path}: {key}: expected numbers in {_rng(lo, hi)}, got {list(v)}")
     return a
 
 
 def _num(path, key, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
+    """A finite number (``integer``: an int) in [lo, hi] (``lo_open``: (lo, hi])."""
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise SceneError(f"{path}: {key}: expected a number, got {v!r}")
+        raise SceneError(f"{path}: {key}: expected a number, got {_show(v)}")
     if integer and not isinstance(v, int):
         raise SceneError(f"{path}: {key}: expected an integer, got {v!r}")
-    x = float(v)
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf
     if not math.isfinite(x) or x < lo or x > hi or (lo_open and x == lo):
-        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-        raise SceneError(f"{path}: {key}: expected a finite number in {rng}, got {v!r}")
+        raise SceneError(f"{path}: {key}: expected {'an integer' if integer else 'a finite number'}"
+                         f" in {_rng(lo, hi, lo_open)}, got {_show(v)}")
     return v
+
+
+require_number, require_vector = _num, _vec      # the public names of the helpers
+
+
+def _show(v, n=60) -> str:
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + "..."
+
+
+MESH_ARGS = {   # procedural shapes: key -> (kind, lo, hi); integer bounds keep indices int32
+    "size": ("vec2", 0.0, MAX_COORD), "divisions": ("int", 1, 46340),
+    "radius": ("num", 0.0, MAX_COORD), "subdivisions": ("int", 0, 14),
+    "major_radius": ("num", 0.0, MAX_COORD), "minor_radius": ("num", 0.0, MAX_COORD),
+}
+
+
+def _check_mesh(path, m):
+    """[mesh]: a file name or a known shape with numeric arguments, scale / rotate /
+    translate in range (errors name mesh.* keys)."""
+    if "file" in m and not isinstance(m["file"], str):
+        raise SceneError(f"{path}: mesh.file: expected a file name, got {_show(m['file'])}")
+    if "shape" in m and m["shape"] not in meshes.PROCEDURAL:
+        raise SceneError(f"{path}: mesh.shape: expected one of {sorted(meshes.PROCEDURAL)}, "
+                         f"got {_show(m['shape'])}")
+    for k, (kind, lo, hi) in MESH_ARGS.items():
+        if k not in m:
+            continue
+        if kind == "vec2":
+            _vec(path, f"mesh.{k}", m[k], 2, positive=True, hi=hi)
+        else:
+            _num(path, f"mesh.{k}", m[k], lo, hi, lo_open=kind == "num", integer=kind == "int")
+    if "scale" in m:
+        _num(path, "mesh.scale", m["scale"], 0.0, MAX_COORD, lo_open=True)
+    if "rotate" in m:
+        _vec(path, "mesh.rotate", m["rotate"], lo=-MAX_COORD, hi=MAX_COORD)
+    if "translate" in m:
+        _vec(path, "mesh.translate", m["translate"], lo=-MAX_COORD, hi=MAX_COORD)
 
 
 def _check_gaussians(path, where, gl):
@@ -412,20 +539,19 @@ def _check_gaussians(path, where, gl):
         if "scales" not in g:
             raise SceneError(f"{path}: {k}.scales: required (3 numbers >= 0, at most one 0)")
         sc = _vec(path, f"{k}.scales", g["scales"])
-        if any(s < 0 for s in sc):
-            raise SceneError(f"{path}: {k}.scales: expected numbers >= 0, got {list(sc)}")
+        if not all(s == 0 or SCALE_RANGE[0] <= s <= SCALE_RANGE[1] for s in sc):
+            raise SceneError(f"{path}: {k}.scales: expected 0 or numbers in "
+                             f"[{SCALE_RANGE[0]:g}, {SCALE_RANGE[1]:g}], got {list(sc)}")
         if sum(s == 0 for s in sc) > 1:
             raise SceneError(f"{path}: {k}.scales: at most one scale may be 0 (a sheet), got "
                              f"{list(sc)}")
         for name in ("offset", "rotation"):
             if name in g:
-                _vec(path, f"{k}.{name}", g[name])
+                _vec(path, f"{k}.{name}", g[name], lo=-MAX_COORD, hi=MAX_COORD)
         if "colour" in g:
-            c = _vec(path, f"{k}.colour", g["colour"], allow_scalar=True)
-            if min(c) < 0:
-                raise SceneError(f"{path}: {k}.colour: expected numbers >= 0, got {list(c)}")
+            _vec(path, f"{k}.colour", g["colour"], allow_scalar=True, lo=0.0, hi=MAX_RADIANCE)
         if "mass" in g:
-            _num(path, f"{k}.mass", g["mass"], lo=0.0)
+            _num(path, f"{k}.mass", g["mass"], 0.0, MAX_MASS)
 
 
 def from_dict(raw: dict, path: str = "<memory>") -> Scene:
@@ -443,23 +569,18 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
     sc.name = raw.get("scene", {}).get("name", os.path.splitext(os.path.basename(path))[0])
     sc.mesh = raw.get("mesh")
     if sc.mesh is not None:
-        for k in ("scale",):
-            if k in sc.mesh:
-                _num(path, f"mesh.{k}", sc.mesh[k], lo=0.0, lo_open=True)
-        for k in ("rotate", "translate"):
-            if k in sc.mesh:
-                _vec(path, f"mesh.{k}", sc.mesh[k])
+        _check_mesh(path, sc.mesh)
     sh = dict(raw.get("shell", {}))
     sc.shell = sh
     if "cell_size" in sh:
-        _num(path, "shell.cell_size", sh["cell_size"], lo=0.0, lo_open=True)
+        _num(path, "shell.cell_size", sh["cell_size"], 0.0, MAX_COORD, lo_open=True)
     if "impulses_per_cell" in sh:
         _num(path, "shell.impulses_per_cell", sh["impulses_per_cell"], 0.0, imp_mod.MAX_LAMBDA)
     if "seed" in sh:
         _num(path, "shell.seed", sh["seed"], 0, 2 ** 32 - 1, integer=True)
-    for k in ("height", "weight"):
+    for k, lim in (("height", MAX_COORD), ("weight", MAX_WEIGHT)):
         if k in sh:
-            a = _vec(path, f"shell.{k}", sh[k], 2)
+            a = _vec(path, f"shell.{k}", sh[k], 2, lo=-lim, hi=lim)
             if a[1] < a[0]:
                 raise SceneError(f"{path}: shell.{k}: expected [min, max] with min <= max")
     for k in ("spin_jitter", "bend_jitter"):
@@ -482,10 +603,16 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
     sc.fields = dict(raw.get("fields", {}))
     sc.impulse_list = list(raw.get("impulse", []))
     for i, e in enumerate(sc.impulse_list):
+        if "kernel" in e and not isinstance(e["kernel"], str):
+            raise SceneError(f"{path}: impulse[{i}].kernel: expected a kernel name (a string "
+                             f"naming [[kernels.NAME]]), got {_show(e['kernel'])}")
         if "kernel" in e and e["kernel"] not in kernels:
             raise SceneError(f"{path}: impulse[{i}].kernel: unknown kernel {e['kernel']!r}"
                              f"{_suggest(e['kernel'], kernels) if kernels else '; no [kernels]'}")
     sc.impulse_file = raw.get("impulses", {}).get("file")
+    if sc.impulse_file is not None and not isinstance(sc.impulse_file, str):
+        raise SceneError(f"{path}: impulses.file: expected a file name, got "
+                         f"{_show(sc.impulse_file)}")
     if sc.mesh is None and not sc.impulse_list and not sc.impulse_file:
         raise SceneError(f"{path}: expected a [mesh] table, [[impulse]] entries or "
                          "[impulses] file = \"....npz\"")
@@ -498,9 +625,9 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
                                                               0 < r <= 16384 for r in res)):
         raise SceneError(f"{path}: camera.resolution: expected [width, height] as integers in "
                          f"1..16384, got {res!r}")
-    origin = _vec(path, "camera.origin", cam.get("origin", [0, 0, 5]))
-    target = _vec(path, "camera.target", cam.get("target", [0, 0, 0]))
-    up = _vec(path, "camera.up", cam.get("up", [0, 1, 0]))
+    origin = _vec(path, "camera.origin", cam.get("origin", [0, 0, 5]), lo=-MAX_COORD, hi=MAX_COORD)
+    target = _vec(path, "camera.target", cam.get("target", [0, 0, 0]), lo=-MAX_COORD, hi=MAX_COORD)
+    up = _vec(path, "camera.up", cam.get("up", [0, 1, 0]), lo=-MAX_COORD, hi=MAX_COORD)
     fov = _num(path, "camera.fov_y", cam.get("fov_y", 40.0), 0.0, 179.0, lo_open=True)
     f = np.subtract(target, origin)
     if np.linalg.norm(f) == 0 or np.linalg.norm(np.cross(f, up)) <= 1e-9 * np.linalg.norm(f) * \
@@ -510,15 +637,14 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
     sc.camera = Camera(origin, target, up, float(fov), tuple(res))
     rd = dict(raw.get("render", {}))
     sc.render = rd
-    bg = _vec(path, "render.background", rd.get("background", [0, 0, 0]), allow_scalar=True)
-    if min(bg) < 0:
-        raise SceneError(f"{path}: render.background: expected numbers >= 0, got {list(bg)}")
+    bg = _vec(path, "render.background", rd.get("background", [0, 0, 0]), allow_scalar=True,
+              lo=0.0, hi=MAX_RADIANCE)
     sc.background = bg
     for k, lo in (("spp", 1), ("max_depth", 1)):
         if k in rd:
             _num(path, f"render.{k}", rd[k], lo, 1 << 24, integer=True)
     if "time" in rd:
-        _num(path, "render.time", rd["time"])
+        _num(path, "render.time", rd["time"], -MAX_COORD, MAX_COORD)
     _parse_shot(raw, path, sc)
     mat = raw.get("material", {})
     alb = _vec(path, "material.albedo", mat.get("albedo", [0, 0, 0]), allow_scalar=True)

@@ -27,7 +27,6 @@ loading a scene stays cheap; parameters are validated when the scene is loaded.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -195,8 +194,11 @@ class Light:
 # --------------------------------------------------------------------------- parsing
 
 def _vec(path, key, v, n=3, allow_scalar=False, lo=None, hi=None):
-    from .scene import _vec as vec
-    a = vec(path, key, v, n, allow_scalar=allow_scalar)
+    from .scene import MAX_COORD, MAX_RADIANCE, _vec as vec
+    # every number in a float32-safe range: radiances (lo = 0) up to MAX_RADIANCE, the rest
+    # (positions, directions, angles) within +-MAX_COORD
+    cap = MAX_RADIANCE if lo == 0.0 and hi is None else MAX_COORD
+    a = vec(path, key, v, n, allow_scalar=allow_scalar, lo=-cap, hi=cap)
     if lo is not None and min(a) < lo:
         raise _err(path, key, f"expected numbers >= {lo:g}, got {list(a)}")
     if hi is not None and max(a) > hi:
@@ -205,8 +207,18 @@ def _vec(path, key, v, n=3, allow_scalar=False, lo=None, hi=None):
 
 
 def _num(path, key, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
-    from .scene import _num as num
-    return float(num(path, key, v, lo, hi, lo_open, integer))
+    from .scene import MAX_COORD, _num as num
+    return float(num(path, key, v, max(lo, -MAX_COORD), min(hi, MAX_COORD), lo_open, integer))
+
+
+def _input(path, key, base_dir, name):
+    """A file the shot names, inside the scene's sandbox (``files.input_path``)."""
+    from . import files
+    try:
+        return files.input_path(base_dir, name, f"{path}: {key}")
+    except files.FileError as e:
+        from .scene import SceneError
+        raise SceneError(str(e)) from None
 
 
 def _bool(path, key, v):
@@ -296,7 +308,7 @@ def build_mesh(path, where, m, base_dir, shapes=OBJECT_SHAPES):
                 mesh = meshes.PROCEDURAL[shape](**args)
         else:
             f = m["file"]
-            p = f if f in ("bunny", "@bunny") else os.path.join(base_dir, f)
+            p = f if f in ("bunny", "@bunny") else _input(path, f"{where}.file", base_dir, f)
             mesh = meshes.load_mesh(p)
     except (meshes.MeshError, TypeError) as e:
         raise _err(path, f"{where}.file" if "file" in m else where, str(e)) from None
@@ -369,9 +381,7 @@ def parse_environment(path, raw, base_dir):
     f = e.get("file")
     if not isinstance(f, str):
         raise _err(path, "environment.file", "required for an envmap: a lat-long .exr")
-    p = os.path.join(base_dir, f)
-    if not os.path.isfile(p):
-        raise _err(path, "environment.file", f"{f}: not found")
+    p = _input(path, "environment.file", base_dir, f)
     if not f.lower().endswith(".exr"):
         raise _err(path, "environment.file", f"{f}: expected an OpenEXR (.exr) lat-long map")
     return Environment("envmap", (1.0, 1.0, 1.0), p, scale, rot)

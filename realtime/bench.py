@@ -158,7 +158,7 @@ def run(args) -> int:
                     parts.append(f"{m} {np.polyfit(k, t, 1)[0]:.2f}")
             print(f"  {name} {W}x{H}: " + ", ".join(parts))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"device": context.device_name(ctx), "cores": os.cpu_count(), "rows": rows},
-                      fh, indent=1)
+        from mi_shellnoise import files
+        files.write_text(args.json, json.dumps({"device": context.device_name(ctx),
+                                                "cores": os.cpu_count(), "rows": rows}, indent=1))
     return 0

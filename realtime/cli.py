@@ -15,6 +15,44 @@ from .renderer import FOOTPRINTS, METHOD_KNOBS, METHODS
 APPLIES = METHOD_KNOBS
 KNOBS = tuple(sorted(set().union(*METHOD_KNOBS.values())))
 
+# accepted ranges of the knobs (lo, hi, integer): beyond them a frame is blank or meaningless
+RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False),
+          "depth_unit": (1e-9, 1e9, False), "alpha_cut": (0.0, 1.0, False),
+          "radius": (1e-3, 6.0, False), "step": (1e-12, 1e9, False),
+          "t_stop": (0.0, 0.5, False)}
+MAX_PIXELS = 4096 * 4096     # a frame's render targets: about 64 bytes a pixel
+
+
+def check_knobs(knobs: dict) -> None:
+    """Every knob finite and in its range (one line naming the option)."""
+    import math
+
+    from mi_shellnoise.scene import SceneError
+    for k, v in knobs.items():
+        if k not in RANGES:
+            continue
+        lo, hi, integer = RANGES[k]
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+            raise SceneError(f"--{k.replace('_', '-')}: expected {'an integer' if integer else 'a number'} "
+                             f"in [{lo:g}, {hi:g}], got {v}")
+
+
+def check_resolution(resolution, key: str) -> None:
+    """A frame the render targets can hold on this OpenGL device."""
+    from mi_shellnoise.scene import SceneError
+    from . import context
+    w, h = (int(v) for v in resolution)
+    if w * h > MAX_PIXELS:            # refused before any OpenGL is started
+        side = 16384
+    else:
+        info = context.create().info
+        side = min(int(info.get("GL_MAX_TEXTURE_SIZE", 16384)),
+                   int(info.get("GL_MAX_RENDERBUFFER_SIZE", 16384)))
+    if not (1 <= w <= side and 1 <= h <= side and w * h <= MAX_PIXELS):
+        raise SceneError(f"{key}: {w}x{h}: expected each side in [1, {side}] (this OpenGL "
+                         f"device) and at most {MAX_PIXELS} pixels (4096x4096: the render "
+                         "targets of a frame take about 64 bytes a pixel)")
+
 
 def configure(p):
     p.add_argument("scene", help="scene TOML")
@@ -70,33 +108,56 @@ def run(args) -> int:
     ext = os.path.splitext(args.output)[1].lower()
     if ext not in (".exr", ".png"):
         raise scene_mod.SceneError(f"--output: expected a .exr or .png file name, got {args.output!r}")
+    import moderngl
+
+    from mi_shellnoise import files
     sc = scene_mod.load(args.scene)
-    if args.resolution:
-        if min(args.resolution) < 1:
-            raise scene_mod.SceneError("--resolution: expected two positive integers")
-        sc = sc.with_camera(resolution=tuple(args.resolution))
-    noise = sc.noise()
+    png = os.path.splitext(args.output)[0] + ".png" if ext == ".exr" and args.png else None
+    files.check_outputs([args.output, png], sc.input_files())
     knobs = {k: getattr(args, k) for k in KNOBS if getattr(args, k) is not None}
     ignored = sorted(set(knobs) - APPLIES[args.method])
     if ignored:
         raise scene_mod.SceneError(f"--method {args.method} takes no "
                                    + ", ".join("--" + k.replace("_", "-") for k in ignored))
+    check_knobs(knobs)
+    if args.shadow_layers not in (4, 8, 12, 16):
+        raise scene_mod.SceneError(f"--shadow-layers: expected 4, 8, 12 or 16, got "
+                                   f"{args.shadow_layers}")
+    if not 16 <= args.shadow_size <= 4096:
+        raise scene_mod.SceneError(f"--shadow-size: expected texels per side in [16, 4096], "
+                                   f"got {args.shadow_size}")
+    if args.resolution:
+        check_resolution(args.resolution, "--resolution")
+        sc = sc.with_camera(resolution=tuple(args.resolution))
+    else:
+        check_resolution(sc.camera.resolution, f"{sc.path}: camera.resolution")
+    noise = sc.noise()
     src = noise.gaussians() if args.numpy_impulses else noise
-    r = Renderer(src, sc.camera, sc.background)
     try:
+        r = Renderer(src, sc.camera, sc.background)
         if not args.unlit:
             r.set_shot(sc, layers=args.shadow_layers, size=args.shadow_size,
                        shadows=not args.no_shadows, env_shadows=args.env_shadows)
         img = r.render(args.method, **knobs)
     except ValueError as e:
-        raise scene_mod.SceneError(str(e)) from None
+        msg = str(e)
+        for k in knobs:               # a knob's own error names the option it came from
+            if msg.startswith((k + " ", k + ":")):
+                msg = f"--{k.replace('_', '-')}: {msg}"
+                break
+        raise scene_mod.SceneError(msg) from None
+    except moderngl.Error as e:
+        w, h = sc.camera.resolution
+        raise scene_mod.SceneError(f"--method {args.method} at {w}x{h}: OpenGL refused the frame "
+                                   f"({' '.join(str(e).split())}); expected a smaller "
+                                   "--resolution or scene") from None
     st = r.last_stats
     hdr = {"method": args.method, "knobs": json.dumps(knobs), "scene": sc.path,
            "scene_hash": sc.content_hash(), "kernels": st["kernels"]}
     if ext == ".exr":
         write_exr(args.output, img, hdr)
-        if args.png:
-            write_png(os.path.splitext(args.output)[0] + ".png", img)
+        if png:
+            write_png(png, img)
     else:
         write_png(args.output, img)
     if args.json:

@@ -82,14 +82,14 @@ def test_files_without_the_optional_arrays_still_read(tmp_path):
 
 @pytest.mark.parametrize("edit, match", [
     (lambda a: a.pop("masses"), "missing array"),
-    (lambda a: a.update(masses=-a["masses"]), "masses must be >= 0"),
+    (lambda a: a.update(masses=-a["masses"]), r"masses\[0\] has values .*in \[0, 1e\+06\]"),
     (lambda a: a.update(means=a["means"][:, :2]), r"means has shape \(\d+, 2\)"),
     (lambda a: a.update(impulse=a["impulse"].astype(float)), "impulse must be"),
     (lambda a: a.update(flat=~a["flat"]), "marked flat has a covariance of full rank"),
     (lambda a: a.update(truncation=np.float64(np.nan)), "truncation must be one positive number"),
     (lambda a: a.update(covariances=np.full_like(a["covariances"], np.inf)), "non-finite"),
     (lambda a: a.update(colours=np.array([{"a": 1}] * len(a["colours"]), dtype=object)),
-     "cannot read as a numeric .npz"),
+     "holds object values, expected numbers"),
 ])
 def test_bad_files_are_one_clear_error(tmp_path, edit, match):
     gs = _two_gaussian_kernels()

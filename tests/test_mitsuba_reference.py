@@ -33,7 +33,7 @@ def test_resume_equals_uninterrupted(small_scene, tmp_path):
     assert np.array_equal(ia, ib) and hb["spp"] == "8"
     assert np.all(np.isfinite(ia)) and ia.mean() > 0
     # a different seed is refused on resume
-    with pytest.raises(SystemExit):
+    with pytest.raises(ValueError, match="seed"):
         reference.run_passes(r, str(part), 10, 2, 4, dict(hdr, seed="4"), resume=True, quiet=True)
 
 

@@ -153,7 +153,9 @@ def test_explicit_impulse_frames_and_refusals():
     gs = impulses.to_gaussians(b, k)
     assert np.allclose(gs.mean, [[1, 2 - 0.1, 3]]) and gs.mass[0] == pytest.approx(2.0)
     for kw, match in (({"axes": [[1, 0, 0], [2, 0, 0], [0, 0, 1]]}, "axes: expected 3 independent"),
-                      ({"scale": (1, 0, 1)}, "scale: expected positive"),
+                      ({"scale": (1, 0, 1)}, r"scale: expected finite numbers in \[1e-09"),
+                      ({"position": (1e308, 0, 0)}, r"position: expected finite numbers in"),
+                      ({"tint": -1.0}, r"tint: expected finite numbers in \[0, 1e\+06\]"),
                       ({"weight": float("nan")}, "weight: expected finite")):
         with pytest.raises(ValueError, match=match):
             impulses.explicit((0, 0, 0), **kw)

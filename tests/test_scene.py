@@ -45,7 +45,7 @@ def test_good_scene_and_python_api_same_shape():
     (("[shell]", "[shell]\ncell_sise = 0.1"), r"shell\.cell_sise: unknown key \(did you mean 'cell_size'\?\)"),
     (("[camera]", "[camera]\nfov_y = nan"), r"camera\.fov_y: expected a finite number"),
     (("origin = [0.0, 1.0, 2.0]", "origin = [0.0, inf, 2.0]"), r"camera\.origin: expected finite"),
-    (("scales = [0.01, 0.01, 0.02]", "scales = [-0.01, 0.01, 0.02]"), r"shell\.kernel\[0\]\.scales: expected numbers >= 0"),
+    (("scales = [0.01, 0.01, 0.02]", "scales = [-0.01, 0.01, 0.02]"), r"shell\.kernel\[0\]\.scales: expected 0 or numbers in"),
     (("scales = [0.01, 0.01, 0.02]", "scales = [0.0, 0.0, 0.02]"), r"at most one scale may be 0"),
     (("mass = 0.001", "mass = nan"), r"shell\.kernel\[0\]\.mass: expected a finite number"),
     (("mass = 0.001", "mass = -1.0"), r"shell\.kernel\[0\]\.mass"),
@@ -106,7 +106,7 @@ def test_npy_fields_refuse_pickles(tmp_path):
         'density = "clamp(0.75 + 0.25 * sin(3 * x) * cos(2 * z), 0, 1)"',
         'density = { type = "grid", file = "obj.npy", bounds = [[-2, -1, -2], [2, 1, 2]] }')
     (tmp_path / "g.toml").write_text(text)
-    with pytest.raises(S.SceneError, match=r"fields\.density\.file: cannot read"):
+    with pytest.raises(S.SceneError, match=r"fields\.density\.file: .*holds object values, expected numbers"):
         S.load(str(tmp_path / "g.toml")).noise()
 
 

@@ -94,8 +94,14 @@ def view_camera(base: Camera, view, resolution) -> Camera:
     res = tuple(int(v) for v in resolution) if resolution else tuple(base.resolution)
     o, t, up = (np.asarray(v, np.float64) for v in (base.origin, base.target, base.up))
     if isinstance(view, dict):
-        return Camera(tuple(view.get("origin", base.origin)), tuple(view.get("target", base.target)),
-                      tuple(view.get("up", base.up)), float(view.get("fov_y", base.fov_y_deg)), res)
+        cam = Camera(tuple(view.get("origin", base.origin)), tuple(view.get("target", base.target)),
+                     tuple(view.get("up", base.up)), float(view.get("fov_y", base.fov_y_deg)), res)
+        f = np.subtract(cam.target, cam.origin)
+        if np.linalg.norm(f) == 0 or np.linalg.norm(np.cross(f, cam.up)) <= 1e-9 * \
+                np.linalg.norm(f) * np.linalg.norm(cam.up):
+            raise ValueError(f"view {view.get('name', view)!r}: origin equals target or up is "
+                             "along the view direction (with the scene's camera filled in)")
+        return cam
     if view == "far":
         return replace(base, resolution=res)
     if view == "close":
@@ -134,31 +140,122 @@ def scene_cases(path, views, resolution=None) -> list[Case]:
     return out
 
 
+class SuiteError(ValueError):
+    """A bad suite file: the message names the file, the key and what was expected."""
+
+
 def load_suite(name_or_path) -> dict:
-    """A suite definition: ``validation/suites/NAME.toml`` or a path."""
+    """A suite definition: ``validation/suites/NAME.toml`` or a path, checked
+    (``check_suite``)."""
+    from mi_shellnoise import files
     p = Path(name_or_path)
     if not p.suffix:
         p = SUITES / f"{name_or_path}.toml"
-    if not p.is_file():
+    if not p.exists():
         have = ", ".join(sorted(q.stem for q in SUITES.glob("*.toml")))
         raise FileNotFoundError(f"no suite {name_or_path!r} (have: {have})")
-    with open(p, "rb") as f:
-        suite = tomllib.load(f)
+    try:
+        data = files.read_bytes(str(p), f"{p}: suite file", 16 << 20)
+        suite = tomllib.loads(data.decode("utf-8"))
+    except files.FileError as e:
+        raise SuiteError(str(e)) from None
+    except UnicodeDecodeError:
+        raise SuiteError(f"{p}: not a suite: not UTF-8 text; expected TOML") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SuiteError(f"{p}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise SuiteError(f"{p}: not a usable suite: nested too deeply") from None
+    check_suite(suite, str(p))
     suite["_path"] = str(p)
     return suite
 
 
+VIEW_KEYS = {"name", "origin", "target", "up", "fov_y"}
+SCENE_KEYS = {"name", "file", "views", "resolution", "methods"}
+
+
+def _resolution(path, key, r):
+    if not (isinstance(r, list) and len(r) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 16384 for v in r)):
+        raise SuiteError(f"{path}: {key}: expected [width, height] as integers in 1..16384, "
+                         f"got {r!r}")
+
+
+def check_suite(suite: dict, path: str) -> None:
+    """The shape of a suite file: [[scene]] entries with a file, known views (a view table
+    with a camera that can look: origin != target, up not along the view), resolutions."""
+    from mi_shellnoise.scene import SceneError, _num, _vec
+    cfg = suite.get("suite", {})
+    if not isinstance(cfg, dict):
+        raise SuiteError(f"{path}: suite: expected a [suite] table")
+    if "resolution" in cfg:
+        _resolution(path, "suite.resolution", cfg["resolution"])
+    scenes = suite.get("scene", [])
+    if not isinstance(scenes, list) or not all(isinstance(s, dict) for s in scenes):
+        raise SuiteError(f"{path}: scene: expected [[scene]] tables")
+    for i, s in enumerate(scenes):
+        k = f"scene[{i}]"
+        for key in s:
+            if key not in SCENE_KEYS:
+                raise SuiteError(f"{path}: {k}.{key}: unknown key; valid keys: "
+                                 f"{', '.join(sorted(SCENE_KEYS))}")
+        if not isinstance(s.get("file"), str) or not s["file"]:
+            raise SuiteError(f"{path}: {k}.file: required: the scene TOML, relative to the "
+                             f"suite file (got {s.get('file')!r})")
+        if "name" in s and not isinstance(s["name"], str):
+            raise SuiteError(f"{path}: {k}.name: expected a string, got {s['name']!r}")
+        if "resolution" in s:
+            _resolution(path, f"{k}.resolution", s["resolution"])
+        views = s.get("views", ["far"])
+        if not isinstance(views, list) or not views:
+            raise SuiteError(f"{path}: {k}.views: expected a list of \"far\", \"close\", "
+                             "\"grazing\" or view tables")
+        for j, v in enumerate(views):
+            vk = f"{k}.views[{j}]"
+            if isinstance(v, str):
+                if v not in ("far", "close", "grazing"):
+                    raise SuiteError(f"{path}: {vk}: expected far, close, grazing or a table, "
+                                     f"got {v!r}")
+                continue
+            if not isinstance(v, dict):
+                raise SuiteError(f"{path}: {vk}: expected a view name or table, got {v!r}")
+            bad = set(v) - VIEW_KEYS
+            if bad:
+                raise SuiteError(f"{path}: {vk}.{sorted(bad)[0]}: unknown key; valid keys: "
+                                 f"{', '.join(sorted(VIEW_KEYS))}")
+            try:
+                o = _vec(path, f"{vk}.origin", v["origin"]) if "origin" in v else None
+                t = _vec(path, f"{vk}.target", v["target"]) if "target" in v else None
+                up = _vec(path, f"{vk}.up", v["up"]) if "up" in v else None
+                if "fov_y" in v:
+                    _num(path, f"{vk}.fov_y", v["fov_y"], 0.0, 179.0, lo_open=True)
+            except SceneError as e:
+                raise SuiteError(str(e)) from None
+            if o is not None and t is not None:
+                f = np.subtract(t, o)
+                if np.linalg.norm(f) == 0:
+                    raise SuiteError(f"{path}: {vk}: origin equals target {list(o)}; expected a "
+                                     "camera that looks somewhere")
+                if up is not None and np.linalg.norm(np.cross(f, up)) <= 1e-9 * np.linalg.norm(
+                        f) * np.linalg.norm(up):
+                    raise SuiteError(f"{path}: {vk}.up: parallel to the view direction")
+
+
 def suite_cases(suite: dict) -> tuple[list[Case], list[dict]]:
-    """(cases, problems): a scene that cannot be loaded is a problem, not an exception."""
+    """(cases, problems): a scene that cannot be loaded is a problem, not an exception (its
+    cases count as failed)."""
+    from mi_shellnoise import files
     base = Path(suite["_path"]).parent
     res = suite.get("suite", {}).get("resolution")
     cases, problems = [], []
-    for s in suite.get("scene", []):
-        path = (base / s["file"]).resolve()
+    for i, s in enumerate(suite.get("scene", [])):
         try:
+            path = files.input_path(str(base), s["file"], f"{suite['_path']}: scene[{i}].file",
+                                    what="suite")
             cs = scene_cases(path, s.get("views", ["far"]), s.get("resolution", res))
         except Exception as e:                       # missing file, SceneError, ...
-            problems.append({"scene": s.get("name", str(path)), "error": f"{type(e).__name__}: {e}"})
+            problems.append({"scene": s.get("name", str(s.get("file"))),
+                             "error": f"{type(e).__name__}: {e}"})
             continue
         for c in cs:
             c.scene = s.get("name", c.scene)

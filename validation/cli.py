@@ -48,10 +48,11 @@ def _load_results(path) -> dict:
 def device_info() -> dict:
     cpu = platform.processor() or "?"
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
     except OSError:
         pass
     info = {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
@@ -234,6 +235,13 @@ def run(args) -> int:
         print("shellnoise validate: -o DIR is required (or --compare A B, --list)",
               file=sys.stderr)
         return 2
+    from mi_shellnoise import files
+    if os.path.exists(args.output) and not os.path.isdir(args.output):
+        raise files.FileError(f"-o: {args.output} exists and is not a folder; expected the "
+                              "report folder")
+    files.check_outputs([os.path.join(args.output, f) for f in
+                         ("report.md", "report.html", "results.json", "headline.md")],
+                        [suite["_path"]], where="-o")
     log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     from mi_shellnoise import farm
     if args.farm is not None:
@@ -247,7 +255,34 @@ def run(args) -> int:
     missing = [m for m, v in res["methods"].items() if v["missing"]]
     if missing:
         print(f"note: methods missing here: {', '.join(missing)} (see the report)")
-    bad = [h for h in res.get("hardcases", []) if not h["pass"]]
+    return verdict(res, args.output)
+
+
+def failed_cases(res: dict) -> list[str]:
+    """Names of what failed: cases that raised or could not be built (a scene that cannot be
+    loaded, a reference showing only the background), every case when there was no
+    reference, and hard-case verdicts that failed."""
+    out = []
+    for p in res.get("problems", []):
+        if "scene" in p and "method" not in p:
+            out.append(f"{p['scene']} ({' '.join(str(p.get('error', '')).split())[:120]})")
+        elif p.get("method") == "reference":
+            out.append(f"every case ({p.get('error')})")
+    out += [f"hard case {h['case']} / {h['method']}" for h in res.get("hardcases", [])
+            if not h.get("pass")]
+    return out
+
+
+def verdict(res: dict, out_dir) -> int:
+    """Exit status of a run: 1 (one line on stderr naming them) when a case failed, 2 when
+    nothing ran at all, else 0."""
+    bad = failed_cases(res)
+    n = len(res.get("cases", []))
     if bad:
-        print(f"note: {len(bad)} hard-case verdicts failed (see the report)")
+        print(f"error: {len(bad)} failed ({n} case(s) scored): {'; '.join(bad)}; see "
+              f"{os.path.join(str(out_dir), 'report.md')}", file=sys.stderr)
+        return 1
+    if n == 0 and not res.get("hardcases"):
+        print("error: no case ran (does --only name a scene of the suite?)", file=sys.stderr)
+        return 2
     return 0

@@ -1,12 +1,13 @@
 """Image files of the suite: linear EXR for data, sRGB PNG for viewing, labelled grids.
 
 Reading, the sRGB encoding and false colour are ``mi_shellnoise.imageio``'s (one image stack:
-``imageio.read_exr`` returns (image, header) everywhere); this module adds the suite's grids."""
+``imageio.read_exr`` returns (image, header) everywhere); this module adds the suite's grids.
+Written atomically by ``mi_shellnoise.files``; a method's non-finite frame is recorded as is."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
+
+from mi_shellnoise.files import atomic_path
 
 
 def write_exr(path, img: np.ndarray) -> None:
@@ -15,15 +16,14 @@ def write_exr(path, img: np.ndarray) -> None:
     img = np.ascontiguousarray(np.asarray(img, np.float32))
     chans = {c: np.ascontiguousarray(img[..., k]) for k, c in enumerate("RGB")}
     hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with OpenEXR.File(hdr, chans) as f:
-        f.write(str(path))
+    with atomic_path(path) as tmp, OpenEXR.File(hdr, chans) as f:
+        f.write(tmp)
 
 
 def write_png(path, rgb8: np.ndarray) -> None:
     from PIL import Image
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.asarray(rgb8, np.uint8)).save(str(path))
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.asarray(rgb8, np.uint8)).save(tmp, format="PNG")
 
 
 def grid(cells, labels, columns: int, scale: int = 1, pad: int = 2) -> np.ndarray:

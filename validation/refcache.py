@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mi_shellnoise import imageio
+from mi_shellnoise import files, imageio
 
 from . import images
 
@@ -130,7 +130,7 @@ class RefCache:
         meta = dict(ref.meta, spp=ref.spp, seconds=ref.seconds, next_seed=ref.next_seed,
                     renderer=ref.renderer, noise_rmse=ref.noise_rmse, **(extra or {}))
         ref.meta = meta
-        (d / "meta.json").write_text(json.dumps(meta, indent=1))
+        files.write_text(d / "meta.json", json.dumps(meta, indent=1))
 
     def get(self, case, renderer, spp: int) -> Reference:
         """The cached reference with at least ``spp`` samples, rendering only what is missing."""

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mi_shellnoise import imageio
+from mi_shellnoise.files import atomic_path, write_text
 
 from . import images, metrics
 
@@ -174,7 +175,8 @@ def plot_scene(scene: str, cases: list, metric: str, out: Path) -> str:
     fig.tight_layout()
     path = out / "plots" / f"{scene}_{metric}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
     return f"plots/{scene}_{metric}.png"
 
@@ -306,10 +308,10 @@ def write(results: dict, out) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     blocks = build(results, out)
     results["headline"] = headline(results)
-    (out / "report.md").write_text(to_markdown(blocks))
-    (out / "headline.md").write_text(to_markdown(headline_blocks(results)))
-    (out / "report.html").write_text(to_html(blocks))
-    (out / "results.json").write_text(dumps(results))
+    write_text(out / "report.md", to_markdown(blocks))
+    write_text(out / "headline.md", to_markdown(headline_blocks(results)))
+    write_text(out / "report.html", to_html(blocks))
+    write_text(out / "results.json", dumps(results))
     return {k: str(out / k) for k in ("report.md", "report.html", "results.json")}
 
 

@@ -99,6 +99,21 @@ def oracle_check(case, ref, n=ORACLE_CHECK_PIXELS, grid=4, seed=0) -> dict | Non
             "seconds": time.perf_counter() - t}
 
 
+class EmptyReference(ValueError):
+    """The reference shows nothing but the background: scoring against it means nothing."""
+
+
+def check_content(case, ref_img) -> None:
+    """Refuse to score a case whose reference is the background alone (the noise is outside
+    the view, behind the camera or empty): every method would score perfectly."""
+    bg = np.asarray(case.background, np.float64)
+    dev = float(np.abs(np.asarray(ref_img, np.float64) - bg).max()) if np.size(ref_img) else 0.0
+    if not dev > 1e-6 * max(1.0, float(bg.max())):
+        raise EmptyReference(f"the reference of {case.name} shows only the background "
+                             f"{bg.tolist()} (the noise is outside this view or empty): not "
+                             "scored; fix the view or the scene")
+
+
 def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, log=print) -> dict:
     """Sweep one case; returns its results (images kept in memory under ``image`` keys)."""
     s = settings
@@ -108,6 +123,7 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
     ref = cache.get(case, reference, int(s.get("reference_spp", 64)))
     log(f"[{case.name}] reference {reference.name}: {ref.spp} spp, noise {ref.noise_rmse:.2e}"
         f"{' (cached)' if ref.cached else ''}")
+    check_content(case, ref.image)
     points, problems = [], []
     for mname, grid in methods.items():
         m = s["_registry"][mname]

@@ -8,7 +8,22 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+ALLOW_HELP = ("let the scene read files under DIR too (a scene reads files under its own "
+              "folder and the packaged assets only); repeatable")
+
+
+def _leaves(p):
+    """The parser itself, or the parsers of its own subcommands (``bench realtime``)."""
+    if p._subparsers is None:
+        return [p]
+    out = []
+    for a in p._subparsers._group_actions:
+        for q in getattr(a, "choices", {}).values():
+            out += _leaves(q)
+    return out or [p]
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
@@ -39,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                 if not e.name or not mod.startswith(e.name):
                     raise
                 p.set_defaults(_missing=str(e))
+            for q in _leaves(p):
+                q.add_argument("--allow-path", action="append", default=[], metavar="DIR",
+                               dest="allow_path", help=ALLOW_HELP)
     return ap
 
 
@@ -50,16 +68,35 @@ def main(argv=None) -> int:
         print(f"shellnoise {args.command}: not available in this build ({args._missing})",
               file=sys.stderr)
         return 2
-    import os
+    from .. import files
+    debug = bool(os.environ.get("SHELLNOISE_DEBUG"))
     try:
+        files.reset_allowed()
+        files.allow(getattr(args, "allow_path", None) or [])
         return int(importlib.import_module(args._module).run(args) or 0)
     except (ValueError, RuntimeError, OSError) as e:
         # bad input (SceneError, model errors, a missing libLLVM): one clear line, exit 2;
         # SHELLNOISE_DEBUG=1 shows the traceback
-        if os.environ.get("SHELLNOISE_DEBUG"):
+        if debug:
             raise
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         return 2
+    except MemoryError as e:
+        if debug:
+            raise
+        print(f"error: out of memory ({_one_line(e) or 'MemoryError'}); the job needs more "
+              "memory than this machine has", file=sys.stderr)
+        return 2
+    except Exception as e:       # noqa: BLE001 - never a traceback for the user: a bug line
+        if debug:
+            raise
+        print(f"error: internal error {type(e).__name__}: {_one_line(e)} (a bug: please "
+              "report it; SHELLNOISE_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return 1
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split())
 
 
 if __name__ == "__main__":

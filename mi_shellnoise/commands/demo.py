@@ -14,10 +14,14 @@ import time
 
 import numpy as np
 
-from .. import imageio
+from .. import files, imageio
 from .impulses import export
 from ..model import oracle, spatial
 from ..scene import default_scene, load
+
+
+OUTPUTS = ("kernels.npz", "density_slice.exr", "density_slice.png", "kernel_preview.png",
+           "realtime.exr", "realtime.png", "reference.exr", "reference.png", "difference.png")
 
 
 def configure(p):
@@ -57,6 +61,10 @@ def kernel_preview(sc, res=128):
 def run(args):
     sc = load(args.scene) if args.scene else default_scene()
     out = args.output
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise files.FileError(f"-o: {out} exists and is not a folder; expected the output "
+                              "folder")
+    files.check_outputs([os.path.join(out, f) for f in OUTPUTS], sc.input_files(), where="-o")
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     st, gs = export(sc, os.path.join(out, "kernels.npz"))

@@ -55,6 +55,8 @@ def run(args):
     if args.length_sigmas <= 0 or args.radius_scale <= 0:
         raise ValueError("export curves: --length-sigmas and --radius-scale must be positive")
     sc = load(args.scene)
+    from .. import files
+    files.check_outputs([args.output], sc.input_files())
     st = export_curves(sc, args.output, args.kind, args.length_sigmas, args.radius_scale)
     print(f"{args.output}: {st['curves']} curves ({st['kind']}), {st['control_points']} "
           f"control points, {st['segments']} segments from {st['gaussians']} Gaussians")

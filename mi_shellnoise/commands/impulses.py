@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from .. import gaussian_file
+from .. import files, gaussian_file
 from ..model.shell import explicit_bytes
 from ..scene import load
 
@@ -18,13 +18,16 @@ def configure(p):
 
 
 def export(sc, path: str) -> tuple[dict, object]:
-    """Write the scene's Gaussians to ``path``; return (counts, memory, timings) and them."""
+    """Write the scene's Gaussians to ``path``; return (counts, memory, timings) and them.
+    An output that is one of the scene's files (or not a regular file) is refused first."""
+    inputs = sc.input_files()
+    files.check_outputs([path], inputs)
     t0 = time.perf_counter()
     sn = sc.noise()
     t1 = time.perf_counter()
     gs = sn.gaussians()
     t2 = time.perf_counter()
-    gaussian_file.write(path, gs, sc.camera, sc.background)
+    gaussian_file.write(path, gs, sc.camera, sc.background, inputs)
     n_imp = len(np.unique(gs.impulse)) if len(gs) else 0
     return {"cells": len(sn), "impulses": n_imp, "gaussians": len(gs),
             "definition_bytes": sn.definition_bytes(), "explicit_bytes": explicit_bytes(len(gs)),

@@ -3,10 +3,12 @@
 says how passes, seeds and ``--resume`` work)."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 
-from ..mitsuba.reference import REFERENCE_METHODS, MethodError, Reference, header_of, run_passes
+from ..mitsuba.reference import (REFERENCE_METHODS, MethodError, Reference, choose_method,
+                                 header_of, resume_state, run_passes)
 
 
 def configure(p):
@@ -30,15 +32,37 @@ def configure(p):
     farm.add_arguments(p, "passes")
 
 
+MAX_SPP = 1 << 24
+MAX_SIDE = 16384
+
+
+def check_options(args) -> None:
+    """Numbers of the command line in their ranges (one line naming the option)."""
+    from ..scene import SceneError
+    for opt, v, lo, hi in (("--spp", args.spp, 1, MAX_SPP), ("--pass-spp", args.pass_spp, 1,
+                                                                MAX_SPP),
+                           ("--seed", args.seed, 0, 2 ** 32 - 1)):
+        if v is not None and not lo <= v <= hi:
+            raise SceneError(f"{opt}: expected an integer in [{lo}, {hi}], got {v}")
+    if args.resolution and not all(1 <= r <= MAX_SIDE for r in args.resolution):
+        raise SceneError(f"--resolution: expected W H in [1, {MAX_SIDE}], got "
+                         f"{' '.join(map(str, args.resolution))}")
+
+
 def run(args) -> int:
-    from .. import scene as scene_mod
+    from .. import files, scene as scene_mod
     sc = scene_mod.load(args.scene)
+    check_options(args)
+    files.check_outputs([args.output, args.png], sc.input_files())
     if args.resolution:
         sc = sc.with_camera(resolution=tuple(args.resolution))
-    spp = int(args.spp or sc.render.get("spp", 256))
+    spp = int(args.spp if args.spp is not None else sc.render.get("spp", 256))
     seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
-    if spp < 1 or args.pass_spp < 1:
-        raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")
+    if args.resume and os.path.exists(args.output):      # a mismatch is refused before setup
+        method = choose_method(sc, args.method, args.noise_only)
+        resume_state(args.output, header_of(
+            sc, method + ("/noise-only" if args.noise_only else ""), seed, args.pass_spp,
+            sc.camera))
     if args.farm is not None:
         return run_farm(args, sc, spp, seed)
     t = time.perf_counter()

@@ -125,9 +125,11 @@ def run(args) -> int:
         raise ValueError(f"--method: expected one of {', '.join(REFERENCE_METHODS)}, got {args.method!r}")
     paths = {i: frame_path(args.output, i) for i in frames}
     sc = scene_mod.load(args.scene)
+    from .. import files
+    files.check_outputs(list(paths.values()), sc.input_files())
     if args.resolution:
         sc = sc.with_camera(resolution=tuple(args.resolution))
-    spp = int(args.spp or sc.render.get("spp", 64))
+    spp = int(args.spp if args.spp is not None else sc.render.get("spp", 64))
     seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
     if spp < 1 or args.pass_spp < 1:
         raise scene_mod.SceneError("--spp and --pass-spp must be >= 1")

@@ -56,6 +56,27 @@ def centred(gs):
                     gs.impulse), shift
 
 
+def check_variant(variant: str) -> None:
+    """A one-line error for a variant this Mitsuba build lacks, or whose backend this machine
+    lacks (a CUDA variant without a CUDA device)."""
+    import mitsuba as mi
+    have = list(mi.variants())
+    if variant not in have:
+        raise ValueError(f"--variant: {variant!r} is not a variant of this Mitsuba build; "
+                         f"expected one of {', '.join(have)}")
+    if variant.startswith("cuda"):
+        import drjit as dr
+        ok = False
+        try:
+            ok = bool(dr.has_backend(dr.JitBackend.CUDA))
+        except Exception:            # noqa: BLE001 - no CUDA driver at all
+            ok = False
+        if not ok:
+            llvm = [v for v in have if v.startswith("llvm")]
+            raise ValueError(f"--variant: {variant!r} needs a CUDA device, and this machine "
+                             f"has none (use {llvm[0] if llvm else 'an llvm_* variant'})")
+
+
 class MethodError(ValueError):
     """A method that cannot honour the scene (one line: what it would drop, what to use)."""
 
@@ -98,6 +119,7 @@ class Reference:
         # a variant the user already set is kept; none set: the LLVM one (or the one asked for)
         variant = variant or mi.variant() or "llvm_ad_rgb"
         if mi.variant() != variant:
+            check_variant(variant)
             if variant.startswith("llvm"):
                 from . import llvm
                 llvm.require()         # a clear error, not an abort, without libLLVM >= 16
@@ -196,6 +218,37 @@ def header_of(scene, method, seed, pass_spp, cam) -> dict:
             "shellnoise_reference": VERSION}
 
 
+# what --resume compares, most specific first: a changed resolution also changes the scene
+# hash (the camera is part of the scene), so it is named rather than the hash
+RESUME_KEYS = ("resolution", "method", "seed", "pass_spp", "shellnoise_reference",
+               "scene_hash")
+
+
+def resume_state(out: str, header: dict):
+    """(image, header, spp, passes, seconds) of the render to continue in ``out``; a
+    ``ValueError`` naming the first setting that differs from ``header``."""
+    try:
+        img, hdr = imageio.read_exr(out)
+        done, k = int(hdr["spp"]), int(hdr["passes"])
+        seconds = float(hdr.get("seconds", 0.0))
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--resume: {out} is not a render of this command (cannot read its "
+                         f"spp and passes: {type(e).__name__}); render it anew without "
+                         "--resume or name another output") from None
+    for key in [k for k in RESUME_KEYS if k in header] + [k for k in header
+                                                          if k not in RESUME_KEYS]:
+        if hdr.get(key) != header[key]:
+            what = {"scene_hash": "the scene (or a file it reads) differs: scene_hash",
+                    "resolution": "resolution"}.get(key, key)
+            raise ValueError(f"--resume: {out} was rendered with {what} = {hdr.get(key)!r}, "
+                             f"this command has {header[key]!r}; use the same settings, or "
+                             "drop --resume to start anew")
+    if img.shape[:2] != tuple(int(v) for v in header.get("resolution", "0x0").split("x")[::-1]):
+        raise ValueError(f"--resume: {out} holds a {img.shape[1]}x{img.shape[0]} image, its "
+                         f"header says {header.get('resolution')}")
+    return img, hdr, done, k, seconds
+
+
 def merge_pass(mean, done: int, img, n: int) -> np.ndarray:
     """The running mean after one more pass of ``n`` spp (``img``) on ``done`` spp (``mean``),
     rounded to float32: every path (one process, --resume, the farm) merges through this, in
@@ -206,16 +259,12 @@ def merge_pass(mean, done: int, img, n: int) -> np.ndarray:
 
 def read_resume(out: str, header: dict):
     """(mean, spp done, passes done, seconds) of a render to continue in ``out`` (nothing
-    there: (None, 0, 0, 0.0)); stops if ``out`` was rendered with other settings."""
+    there: (None, 0, 0, 0.0)); a ``ValueError`` if ``out`` was rendered with other settings
+    (``resume_state``)."""
     if not os.path.exists(out):
         return None, 0, 0, 0.0
-    img, hdr = imageio.read_exr(out)
-    for key, val in header.items():
-        if hdr.get(key) != val:
-            raise SystemExit(f"error: --resume: {out} was rendered with {key}="
-                             f"{hdr.get(key)!r}, this command has {val!r}")
-    return (img.astype(np.float32), int(hdr["spp"]), int(hdr["passes"]),
-            float(hdr.get("seconds", 0.0)))
+    img, _, done, k, seconds = resume_state(out, header)
+    return img.astype(np.float32), done, k, seconds
 
 
 def plan_passes(spp: int, pass_spp: int, done: int = 0, k: int = 0) -> list[tuple[int, int]]:

@@ -78,7 +78,15 @@ class Expression:
                                   f"deeper than {MAX_DEPTH}): {self.text[:60]!r}")
         if isinstance(n, ast.Constant):
             if isinstance(n.value, bool) or not isinstance(n.value, (int, float)):
-                raise ExpressionError(f"only numbers are allowed as constants, got {n.value!r}")
+                raise ExpressionError(f"only numbers are allowed as constants, got "
+                                      f"{str(n.value)[:40]!r}")
+            try:
+                ok = np.isfinite(float(n.value))
+            except OverflowError:
+                ok = False
+            if not ok:
+                raise ExpressionError(f"number {str(n.value)[:20]}... is out of the float64 "
+                                      "range (finite numbers up to 1.8e308)")
         elif isinstance(n, ast.Name):
             if n.id not in VARIABLES and n.id not in CONSTANTS:
                 raise ExpressionError(f"unknown name {n.id!r}; allowed: "

@@ -19,11 +19,12 @@ Angles are in degrees in the scene, radians here.
 """
 from __future__ import annotations
 
-import os
+import math
 
 import numpy as np
 
 from .expr import Expression, ExpressionError
+from .limits import MAX_VALUE
 
 KINDS = {  # field -> (components, default)
     "density": (1, 1.0),
@@ -68,8 +69,10 @@ class Field:
                                  f"table, got {type(spec).__name__}")
         except ExpressionError as e:
             raise FieldError(f"{key}: {e}") from None
-        if self.kind == "constant" and not np.all(np.isfinite(self.value)):
-            raise FieldError(f"{key}: must be finite, got {self.value.tolist()}")
+        if self.kind == "constant" and not (np.all(np.isfinite(self.value)) and
+                                            np.all(np.abs(self.value) <= MAX_VALUE)):
+            raise FieldError(f"{key}: expected finite numbers in [{-MAX_VALUE:g}, "
+                             f"{MAX_VALUE:g}], got {self.value.tolist()}")
 
     def _from_table(self, key, spec, base_dir, n_vertices, vertex_map):
         kind = spec.get("type")
@@ -77,7 +80,7 @@ class Field:
                    "vertex": {"type", "file", "values"},
                    "wind": {"type", "direction", "strength", "frequency", "speed", "gust",
                             "time"}}
-        if kind not in allowed:
+        if not isinstance(kind, str) or kind not in allowed:
             raise FieldError(f"{key}.type: expected one of {sorted(allowed)}, got {kind!r}")
         extra = set(spec) - allowed[kind]
         if extra:
@@ -87,21 +90,30 @@ class Field:
         if kind == "wind":
             if self.comps != 3:
                 raise FieldError(f"{key}: a wind field is an orientation (3 components)")
-            self.wind = {"direction": np.asarray(spec.get("direction", (1.0, 0.0, 0.0)), float),
-                         "strength": float(spec.get("strength", 0.5)),
-                         "frequency": float(spec.get("frequency", 1.0)),
-                         "speed": float(spec.get("speed", 1.0)),
-                         "gust": float(spec.get("gust", 0.3)),
-                         "time": float(spec.get("time", 0.0))}
+            d = spec.get("direction", (1.0, 0.0, 0.0))
+            if not (isinstance(d, (list, tuple)) and len(d) == 3 and all(_is_num(v) for v in d)
+                    and all(abs(float(v)) <= MAX_VALUE for v in d)
+                    and any(float(v) != 0 for v in d)):
+                raise FieldError(f"{key}.direction: expected 3 finite numbers in "
+                                 f"[{-MAX_VALUE:g}, {MAX_VALUE:g}], not all 0, got {_show(d)}")
+            self.wind = {"direction": np.asarray(d, float)}
+            for name, default in (("strength", 0.5), ("frequency", 1.0), ("speed", 1.0),
+                                  ("gust", 0.3), ("time", 0.0)):
+                self.wind[name] = _number(f"{key}.{name}", spec.get(name, default))
             return
         data = _array(key, spec, base_dir)
         if kind == "grid":
             if "bounds" not in spec:
                 raise FieldError(f"{key}.bounds: a grid field needs bounds = [[x0,y0,z0],[x1,y1,z1]]")
-            b = np.asarray(spec["bounds"], np.float64)
-            if b.shape != (2, 3) or not np.all(b[1] > b[0]):
-                raise FieldError(f"{key}.bounds: expected [[x0,y0,z0],[x1,y1,z1]] with x1>x0 "
-                                 f"etc., got {spec['bounds']}")
+            sb = spec["bounds"]
+            ok = (isinstance(sb, (list, tuple)) and len(sb) == 2 and all(
+                isinstance(r, (list, tuple)) and len(r) == 3 and all(_is_num(v) for v in r)
+                for r in sb))
+            b = np.asarray(sb, np.float64) if ok else None
+            if not ok or not np.all(np.abs(b) <= MAX_VALUE) or not np.all(b[1] > b[0]):
+                raise FieldError(f"{key}.bounds: expected [[x0,y0,z0],[x1,y1,z1]] of finite "
+                                 f"numbers in [{-MAX_VALUE:g}, {MAX_VALUE:g}] with x1 > x0, "
+                                 f"y1 > y0, z1 > z0, got {_show(sb)}")
             if data.ndim == 3 and self.comps == 1:
                 data = data[..., None]
             if data.ndim != 4 or data.shape[-1] != self.comps or min(data.shape[:3]) < 1:
@@ -123,8 +135,9 @@ class Field:
                 np.add.at(cnt, vertex_map, 1)
                 data = acc / np.maximum(cnt, 1)[:, None]
             self.vertex = data
-        if not np.all(np.isfinite(data)):
-            raise FieldError(f"{key}: values must be finite")
+        if not np.all(np.isfinite(data)) or np.any(np.abs(data) > MAX_VALUE):
+            raise FieldError(f"{key}: values must be finite numbers in "
+                             f"[{-MAX_VALUE:g}, {MAX_VALUE:g}]")
 
     def eval(self, P, N, faces=None, bary=None, mesh_faces=None, t=None) -> np.ndarray:
         C = len(P)
@@ -146,23 +159,48 @@ class Field:
         if not np.all(np.isfinite(out)):
             bad = np.nonzero(~np.all(np.isfinite(out), 1))[0][0]
             raise FieldError(f"fields.{self.name}: not finite at x = {P[bad].tolist()} "
-                             f"({self.spec!r})")
+                             f"({_show(self.spec)})")
+        if np.any(np.abs(out) > MAX_VALUE):
+            bad = np.nonzero(np.any(np.abs(out) > MAX_VALUE, 1))[0][0]
+            raise FieldError(f"fields.{self.name}: {out[bad].tolist()} at x = {P[bad].tolist()}"
+                             f", expected values in [{-MAX_VALUE:g}, {MAX_VALUE:g}]")
         return out
 
 
+def _is_num(v) -> bool:
+    """A finite TOML number (not a bool; an integer too large for a float is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _number(key, v) -> float:
+    if not _is_num(v) or abs(float(v)) > MAX_VALUE:
+        raise FieldError(f"{key}: expected a finite number in [{-MAX_VALUE:g}, {MAX_VALUE:g}], "
+                         f"got {_show(v)}")
+    return float(v)
+
+
+def _show(v, n=60) -> str:
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + "..."
+
+
 def _array(key, spec, base_dir):
+    from .. import files
     if "file" in spec and "values" in spec:
         raise FieldError(f"{key}: give either file or values, not both")
     if "file" in spec:
-        path = os.path.join(base_dir, spec["file"])
-        if not path.endswith(".npy"):
-            raise FieldError(f"{key}.file: expected a .npy file, got {spec['file']!r}")
+        if not isinstance(spec["file"], str) or not spec["file"].endswith(".npy"):
+            raise FieldError(f"{key}.file: expected a .npy file, got {_show(spec['file'])}")
         try:
-            data = np.load(path, allow_pickle=False)
-        except FileNotFoundError:
-            raise FieldError(f"{key}.file: {path} not found") from None
-        except (ValueError, OSError) as e:
-            raise FieldError(f"{key}.file: cannot read {path} as a numeric .npy ({e})") from None
+            path = files.input_path(base_dir, spec["file"], f"{key}.file")
+            data = files.load_npy(path, f"{key}.file")
+        except files.FileError as e:
+            raise FieldError(str(e)) from None
     elif "values" in spec:
         data = spec["values"]
     else:

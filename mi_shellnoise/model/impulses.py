@@ -214,23 +214,33 @@ def explicit(position, scale=1.0, weight=1.0, tint=1.0, rotation=(0.0, 0.0, 0.0)
     Gaussians come from ``to_gaussians`` as for generated impulses. Raises ValueError naming
     the bad argument."""
     from .kernel import euler_xyz_deg
+    from .limits import MAX_COORD, MAX_RADIANCE, MAX_WEIGHT, SCALE_RANGE
     if axes is not None:
         frame = np.asarray(axes, np.float64).T
-        if frame.shape != (3, 3) or not np.all(np.isfinite(frame)) or \
-                abs(np.linalg.det(frame)) < 1e-12:
+        if frame.shape != (3, 3) or not np.all(np.abs(frame) <= MAX_COORD):
+            raise ValueError(f"axes: expected 3 column vectors of finite numbers in "
+                             f"[{-MAX_COORD:g}, {MAX_COORD:g}]")
+        frame = frame / np.maximum(np.linalg.norm(frame, axis=0, keepdims=True), 1e-300)
+        if not abs(np.linalg.det(frame)) >= 1e-12:
             raise ValueError("axes: expected 3 independent column vectors")
-        frame = frame / np.linalg.norm(frame, axis=0, keepdims=True)
     else:
-        frame = euler_xyz_deg(np.asarray(rotation, np.float64)[None])[0]
+        rot = np.asarray(rotation, np.float64).reshape(3)
+        if not np.all(np.abs(rot) <= MAX_COORD):
+            raise ValueError(f"rotation: expected 3 finite angles in [{-MAX_COORD:g}, "
+                             f"{MAX_COORD:g}] degrees, got {rot.tolist()}")
+        frame = euler_xyz_deg(rot[None])[0]
     pos = np.asarray(position, np.float64).reshape(3)
     sc = np.broadcast_to(np.asarray(scale, np.float64), (3,)).copy()
     tint = np.broadcast_to(np.asarray(tint, np.float64), (3,)).copy()
     w = float(weight)
-    for name, v in (("position", pos), ("scale", sc), ("tint", tint), ("weight", np.array(w))):
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{name}: expected finite numbers, got {np.atleast_1d(v).tolist()}")
-    if np.any(sc <= 0):
-        raise ValueError(f"scale: expected positive numbers, got {sc.tolist()}")
+    # ranges (model.limits): beyond them the float32 renderers overflow
+    for name, v, lo, hi in (("position", pos, -MAX_COORD, MAX_COORD),
+                            ("scale", sc, SCALE_RANGE[0], SCALE_RANGE[1]),
+                            ("tint", tint, 0.0, MAX_RADIANCE),
+                            ("weight", np.array(w), -MAX_WEIGHT, MAX_WEIGHT)):
+        if not np.all(np.isfinite(v) & (v >= lo) & (v <= hi)):
+            raise ValueError(f"{name}: expected finite numbers in [{lo:g}, {hi:g}], got "
+                             f"{np.atleast_1d(v).tolist()}")
     return Impulses(np.array([-1]), np.array([int(candidate)]), pos[None], frame[None], sc[None],
                     np.array([w]), tint[None])
 

@@ -22,19 +22,52 @@ class MeshError(ValueError):
     pass
 
 
+TEXT_FORMATS = {"obj", "off", "stl", "ply"}     # may be text: decoded here, not by trimesh
+
+
 def load_mesh(path: str) -> trimesh.Trimesh:
-    """Read any mesh trimesh reads (scenes are concatenated) and clean it."""
+    """Read any mesh trimesh reads (scenes are concatenated) and clean it.
+
+    The file is read as bytes (a regular file only, never a FIFO) and handed to trimesh as a
+    stream: a text format in another encoding than UTF-8 (a latin-1 comment) is decoded here
+    (UTF-8, else latin-1: the numbers are ASCII either way), and files the mesh names
+    (an OBJ's ``mtllib``, textures) are not opened: only the geometry is read."""
+    import io
+
+    from .. import files
     if path in ("bunny", "@bunny"):
         path = BUNNY
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise MeshError(f"{path}: mesh file not found")
+    ext = os.path.splitext(path)[1].lower().lstrip(".")
     try:
-        m = trimesh.load(path, force="mesh", process=False)
+        data = files.read_bytes(path, "mesh")
+    except files.FileError as e:
+        raise MeshError(str(e).split(": ", 1)[1]) from None
+    if ext in TEXT_FORMATS and not _binary(ext, data):
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            data = data.decode("latin-1").encode("utf-8")
+    if not ext:
+        raise MeshError(f"{path}: no file extension: expected .obj, .ply, .stl, .off, .glb...")
+    try:
+        m = trimesh.load(io.BytesIO(data), file_type=ext, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types on bad files
         raise MeshError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from e
     if not isinstance(m, trimesh.Trimesh):
         raise MeshError(f"{path}: no triangles in file")
     return clean(m, path)
+
+
+def _binary(ext: str, data: bytes) -> bool:
+    """A binary STL or PLY (whose payload must not be re-encoded)."""
+    if ext == "ply":
+        head = data[:512]
+        return b"format ascii" not in head
+    if ext == "stl":
+        return not data[:5].lower() == b"solid" or b"\0" in data[:1024]
+    return False
 
 
 def clean(m: trimesh.Trimesh, name: str = "mesh") -> trimesh.Trimesh:

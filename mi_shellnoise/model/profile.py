@@ -16,15 +16,36 @@ the image is the one definition every renderer shares.
 """
 from __future__ import annotations
 
-import os
+import math
 
 import numpy as np
 
 RESOLUTION = 64
+MAX_IMAGE_PIXELS = 4096 * 4096     # an image profile (refused before decoding beyond it)
 
 
 class ProfileError(ValueError):
     pass
+
+
+def _param(key, spec, name, default, lo, hi, lo_open=False, integer=False):
+    """A profile parameter: a finite number (an integer) in [lo, hi] ((lo, hi])."""
+    v = spec.get(name, default)
+    ok = not isinstance(v, bool) and isinstance(v, int if integer else (int, float))
+    if ok:
+        try:
+            x = float(v)
+        except OverflowError:
+            ok = False
+        else:
+            ok = math.isfinite(x) and lo <= x <= hi and not (lo_open and x == lo)
+    if not ok:
+        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        kind = "an integer" if integer else "a finite number"
+        r = repr(v)
+        raise ProfileError(f"{key}.{name}: expected {kind} in {rng}, got "
+                           f"{r if len(r) < 60 else r[:60] + '...'}")
+    return int(v) if integer else float(v)
 
 
 def _grid(res):
@@ -41,7 +62,7 @@ def make(spec, base_dir: str = ".", key: str = "shell.profile") -> np.ndarray:
     kind = spec.get("type")
     allowed = {"spot": {"radius", "softness"}, "stripes": {"width", "angle"},
                "checker": {"cells"}, "image": {"file"}, "uniform": set()}
-    if kind not in allowed:
+    if not isinstance(kind, str) or kind not in allowed:
         raise ProfileError(f"{key}.type: expected one of {sorted(allowed)}, got {kind!r}")
     extra = set(spec) - allowed[kind] - {"type"}
     if extra:
@@ -51,21 +72,17 @@ def make(spec, base_dir: str = ".", key: str = "shell.profile") -> np.ndarray:
     if kind == "uniform":
         img = np.ones((1, 1))
     elif kind == "spot":
-        r, s = float(spec.get("radius", 0.15)), float(spec.get("softness", 0.05))
-        if not (0 < r <= 0.5 and s >= 0):
-            raise ProfileError(f"{key}: radius must be in (0, 0.5] and softness >= 0")
+        r = _param(key, spec, "radius", 0.15, 0.0, 0.5, lo_open=True)
+        s = _param(key, spec, "softness", 0.05, 0.0, 1.0)
         d = np.hypot(u - 0.5, v - 0.5)
         img = np.clip((r + s - d) / max(s, 1e-9), 0, 1) if s > 0 else (d <= r) * 1.0
     elif kind == "stripes":
-        w, a = float(spec.get("width", 0.3)), np.radians(float(spec.get("angle", 0.0)))
-        if not 0 < w <= 1:
-            raise ProfileError(f"{key}.width: expected a fraction in (0, 1], got {w}")
+        w = _param(key, spec, "width", 0.3, 0.0, 1.0, lo_open=True)
+        a = np.radians(_param(key, spec, "angle", 0.0, -3600.0, 3600.0))
         coord = (u - 0.5) * np.cos(a) + (v - 0.5) * np.sin(a) + 0.5
         img = ((coord - np.floor(coord)) < w) * 1.0
     elif kind == "checker":
-        n = int(spec.get("cells", 2))
-        if n < 1:
-            raise ProfileError(f"{key}.cells: expected an integer >= 1, got {n}")
+        n = _param(key, spec, "cells", 2, 1, RESOLUTION, integer=True)
         img = ((np.floor(u * n) + np.floor(v * n)) % 2 == 0) * 1.0
     else:
         img = _load_image(key, spec.get("file"), base_dir)
@@ -76,23 +93,18 @@ def make(spec, base_dir: str = ".", key: str = "shell.profile") -> np.ndarray:
 
 
 def _load_image(key, file, base_dir):
+    from .. import files
     if not file:
         raise ProfileError(f"{key}.file: an image profile needs file = \"....npy\" or \"....png\"")
-    path = os.path.join(base_dir, file)
-    if not os.path.isfile(path):
-        raise ProfileError(f"{key}.file: {path} not found")
-    if path.endswith(".npy"):
-        try:
-            img = np.load(path, allow_pickle=False).astype(np.float64)
-        except (ValueError, OSError) as e:
-            raise ProfileError(f"{key}.file: cannot read {path} ({e})") from None
-    else:
-        from PIL import Image
-        try:
-            with Image.open(path) as im:
+    try:
+        path = files.input_path(base_dir, file, f"{key}.file")
+        if path.endswith(".npy"):
+            img = files.load_npy(path, f"{key}.file", MAX_IMAGE_PIXELS * 8).astype(np.float64)
+        else:
+            with files.load_image(path, f"{key}.file", MAX_IMAGE_PIXELS) as im:
                 img = np.asarray(im.convert("L"), np.float64) / 255.0
-        except OSError as e:
-            raise ProfileError(f"{key}.file: cannot read {path} as an image ({e})") from None
+    except files.FileError as e:
+        raise ProfileError(str(e)) from None
     if img.ndim != 2 or min(img.shape) < 1:
         raise ProfileError(f"{key}.file: expected a 2D grey image, got shape {img.shape}")
     return img

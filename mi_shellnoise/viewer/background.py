@@ -60,8 +60,12 @@ class ReferenceJob:
         self._dir = tempfile.mkdtemp(prefix="shellnoise-ref-")
         scene = doc.write_temporary(self._dir, camera, time)
         self.out = os.path.join(self._dir, "reference.exr")
+        # the temporary scene names the document's files by absolute path: allow its folder
+        # (and what this process was allowed) in the child's sandbox
+        from .. import files
+        allow = [a for d in [doc.base_dir] + files.allowed() for a in ("--allow-path", d)]
         cmd = self.command + [scene, "-o", self.out, "--spp", str(int(spp)),
-                              "--pass-spp", str(int(min(pass_spp, spp)))] + list(extra)
+                              "--pass-spp", str(int(min(pass_spp, spp)))] + allow + list(extra)
         self.spp, self.spp_done, self.progress = int(spp), 0, 0.0
         self.image, self.camera, self._mtime, self._lines = None, camera, None, []
         self.started = _time.perf_counter()

@@ -12,7 +12,7 @@ file-vertex order, kept in memory until saved). Every edit
      the other commands would refuse.
 
 ``save`` writes painted arrays to new content-named ``.npy`` files next to the scene, then the
-TOML through a temporary file and ``os.replace`` (atomic on POSIX): a crash at any point leaves
+TOML through ``mi_shellnoise.files`` (temporary file + rename, atomic on POSIX): a crash at any point leaves
 the old scene file, and every file it references, as they were. The saved file is read back
 through ``scene.load`` as a check.
 """
@@ -25,13 +25,12 @@ import math
 import os
 import re
 import shutil
-import tempfile
 import time
 
 import numpy as np
 import tomlkit
 
-from .. import scene as scene_mod
+from .. import files, scene as scene_mod
 from ..camera import Camera
 from ..model import profile as profile_mod
 from ..model.fields import FieldError
@@ -460,7 +459,10 @@ class Document:
         return out
 
     def _rebase(self, new_dir: str):
-        """Save-as into another folder: relative file references made to point at the same files."""
+        """Save-as into another folder: relative file references made to point at the same
+        files. They now lie outside the scene's folder, so this session allows the old folder
+        (``files.allow``; other commands need ``--allow-path`` for it, or copy the files)."""
+        files.allow([self.base_dir])
         for ref in _file_refs(self.toml):
             tbl, key = ref
             f = str(tbl[key])
@@ -490,7 +492,7 @@ class Document:
         fields = doc.get("fields")
         for name, arr in self.paint.items():
             f = os.path.join(folder, self.paint_file(name, arr))
-            np.save(f, np.asarray(arr, np.float32))
+            files.save_npy(f, np.asarray(arr, np.float32))
             if fields is None:
                 doc["fields"] = fields = tomlkit.table()
             fields[name] = _inline({"type": "vertex", "file": f})
@@ -526,24 +528,6 @@ def _file_refs(doc):
 
 
 def _atomic_write(path: str, write):
-    """``write(binary file)`` into a temporary file beside ``path``, fsync, then ``os.replace``:
-    readers see the old file or the new one, never a part (a crash leaves the old one)."""
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        with contextlib.suppress(FileNotFoundError):
-            os.chmod(tmp, os.stat(path).st_mode & 0o777)   # keep the file's permissions
-        os.replace(tmp, path)
-        with contextlib.suppress(OSError):              # the rename itself made durable
-            dfd = os.open(d, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """``write(binary file)`` into a temporary file beside ``path``, fsync, then rename
+    (``mi_shellnoise.files``: a crash leaves the old file; the file keeps its permissions)."""
+    files.atomic_write(path, write)
