@@ -72,9 +72,11 @@ def reset_allowed() -> None:
 
 
 def packaged_dirs() -> list[str]:
-    """Folders of the packaged data every scene may read (the bunny, the example scenes)."""
+    """Folders of the packaged data every scene may read (the bunny, the example scenes and
+    their arrays, the validation suites)."""
     from importlib import resources
-    out = [os.path.realpath(str(resources.files("mi_shellnoise") / "assets"))]
+    pkg = resources.files("mi_shellnoise")
+    out = [os.path.realpath(str(pkg / d)) for d in ("assets", "scenes")]
     with contextlib.suppress(ModuleNotFoundError, TypeError):
         out.append(os.path.realpath(str(resources.files("validation"))))
     return out
