@@ -16,7 +16,7 @@ APPLIES = METHOD_KNOBS
 KNOBS = tuple(sorted(set().union(*METHOD_KNOBS.values())))
 
 # accepted ranges of the knobs (lo, hi, integer): beyond them a frame is blank or meaningless
-RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False),
+RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False), "supersample": (1, 16, True),
           "depth_unit": (1e-9, 1e9, False), "alpha_cut": (0.0, 1.0, False),
           "radius": (1e-3, 6.0, False), "step": (1e-12, 1e9, False),
           "t_stop": (0.0, 0.5, False)}
@@ -123,14 +123,17 @@ def run(args) -> int:
     if args.shadow_layers not in (4, 8, 12, 16):
         raise scene_mod.SceneError(f"--shadow-layers: expected 4, 8, 12 or 16, got "
                                    f"{args.shadow_layers}")
-    if not 16 <= args.shadow_size <= 4096:
+    if args.shadow_size is not None and not 16 <= args.shadow_size <= 4096:
         raise scene_mod.SceneError(f"--shadow-size: expected texels per side in [16, 4096], "
                                    f"got {args.shadow_size}")
+    ss = int(knobs.get("supersample", 1))       # the frame rendered is ss x ss larger
     if args.resolution:
-        check_resolution(args.resolution, "--resolution")
+        check_resolution([r * ss for r in args.resolution], "--resolution" +
+                         (f" x --supersample {ss}" if ss > 1 else ""))
         sc = sc.with_camera(resolution=tuple(args.resolution))
     else:
-        check_resolution(sc.camera.resolution, f"{sc.path}: camera.resolution")
+        check_resolution([r * ss for r in sc.camera.resolution], f"{sc.path}: camera.resolution"
+                         + (f" x --supersample {ss}" if ss > 1 else ""))
     noise = sc.noise()
     src = noise.gaussians() if args.numpy_impulses else noise
     try:
