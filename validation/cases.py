@@ -171,7 +171,7 @@ def load_suite(name_or_path) -> dict:
 
 
 VIEW_KEYS = {"name", "origin", "target", "up", "fov_y"}
-SCENE_KEYS = {"name", "file", "views", "resolution", "methods"}
+SCENE_KEYS = {"name", "file", "views", "resolution", "methods", "lit", "drop"}
 
 
 def _resolution(path, key, r):

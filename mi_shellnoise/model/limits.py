@@ -1,5 +1,4 @@
-"""Accepted ranges of the numbers a scene gives the model (docs/MODEL.md s8 lists the scene
-keys): beyond them a product or an inverse overflows in the float32 renderers (a background of
+"""Accepted ranges of the numbers a scene gives the model (docs/MODEL.md s9): beyond them a product or an inverse overflows in the float32 renderers (a background of
 1e308, a mass of 1e308, a sigma of 1e-170, a translation of 1e308), so they are refused at load
 with the range in the message instead of rendering inf or NaN."""
 
