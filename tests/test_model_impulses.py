@@ -158,4 +158,4 @@ def test_explicit_impulse_frames_and_refusals():
                       ({"tint": -1.0}, r"tint: expected finite numbers in \[0, 1e\+06\]"),
                       ({"weight": float("nan")}, "weight: expected finite")):
         with pytest.raises(ValueError, match=match):
-            impulses.explicit((0, 0, 0), **kw)
+            impulses.explicit(kw.pop("position", (0, 0, 0)), **kw)
