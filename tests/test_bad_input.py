@@ -607,3 +607,29 @@ def test_validate_fails_a_background_only_case_and_exits_non_zero(tmp_path):
                                "--quiet"])
     assert rc == 1 and len(lines) == 1, lines
     assert "away/away" in lines[0] and "only the background" in lines[0]
+
+
+def test_one_atomic_writer_for_the_project():
+    """Every file the project writes goes through ``mi_shellnoise.files`` (temporary file +
+    rename): no direct open-for-writing, write_text, np.save to a path, savefig, mkstemp or
+    rename elsewhere (writes into a ``tmp`` path or an open file object are those of
+    ``files.atomic_path``)."""
+    import re
+    root = os.path.dirname(os.path.dirname(os.path.abspath(files.__file__)))
+    pats = [re.compile(p) for p in (
+        r"open\((?!tmp\b)[^)]*['\"][wax]b?\+?['\"]", r"(?<!files)\.write_(text|bytes)\(",
+        r"np\.save(z|z_compressed)?\((?!(f|fh|tmp)\b)", r"\.savefig\((?!tmp\b)",
+        r"mkstemp|os\.replace\(|os\.rename\(")]
+    bad = []
+    for pkg in ("mi_shellnoise", "realtime", "validation"):
+        for d, _, fs in os.walk(os.path.join(root, pkg)):
+            for f in fs:
+                p = os.path.join(d, f)
+                if not f.endswith(".py") or p == os.path.abspath(files.__file__):
+                    continue
+                with open(p, encoding="utf-8") as fh:
+                    for i, line in enumerate(fh):
+                        code = line.split("#")[0]
+                        if any(q.search(code) for q in pats):
+                            bad.append(f"{os.path.relpath(p, root)}:{i + 1}: {line.strip()}")
+    assert not bad, "\n".join(bad)

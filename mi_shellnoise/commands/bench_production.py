@@ -38,6 +38,8 @@ import time
 
 import numpy as np
 
+from .. import files
+
 RENDERERS = ("ours", "curves")
 
 
@@ -234,8 +236,8 @@ def run(args):
         for n in RENDERERS:
             single[n].update({k: v for k, v in pair[n].items() if k not in single[n]})
         rows.append((res, pair, single["ours"], single["curves"]))
-        with open(os.path.join(args.out, f"results-{res}.json"), "w") as f:
-            json.dump({"pair": pair, "ours": single["ours"], "curves": single["curves"]}, f)
+        files.write_text(os.path.join(args.out, f"results-{res}.json"), json.dumps(
+            {"pair": pair, "ours": single["ours"], "curves": single["curves"]}))
         print(f"{res}x{res}: done (ours {single['ours']['s_per_spp']:.3f} s/spp, curves "
               f"{single['curves']['s_per_spp']:.3f})", flush=True)
         a, b = (imageio.read_exr(conv[n])[0][..., :3] for n in RENDERERS)
