@@ -77,7 +77,8 @@ def configure(p):
     p.add_argument("--alpha-cut", type=float, dest="alpha_cut",
                    help="hybrid: opacity above which a kernel can be the closest (default 1e-3)")
     p.add_argument("--radius", type=float,
-                   help="instancing: opaque shape radius in sigmas (default 1)")
+                   help="instancing: opaque shape radius in sigmas (default: each Gaussian's "
+                        "shape of the same coverage)")
     p.add_argument("--step", type=float, help="raymarch: step length, world units (default h/16)")
     p.add_argument("--t-stop", type=float, dest="t_stop",
                    help="raymarch: stop below this transmittance (default 1e-4)")

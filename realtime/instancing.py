@@ -1,8 +1,10 @@
 """``instancing``: opaque kernels with a depth test (paper Fig. 4 left).
 
-Every kernel is drawn as an opaque shape: the union of its Gaussians' ellipsoids of
-Mahalanobis radius ``radius`` (default 1: the 1-sigma ellipsoids, whatever the mass), each
-pixel showing the colour of the Gaussian the ray passes closest to (in sigmas), depth-tested at
+Every kernel is drawn as an opaque shape: the union of its Gaussians' ellipses of the same
+coverage (default: each ellipse's area is the Gaussian's opacity integral 2 pi P ein_rc(tau0)
+seen from the camera, in the pixel-filtered metric, common.glsl cover_radius2; pixel-centre
+samples then see each kernel's coverage in expectation) or of Mahalanobis radius ``radius``
+(the old default 1: the 1-sigma ellipsoids, whatever the mass), each pixel showing the colour of the Gaussian the ray passes closest to (in sigmas), depth-tested at
 that Gaussian's depth along the ray (log depth, relative resolution 1.6e-6). No transparency, aliases by design: the speed baseline.
 """
 from __future__ import annotations
@@ -22,7 +24,7 @@ def closest_pass(r, timer, alpha_cut=0.0, ns=0, lowpass=None, name="closest", sh
     fbo = ctx.framebuffer(color_attachments=[colour, ids], depth_attachment=depth)
     prog = r.program("splat.vert", "closest.frag")
     u = r.uniforms(ns, **filter_uniforms(lowpass, footprint))
-    u.update(alpha_cut=float(alpha_cut), shape_r=float(shape_r))
+    u.update(alpha_cut=float(alpha_cut), shape_r=float(shape_r), cover_shape=shape_r < 0)
     context.set_uniforms(prog, u)
 
     def draw():
@@ -39,11 +41,11 @@ def closest_pass(r, timer, alpha_cut=0.0, ns=0, lowpass=None, name="closest", sh
     return colour, ids
 
 
-def render(r, timer, radius=1.0, ns=0, lowpass=None, footprint="box"):
-    if not radius > 0:
+def render(r, timer, radius=None, ns=0, lowpass=None, footprint="box"):
+    if radius is not None and not radius > 0:
         raise ValueError(f"radius must be > 0, got {radius}")
-    colour, _ = closest_pass(r, timer, 0.0, ns, lowpass, "instancing", shape_r=radius,
-                             footprint=footprint)
+    colour, _ = closest_pass(r, timer, 0.0, ns, lowpass, "instancing",
+                             shape_r=-1.0 if radius is None else radius, footprint=footprint)
     img = r.readback(timer, colour)
     img[..., :3] += np.asarray(r.background, np.float32) * (1.0 - img[..., 3:])
     return img

@@ -83,9 +83,11 @@ def check_coverage(out):
         base = rm if m == "raymarch" else ref
         solid, dense, empty = base > 0.05, base > 0.5, base < 1e-4
         a = img[..., 3]
-        missed = (solid if m != "instancing" else dense) & (a < 0.01)
-        if m == "instancing":    # opaque 1-sigma shapes by design: a thinner fringe (~1 %)
-            assert missed.sum() <= 0.02 * dense.sum(), (m, int(missed.sum()), int(dense.sum()))
+        missed = solid & (a < 0.01)
+        if m == "instancing":    # opaque shapes of each kernel's coverage, point-sampled: a
+            # pixel is hit or not, as often as sorted's opacity says (over the solid region)
+            hit, want = float(a[solid].mean()), float(base[solid].mean())
+            assert abs(hit / want - 1) < 0.1, (m, hit, want)
         else:
             assert missed.sum() == 0, (m, int(missed.sum()), int(solid.sum()))
         assert (empty & (a > 0.05)).sum() <= 0.01 * empty.sum(), m

@@ -105,7 +105,7 @@ def test_instancing_is_opaque_and_depth_tested():
     gs = GaussianSet([[0, 0, 0], [0.05, 0, -0.5]], np.tile(np.eye(3), (2, 1, 1)),
                      [[0.1, 0.1, 0.1]] * 2, [0.001, 1.0], [[1, 0, 0], [0, 1, 0]])
     cam = Camera(origin=(0, 0, 3), resolution=(32, 32))
-    img = Renderer(gs, cam, BG).render("instancing")
+    img = Renderer(gs, cam, BG).render("instancing", radius=1.0)   # 1-sigma shapes, any mass
     c = img[16, 16]
     assert np.allclose(c, [1, 0, 0, 1], atol=1e-6)
     assert np.allclose(img[0, 0], list(BG) + [0.0])
@@ -122,8 +122,9 @@ def test_camera_convention_tiny_kernel_lands_on_projected_pixel():
         px, py, _ = cam.project(p)
         for m in ("sorted", "instancing"):
             # instancing's opaque 1-sigma shape dilated by 0.3 px^2 reaches the pixel centre
-            # nearest the kernel (with the box's 1/12 px^2 it may reach none: a 0.02 px kernel)
-            img = Renderer(gs, cam).render(m, **({"lowpass": 0.3} if m == "instancing" else {}))
+            # nearest the kernel (its default shape, of the kernel's coverage, is a tiny dot)
+            img = Renderer(gs, cam).render(m, **({"lowpass": 0.3, "radius": 1.0}
+                                                 if m == "instancing" else {}))
             j, i = np.unravel_index(np.argmax(img[..., 3]), img.shape[:2])
             assert (i, j) == (int(px), int(py)), (m, p, (i, j), (px, py))
 
@@ -162,3 +163,27 @@ def test_gpu_bitonic_sort_orders_back_to_front():
                           np.uint32)
         assert np.array_equal(np.sort(o), np.arange(n))
         assert np.all(np.diff(d[o]) <= 1e-5 * d.max())
+
+
+def test_instancing_shapes_cover_what_the_kernels_cover():
+    """Instancing's default shapes (opaque ellipses of each Gaussian's opacity integral): 400
+    random sub-pixel to pixel-sized kernels, apart; the pixels they hit (4x4 supersampled, a
+    fraction of each pixel) add up to the kernels' coverage within 10 %, where 1-sigma shapes
+    are off by their mass (faint kernels drawn solid, dense ones too small)."""
+    from realtime import footprint as F
+    rng = np.random.default_rng(8)
+    n = 400
+    cam = Camera(origin=(0, 0, 4.0), resolution=(96, 96), fov_y_deg=40.0)
+    px = 2 * 4 * np.tan(np.radians(20)) / 96
+    g = (np.arange(20) - 9.5) * 4.6 * px
+    pos = np.array([[x, y, 0.0] for x in g for y in g])
+    s = np.exp(rng.uniform(np.log(0.1), np.log(0.8), n)) * px
+    tau = np.exp(rng.uniform(np.log(0.05), np.log(20), n))
+    gs = GaussianSet(pos, np.tile(np.eye(3), (n, 1, 1)), np.repeat(s[:, None], 3, 1),
+                     tau * 2 * np.pi * s * s, np.ones((n, 3)))
+    want = np.sum(2 * np.pi * s * s * F.ein_rc(tau, 3.0)) / px ** 2
+    r = Renderer(gs, cam, BG)
+    got = r.render("instancing", supersample=4)[..., 3].astype(np.float64).sum()
+    one_sigma = r.render("instancing", supersample=4, radius=1.0)[..., 3].astype(np.float64).sum()
+    assert abs(got / want - 1) < 0.1, (got, want)
+    assert abs(one_sigma / want - 1) > 0.2, (one_sigma, want)

@@ -114,7 +114,8 @@ class Panels:
         if ch:
             v.set_method(v.method, lowpass=lp)
         if v.method == "instancing":
-            ch, x = im.slider_float("instance radius", float(v.knobs["radius"]), 0.1, 3.0)
+            ch, x = im.slider_float("instance radius (sigmas)", float(v.knobs["radius"] or 1.0),
+                                    0.1, 3.0)
             if ch:
                 v.set_method(v.method, radius=x)
         if v.method in ("oit", "hybrid"):

@@ -32,7 +32,9 @@ class Viewer(Drawing):
         self.frame_camera = None              # the camera of the frame on screen
         self.method = method
         # lowpass None: each method's own pixel filter (the splatting methods' pixel box)
-        self.knobs = {"ns": 0, "weight": 7, "lowpass": None, "radius": 1.0, "step": 0.0}
+        # None: the method's default (lowpass: its pixel filter; radius: instancing's shapes of
+        # each kernel's coverage)
+        self.knobs = {"ns": 0, "weight": 7, "lowpass": None, "radius": None, "step": 0.0}
         self.lit = True                 # lit preview (the scene's lights and surfaces)
         self.live = Live(self.doc, self.camera(), ctx=self.ctx)
         self.frame = None

@@ -11,13 +11,14 @@
 layout(location = 0) out vec4 colour;
 layout(location = 1) out int kernel_id;
 uniform float alpha_cut;
-uniform float shape_r;
+uniform float shape_r;      // instancing's radius in sigmas; < 0: each Gaussian's coverage shape
+uniform bool cover_shape;
 
 void main() {
     vec3 d = here_dir();
-    if (shape_r > 0.0) {                  // instancing
-        KEval e = kernel_shape_here();
-        if (!(e.e2 < shape_r * shape_r)) discard;
+    if (shape_r != 0.0) {                 // instancing
+        KEval e = kernel_shape_here(cover_shape);
+        if (!(e.e2 < (cover_shape ? 1.0 : shape_r * shape_r))) discard;
         colour = vec4(e.ce, 1.0);
         gl_FragDepth = log_depth(e.te);
     } else {                              // hybrid's closest kernel

@@ -135,6 +135,18 @@ Peaks gauss_peaks(Gauss g, vec3 d, float L) {
     r.tau1 = r.P < r.Pf ? ein_rc_inv(r.P / r.Pf * ein_rc(r.tau0)) : r.tau0;
     return r;
 }
+// Instancing's opaque shape of the same coverage: the squared Mahalanobis radius (in the
+// filtered Gaussian's metric) of the ellipse whose area is the Gaussian's opacity integral,
+// pi r^2 P' = 2 pi P ein_rc(tau0): a faint kernel is a small opaque dot, a dense one nearly its
+// whole support; sampled at pixel centres the expected coverage is the kernel's.
+float cover_radius2(Gauss g) {
+    vec3 m = g.mean_mass.xyz - cam_o;
+    vec3 sf = dilated_scale(g);
+    float L = max(sf.x, max(sf.y, sf.z));
+    if (!(dot(m, m) > 0.0) || !(L > 0.0) || !(g.mean_mass.w > 0.0)) return 0.0;
+    Peaks pk = gauss_peaks(g, normalize(m), L);
+    return pk.Pf > 0.0 ? min(2.0 * pk.P / pk.Pf * ein_rc(pk.tau0), rc * rc) : 0.0;
+}
 // A Gaussian's opacity as a Gaussian of its peak opacity and opacity integral, in the plane
 // across d (basis e1, e2): peak a0, covariance S = (xx, xy, yy), centre c (units of L).
 struct Blob { float a0; vec3 S; vec2 c; };

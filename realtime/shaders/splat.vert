@@ -9,6 +9,7 @@
 
 layout(std430, binding = 1) readonly buffer OrderBuf { uint order[]; };
 uniform bool use_order;    // sorted: draw kernels in order[]
+uniform bool cover_shape;  // instancing: v_col.w = the coverage shape's squared radius
 flat out int v_kernel;
 out vec3 v_D;                // un-normalised ray direction at this corner
 flat out vec4 v_qo[KG];      // see splat_in.glsl
@@ -49,7 +50,7 @@ void main() {
         bool behind = mf + ext_f <= 0.0;                               // wholly behind the camera
         v_qo[i] = vec4((-m * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz)) / sd,
                        behind ? 0.0 : g.mean_mass.w * cfp[i]);
-        v_col[i] = vec4(g.colour.rgb, sd.x * sd.y * sd.z);
+        v_col[i] = vec4(g.colour.rgb, cover_shape ? cover_radius2(g) : sd.x * sd.y * sd.z);
         v_box[i] = screen_footprint(g);
         if (behind || full) continue;
         if (mf - ext_f <= 1e-5 * length(m)) { full = true; continue; } // crosses the camera plane

@@ -5,7 +5,7 @@ flat in int v_kernel;
 in vec3 v_D;
 flat in vec4 v_qo[KG];     // (S'^-1 R^T (o - mean), mass; 0: behind the camera)
 in vec3 v_qd[KG];          // S'^-1 R^T D
-flat in vec4 v_col[KG];    // (colour, sx sy sz dilated)
+flat in vec4 v_col[KG];    // (colour, sx sy sz dilated; instancing's cover_shape: its radius^2)
 flat in vec4 v_box[KG];    // (projected centre px, marginal sigmas px): the box's shape
 
 vec3 here_dir() { return v_D / length(v_D); }
@@ -63,8 +63,9 @@ int coverage_mask(inout float alpha) {
 #endif
 
 // Instancing's opaque shape only (no optical depth, no exp): the Gaussian whose centre the ray
-// passes closest to in sigmas (e2), in front of the camera; its depth te and colour ce.
-KEval kernel_shape_here() {
+// passes closest to in sigmas (e2; cover: in units of each Gaussian's coverage radius), in
+// front of the camera; its depth te and colour ce.
+KEval kernel_shape_here(bool cover) {
     KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0, vec3(0.0));
     float L = length(v_D), tmax = clip_tmax();
     for (int i = 0; i < KG; ++i) {
@@ -72,6 +73,7 @@ KEval kernel_shape_here() {
         float qd2 = dot(qd, qd);
         vec3 cr = cross(qo, qd);
         float e2 = dot(cr, cr) / qd2, tc = -dot(qo, qd) / qd2;
+        if (cover) e2 = v_col[i].w > 0.0 ? e2 / v_col[i].w : 3.4e38;
         if (e2 < e.e2 && tc > 0.0 && tc < tmax && v_qo[i].w > 0.0) { e.e2 = e2; e.te = tc; e.ce = v_col[i].rgb; }
     }
     return e;
