@@ -156,8 +156,7 @@ def run(args) -> int:
                                                     for v in args.variants)
                                      for m, per in res.items()))
     if args.json:
-        from mi_shellnoise.imageio import atomic_path
-        with atomic_path(args.json) as tmp, open(tmp, "w") as fh:
-            json.dump({"device": context.device_name(ctx), "cores": os.cpu_count(), "rows": rows},
-                      fh, indent=1)
+        from mi_shellnoise import files
+        files.write_text(args.json, json.dumps({"device": context.device_name(ctx),
+                                                "cores": os.cpu_count(), "rows": rows}, indent=1))
     return 0
