@@ -42,6 +42,7 @@ MAX_LIGHT_SHADOWS = 2   # lights with shadow maps (the first ones)
 MAX_ENV_SHADOWS = 8     # environment directions with shadow maps
 MAX_SHADOWED = MAX_LIGHT_SHADOWS + MAX_ENV_SHADOWS   # shadow map tiles (lighting.glsl)
 PHASES = {"isotropic": 0, "hg": 1, "fibre": 2, "hair": 3}
+_HAIR_TABLES: dict = {}
 HAIR_LUT = 32          # samples per axis of the hair phase table (sin theta_i, sin theta_o, dphi)
 TYPES = {"directional": 0, "point": 1, "spot": 2, "area": 3}
 SHADOW_LAYERS = (4, 8, 12, 16)
@@ -291,7 +292,11 @@ class Lighting:
         shading pass is a compute shader: the fragment passes' units 0-2 are free there)."""
         import moderngl
         if self._hair_tex is None:
-            S, a = self.hair_table()
+            key = tuple(sorted(vars(self.hair).items()))
+            if key not in _HAIR_TABLES:            # 2-3 s of numpy: once per hair per process
+                _HAIR_TABLES.clear()
+                _HAIR_TABLES[key] = self.hair_table()
+            S, a = _HAIR_TABLES[key]
             n = S.shape[0]
             lut = np.zeros((n, n, n, 4), np.float32)
             lut[..., :3] = np.transpose(S, (2, 1, 0, 3))     # texture (x, y, z) = (si, so, dphi)
