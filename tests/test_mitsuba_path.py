@@ -307,3 +307,47 @@ def test_methods_refuse_what_they_cannot_honour(tmp_path):
         Reference(dark, "lit")
     assert Reference(dark, "auto").method == "ea"
     assert Reference(sc, "ea", noise_only=True).method == "ea"
+
+
+@pytest.mark.slow
+def test_production_showcase_cli_and_user_scene(tmp_path):
+    """The showcase from the command line at 48x48, 4 spp: finite, floor and bunny lit; and
+    the same shot as a user's own mi.load_dict scene (the noise as a shellnoise object, the
+    body from the bunny asset, a floor, sky and sun) equal within noise."""
+    import subprocess
+    import sys
+    from mi_shellnoise import imageio
+    scene_path = S.example_scene("fur_bunny_lit")
+    out = tmp_path / "lit.exr"
+    r = subprocess.run([sys.executable, "-m", "mi_shellnoise", "reference", scene_path, "-o",
+                        str(out), "--spp", "4", "--resolution", "48", "48", "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "method path" in r.stdout + r.stderr
+    a, _ = imageio.read_exr(str(out))
+    assert np.all(np.isfinite(a))
+    assert a[44:, :, :3].mean() > 0.1                # the floor in front of the bunny
+    assert a[20:30, 18:30, :3].mean() > 0.05         # the bunny's flank
+    sc = S.load(scene_path).with_camera(resolution=(48, 48))
+    ref = Reference(sc)
+    a = [ref.render(16, s) for s in (1, 2)]
+    bunny = tmp_path / "bunny.obj"
+    import trimesh
+    m = sc.body.mesh()
+    trimesh.Trimesh(m[0], m[1], vertex_normals=m[2], process=False).export(bunny)
+    floor = sc.objects[0]
+    user = mi.load_dict({
+        "type": "scene", "sensor": sensor_dict(sc.camera),
+        "integrator": {"type": "shellnoise_path", "max_depth": 4},
+        "fur": {"type": "shellnoise", "filename": scene_path},
+        "body": {"type": "obj", "filename": str(bunny), "bsdf": sc.body.bsdf.mitsuba_dict()},
+        "floor": {"type": "rectangle", "bsdf": floor.bsdf.mitsuba_dict(),
+                  "to_world": T4().translate([0, -0.004, 0]) @ T4().rotate([1, 0, 0], -90)
+                  @ T4().scale(30)},
+        "sky": {"type": "constant", "radiance": RGB(*sc.environment.radiance)},
+        "sun": {"type": "directional", "direction": list(sc.lights[0].direction),
+                "irradiance": RGB(*sc.lights[0].irradiance)}})
+    b = [np.array(mi.render(user, spp=16, seed=s), np.float64)[..., :3] for s in (3, 4)]
+    sa = 0.5 * np.sqrt(np.mean((a[0] - a[1]) ** 2))
+    sb = 0.5 * np.sqrt(np.mean((b[0] - b[1]) ** 2))
+    agree(0.5 * (a[0] + a[1]), sa, 0.5 * (b[0] + b[1]), sb, k=1.8)

@@ -5,7 +5,9 @@ Writes into the output folder: the generated Gaussians (``kernels.npz``, the for
 EXR + PNG: n_a and n_rgb from the float64 model), a preview of the kernel by the float64 oracle
 (``kernel_preview.png``), and, where the renderers are installed, a realtime frame and a
 Mitsuba reference of the scene's camera with their difference (``realtime.*``,
-``reference.*``).
+``reference.*``: the noise alone and unlit, what both draw), and the production frame of
+``validation/scenes/fur_bunny_lit.toml`` (``production.exr/.png``: body, floor, sky and sun,
+``shellnoise_path``).
 """
 from __future__ import annotations
 
@@ -31,6 +33,9 @@ def configure(p):
     p.add_argument("--spp", type=int, default=64, help="reference samples per pixel")
     p.add_argument("--no-render", action="store_true",
                    help="only the model outputs (kernels, slice, kernel preview)")
+    p.add_argument("--production-spp", type=int, default=32,
+                   help="samples per pixel of the production frame (fur_bunny_lit.toml)")
+    p.add_argument("--no-production", action="store_true", help="skip the production frame")
 
 
 def density_slice(sc, gs, res=256):
@@ -85,7 +90,33 @@ def run(args):
     print(f"wrote {wrote} in {out}/ ({time.perf_counter() - t0:.1f} s)")
     if not args.no_render:
         _render(sc, out, args.spp)
+        if not args.no_production:
+            production(out, args.production_spp)
     return 0
+
+
+def production(out, spp, resolution=None, pass_spp=8):
+    """The production frame: the fur bunny on its body on a floor under a sky and a sun
+    (``fur_bunny_lit.toml``), rendered by the volumetric path tracer in passes."""
+    from ..scene import example_scene
+    try:
+        from ..mitsuba.reference import Reference, run_passes
+    except ImportError as e:
+        print(f"skipped the production frame: {e}")
+        return None
+    sc = load(example_scene("fur_bunny_lit"))
+    if resolution:
+        sc = sc.with_camera(resolution=tuple(resolution))
+    t = time.perf_counter()
+    ref = Reference(sc)
+    setup = time.perf_counter() - t
+    res = run_passes(ref, os.path.join(out, "production.exr"), spp, pass_spp, 0,
+                     {"scene_hash": sc.content_hash(), "method": ref.method}, quiet=True,
+                     png=os.path.join(out, "production.png"))
+    print(f"production frame ({sc.name}, {ref.method} kernel {ref.kernel}, {spp} spp, "
+          f"{sc.camera.width}x{sc.camera.height}): setup {setup:.1f} s, render "
+          f"{res['seconds']:.1f} s -> {out}/production.png")
+    return res["image"]
 
 
 def _render(sc, out, spp):
@@ -116,7 +147,7 @@ def _render(sc, out, spp):
     except ImportError as e:
         print(f"skipped the reference: {e}")
         return
-    ref = Reference(sc)
+    ref = Reference(sc, "ea", noise_only=True)     # the noise alone, unlit: as the frame
     t = time.perf_counter()
     img = ref.render(spp, seed=0)
     secs = time.perf_counter() - t
