@@ -7,6 +7,7 @@ converged, box-filtered Mitsuba reference (the suite's reference cache): relativ
 Variants (``--variants``; ``xN`` = ``supersample`` N, box-downsampled):
 
     old        the previous default: pixel-centre ray, optical depth filtered by 0.3 px^2
+               (instancing: its 1-sigma shapes)
     old x2/x4  the same supersampled 2x2 / 4x4 (what brute force buys)
     box        the pixel footprint (default): the box, each kernel's opacity integral kept
     gauss      the same with the box's Gaussian approximation
@@ -44,6 +45,14 @@ VARIANTS = {
     "point": {"lowpass": 0.0},
 }
 ONLY = {"box msaa": ("sorted",)}      # variants a method lacks are left out ("-")
+OLD_INSTANCING = {"radius": 1.0}       # instancing's old default shape: 1-sigma, whatever the mass
+
+
+def knobs_of(method: str, variant: str) -> dict:
+    k = dict(VARIANTS[variant])
+    if method == "instancing" and variant.startswith("old"):
+        k.update(OLD_INSTANCING)
+    return k
 DEFAULT_VARIANTS = ("old", "old x2", "old x4", "box", "gauss", "box msaa", "box x4")
 DEFAULT_CASES = ("fur_bunny:far:64", "grass:far:96", "grass:grazing:96")
 METHODS = ("sorted", "oit", "hybrid", "instancing")
@@ -94,7 +103,7 @@ def measure(case, ref_img, methods, variants, repeat):
             for k in range(repeat + 1):                  # round 0: warm-up (compiles, targets)
                 for v in mine:
                     t = time.perf_counter()
-                    img = r.render(m, **VARIANTS[v])
+                    img = r.render(m, **knobs_of(m, v))
                     dt = (time.perf_counter() - t) * 1e3
                     imgs[v] = img[..., :3]
                     if k:
@@ -151,7 +160,7 @@ def run(args) -> int:
             print(f"  {m:10s} " + "  ".join(f"{c:>{max(w, 16)}s}" for c in cells))
             for v, x in per.items():
                 rows.append({"case": case.name, "resolution": list(case.camera.resolution),
-                             "method": m, "variant": v, "knobs": VARIANTS[v], **x})
+                             "method": m, "variant": v, "knobs": knobs_of(m, v), **x})
         print("  FLIP: " + "; ".join(f"{m} " + " ".join(f"{per[v]['flip']:.3f}" if v in per else "-"
                                                     for v in args.variants)
                                      for m, per in res.items()))
