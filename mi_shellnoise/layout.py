@@ -23,9 +23,11 @@ MAX_CANDIDATES = 64         # a power of 2: the Dr.Jit port's count search halve
 MAX_GAUSSIANS = 8
 
 # name -> float32 slots of the record (ijk: the bits of int32 cell coordinates). The cut is
-# (e.x, e.y, e.z, c) of the open-boundary half-plane (cells.boundary_cut), in the w slots.
+# (e.x, e.y, e.z, c) of the open-boundary half-plane (cells.shell_cells), in the w slots;
+# slot: the record's layer number (int32 bits, ijk.w), which seeds its hash (layer_key).
 CELL_SLOTS = {
     "ijk": (0, 1, 2),
+    "slot": (3,),
     "P_local": (4, 5, 6),
     "N": (8, 9, 10),
     "T": (12, 13, 14),
@@ -47,7 +49,10 @@ def pack_cells(noise) -> np.ndarray:
     f = noise.fields
     C = len(noise.ijk)
     rec = np.zeros((C, CELL_RECORD), np.float32)
+    slot = getattr(noise, "slot", None)
+    slot = np.zeros(C, np.int64) if slot is None else np.asarray(slot, np.int64)
     values = {"ijk": np.asarray(noise.ijk, np.int64).astype(np.int32).view(np.float32),
+              "slot": slot.astype(np.int32).view(np.float32),
               "P_local": noise.P_local, "N": noise.N, "T": noise.T,
               "density": f["density"], "bend": f["bend"], "spin": f["spin"],
               "scale": f["scale"], "tint": f["tint"],

@@ -32,6 +32,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import tomllib
 from dataclasses import asdict, dataclass, field
 
@@ -39,6 +40,7 @@ import numpy as np
 
 from . import gaussian_file
 from . import files
+from . import resources
 from .camera import Camera
 from .model import fibre
 from .model import impulses as imp_mod
@@ -50,7 +52,7 @@ from .model.shell import CellSizeError, ShellNoise, build
 from . import shot
 from .shot import Light  # noqa: F401  (re-exported: scene.Light)
 
-MODEL_VERSION = "1"    # bump when the model's definition changes (reference caches key on it)
+MODEL_VERSION = "2"    # bump when the model's definition changes (reference caches key on it)
 
 
 class SceneError(ValueError):
@@ -115,6 +117,8 @@ class Scene:
     _body: object = field(default=None, repr=False)
     raw: dict = field(default_factory=dict, repr=False)
     _noise: ShellNoise | None = field(default=None, repr=False)
+    _mesh_noted: bool = field(default=False, repr=False)
+    _mesh_noted_layers: bool = field(default=False, repr=False)
 
     @property
     def base_dir(self) -> str:
@@ -190,6 +194,7 @@ class Scene:
                                      f"{sorted(meshes.PROCEDURAL)}, got {shape!r}")
                 args = {k: m[k] for k in ("size", "divisions", "radius", "subdivisions",
                                           "major_radius", "minor_radius") if k in m}
+                resources.check_procedural(shape, args, self.path)    # before building it
                 mesh = meshes.PROCEDURAL[shape](**args)
             elif "file" in m:
                 f = m["file"]
@@ -212,6 +217,12 @@ class Scene:
         meta = dict(mesh.metadata)
         mesh = type(mesh)(v, mesh.faces, process=False)
         mesh.metadata.update(meta)
+        # what a mesh file means for the shell, once per scene (procedural shapes are known:
+        # a plane is open by design)
+        if not self._mesh_noted and "shape" not in m:
+            self._mesh_noted = True
+            for line in meshes.report(mesh):
+                print(f"note: {self.path}: mesh: {line}", file=sys.stderr)
         return mesh
 
     def input_path(self, name: str, key: str) -> str:
@@ -238,6 +249,14 @@ class Scene:
                         os.path.join(self.base_dir, f))):
                     raise
         return out
+    def check_resources(self, mesh, params, n_gaussians: int, stage: str = "cells"):
+        """Refuse (ResourceError, one line) a shell whose ``stage`` cannot fit the budget."""
+        est = resources.estimate(mesh, params, n_gaussians)
+        m = self.mesh or {}
+        tr = np.abs(np.asarray(m.get("translate", (0, 0, 0)), float)).max()
+        resources.check(est, stage, scaled=float(m.get("scale", 1.0)) != 1.0,
+                        translated=bool(tr > 0.5 * est["extent"]), where=self.path)
+        return est
 
     def noise(self, time: float | None = None) -> ShellNoise:
         """The procedural definition (cells + baked fields), or the explicit Gaussians."""
@@ -253,14 +272,23 @@ class Scene:
                 self._check_cell_index(mesh)
                 prof = profile_mod.make(self.shell.get("profile"), self.base_dir)
                 t = self.render.get("time") if time is None else time
-                sn = build(mesh, self.params(), self.kernel(), self.fields, prof,
-                           self.base_dir, t)
+                params, kern = self.params(), self.kernel()
+                self.check_resources(mesh, params, len(kern))    # before the cells exist
+                sn = build(mesh, params, kern, self.fields, prof, self.base_dir, t)
+                sn.source = self.path
         except (FieldError, CellSizeError, profile_mod.ProfileError) as e:
             raise SceneError(f"{self.path}: {e}") from None
+        except resources.ResourceError as e:        # names the file and the key already
+            raise SceneError(str(e)) from None
         except ValueError as e:
             if isinstance(e, SceneError):
                 raise
             raise SceneError(f"{self.path}: shell: {e}") from None
+        if getattr(sn.cells, "dropped", 0) and not self._mesh_noted_layers:
+            self._mesh_noted_layers = True
+            print(f"note: {self.path}: mesh: {sn.cells.dropped} surface layers beyond the "
+                  "4 nearest of their cell are not stored (they get no impulses there)",
+                  file=sys.stderr)
         if time is None:
             self._noise = sn
         return sn

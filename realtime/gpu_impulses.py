@@ -33,6 +33,8 @@ class Generator:
         self.cs_imp, self.cs_exp = _SHADERS[key]
         self.bufs: dict = {}
         self.truncation = float(noise.params.truncation)
+        self.group_hint = len(noise.kernel)      # Gaussians per impulse (budget check)
+        self.source = getattr(noise, "source", "")
         self.n_impulses = 0
         self.n_gaussians = 0
         self.capacity = 0
@@ -106,6 +108,10 @@ class Generator:
             n = int(np.frombuffer(counter.read(4), np.uint32)[0])
             if n <= cap:
                 break
+            # the count is known before the buffers exist: refuse what cannot fit
+            from mi_shellnoise import resources
+            resources.check_count("realtime generator", n, int(1.25 * n) * (
+                IMP_RECORD * 4 + self.group_hint * resources.GPU_GAUSSIAN_BYTES), self.source)
             cap = int(1.25 * n) + 1024
         if cap > 2 * n + 4096:
             small = self.ctx.buffer(reserve=(int(1.25 * n) + 1024) * IMP_RECORD * 4)

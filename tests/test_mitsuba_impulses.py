@@ -85,8 +85,10 @@ def test_impulses_bit_identical(fuzz):
     assert np.all((local >= -1e-5 * h) & (local < h * (1 + 1e-5)))
     # its device memory is the layout's (cells without padding + hash table + tables)
     from mi_shellnoise import layout
-    assert ds.nbytes == (len(sn) * layout.CELL_VALUES * 4 + ds.size * 4 + layout.MAX_CANDIDATES * 4
-                         + sn.profile.size * 4 + len(sn.kernel) * layout.KERNEL_GAUSSIAN_FLOATS * 4)
+    # (+ 1: the layer count of each record's cell, for the 27-neighbour lookup)
+    assert ds.nbytes == (len(sn) * (layout.CELL_VALUES + 1) * 4 + ds.size * 4
+                         + layout.MAX_CANDIDATES * 4 + sn.profile.size * 4
+                         + len(sn.kernel) * layout.KERNEL_GAUSSIAN_FLOATS * 4)
 
 
 def test_noise_at_points_matches_numpy(fuzz):
@@ -122,3 +124,36 @@ def test_open_boundary_cut_matches_numpy():
     xz = np.abs(imp.position[:, [0, 2]])
     over = xz.max(1) > 0.5 + 1e-9                 # overhang only at the corners (cut docstring)
     assert np.all(xz[over].min(1) > 0.5 - sn.h) and over.mean() < 0.01
+
+
+def layered_scene(tmp_path, gap):
+    """FUZZ's shell on two parallel planes ``gap`` apart (a mesh file of two components)."""
+    import trimesh
+    from mi_shellnoise.model import meshes
+    a, b = meshes.plane((1.0, 1.0), 3), meshes.plane((1.0, 1.0), 3)
+    b = trimesh.Trimesh(np.asarray(b.vertices) + [0, gap, 0], b.faces, process=False)
+    trimesh.util.concatenate([a, b]).export(tmp_path / "layers.obj")
+    text = FUZZ.replace('shape = "sphere"\nradius = 0.5\nsubdivisions = 2', 'file = "layers.obj"')
+    (tmp_path / "layers.toml").write_text(text)
+    return scene_mod.load(str(tmp_path / "layers.toml")).noise()
+
+
+def test_layered_layers_match_numpy(tmp_path):
+    """Two planes h/3 apart: cells hold a record per plane (slot 0, 1) with their own
+    streams; the Dr.Jit impulses and n_a (27 neighbours x layers) are numpy's."""
+    sn = layered_scene(tmp_path, 0.08 / 3)
+    assert sn.slot.max() == 1 and np.mean(sn.slot == 1) > 0.3
+    ds = DeviceShell(sn)
+    imp = sn.impulses()
+    out = ds.all_candidates()
+    a = set(zip(imp.cell.tolist(), imp.candidate.tolist()))
+    b = set(zip(out["cell"].tolist(), out["candidate"].tolist()))
+    assert len(a) > 500 and len(a ^ b) <= max(1, len(a) // 10000)
+    assert len(set(imp.cell.tolist()) & set(np.nonzero(sn.slot == 1)[0].tolist())) > 50
+    gs = sn.gaussians()
+    rng = np.random.default_rng(3)
+    x = gs.mean[rng.integers(0, len(gs), 300)] + rng.normal(0, 0.006, (300, 3))
+    ref = gaussian.n_a(gs, x)
+    na = np.array(ds.noise_at(mi.Point3f(*[x[:, k].astype(np.float32) for k in range(3)]))[0])
+    assert (ref > 0).mean() > 0.5
+    assert np.abs(na - ref).max() < 1e-4 * ref.max()

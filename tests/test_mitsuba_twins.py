@@ -22,6 +22,9 @@ def test_hash_golden_values():
     rk = list(hashing.GOLDEN_RAND_U32)
     got = np.array(dhash.rand_u32(mi.UInt32([a for a, _ in rk]), mi.UInt32([b for _, b in rk])))
     assert got.tolist() == [hashing.GOLDEN_RAND_U32[x] for x in rk]
+    sk = list(hashing.GOLDEN_LAYER_KEY)
+    got = np.array(dhash.layer_key(mi.UInt32([a for a, _ in sk]), mi.UInt32([b for _, b in sk])))
+    assert got.tolist() == [hashing.GOLDEN_LAYER_KEY[x] for x in sk]
 
 
 def test_hash_bulk_bit_identical():

@@ -22,9 +22,13 @@ def test_bunny_surface_covered_and_closest_points_exact(h):
     assert not np.any(cl.cut)                          # closed: no boundary cut anywhere
     lifted = pts + 0.05 * m.face_normals[fi]          # the top of the shell too
     assert covered(cl, lifted).all()
-    sel = np.random.default_rng(0).choice(len(cl), 300, replace=False)
+    # a cell's first record (slot 0) is its closest point; further layers lie farther
+    sel = np.random.default_rng(0).choice(np.nonzero(cl.slot == 0)[0], 300, replace=False)
     _, d, _ = trimesh.proximity.closest_point(m, cl.centres()[sel])
     assert np.allclose(d, cl.distance[sel], atol=1e-9)
+    more = np.nonzero(cl.slot > 0)[0]
+    assert np.all(cl.distance[more] >= cl.distance[more - 1])
+    assert np.all(np.all(cl.ijk[more] == cl.ijk[more - 1], 1))
     assert np.allclose(np.linalg.norm(cl.N, axis=1), 1)
     reach = 0.05 + 0.5 * np.sqrt(3) * h                     # P is within reach of the centre
     assert np.all(np.linalg.norm(cl.P_local - 0.5 * h, axis=1) <= reach + 1e-12)

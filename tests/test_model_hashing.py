@@ -29,6 +29,9 @@ def test_golden_values():
         assert int(hashing.cell_key(i, j, k, s)) == out == py_cell_key(i, j, k, s)
     for (key, n), out in hashing.GOLDEN_RAND_U32.items():
         assert int(hashing.rand_u32(key, n)) == out == py_pcg(key ^ py_pcg(n))
+    for (key, s), out in hashing.GOLDEN_LAYER_KEY.items():
+        want = key if s == 0 else py_pcg(key ^ py_pcg(2 ** 31 + s))
+        assert int(hashing.layer_key(key, s)) == out == want
 
 
 def test_numpy_matches_pure_python_on_random_inputs():

@@ -22,8 +22,9 @@ def test_hash_golden_values(ctx):
     cases = [(0, v, 0, 0, 0) for v in hashing.GOLDEN_PCG]
     cases += [(1, i, j, k, s) for (i, j, k, s) in hashing.GOLDEN_CELL_KEY]
     cases += [(2, key, n, 0, 0) for (key, n) in hashing.GOLDEN_RAND_U32]
+    cases += [(3, key, s, 0, 0) for (key, s) in hashing.GOLDEN_LAYER_KEY]
     want = (list(hashing.GOLDEN_PCG.values()) + list(hashing.GOLDEN_CELL_KEY.values())
-            + list(hashing.GOLDEN_RAND_U32.values()))
+            + list(hashing.GOLDEN_RAND_U32.values()) + list(hashing.GOLDEN_LAYER_KEY.values()))
     args = np.zeros((len(cases), 2, 4), np.uint32)
     for n, (op, a, b, c, s) in enumerate(cases):
         args[n, 0] = [op, np.int64(a) & 0xFFFFFFFF, np.int64(b) & 0xFFFFFFFF, np.int64(c) & 0xFFFFFFFF]
@@ -172,3 +173,25 @@ def test_example_scene_impulses_equal_numpy(ctx, name):
     assert np.array_equal(got["cell"], want.cell) and np.array_equal(got["candidate"], want.candidate)
     assert np.abs(got["position"] - want.position).max() < 1e-4 * nz.h
     assert np.abs(got["frame"] - want.frame).max() < 2e-6
+
+
+def test_layered_impulses_equal_numpy(ctx, tmp_path):
+    """Two planes h/3 apart (two layers per cell, each its own stream): numpy's set."""
+    import trimesh
+    from mi_shellnoise import scene as scene_mod
+    from mi_shellnoise.model import meshes
+    a, b = meshes.plane((1.0, 1.0), 3), meshes.plane((1.0, 1.0), 3)
+    b = trimesh.Trimesh(np.asarray(b.vertices) + [0, 0.1 / 3, 0], b.faces, process=False)
+    trimesh.util.concatenate([a, b]).export(tmp_path / "layers.obj")
+    (tmp_path / "s.toml").write_text(
+        '[mesh]\nfile = "layers.obj"\n[shell]\ncell_size = 0.1\nimpulses_per_cell = 4.0\n'
+        'height = [0.0, 0.02]\n[[shell.kernel]]\nscales = [0.01, 0.01, 0.02]\nmass = 1e-3\n')
+    nz = scene_mod.load(str(tmp_path / "s.toml")).noise()
+    assert nz.slot.max() == 1
+    gen = Generator(ctx, nz)
+    gen.run_impulses()
+    got, want = gen.read_impulses(), nz.impulses()
+    assert len(want) > 500
+    assert np.isin(want.cell, np.nonzero(nz.slot == 1)[0]).mean() > 0.2
+    assert np.array_equal(got["cell"], want.cell) and np.array_equal(got["candidate"], want.candidate)
+    assert np.abs(got["position"] - want.position).max() < 1e-4 * nz.h

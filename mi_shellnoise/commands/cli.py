@@ -11,6 +11,8 @@ import importlib
 import os
 import sys
 
+from .. import resources
+
 ALLOW_HELP = ("let the scene read files under DIR too (a scene reads files under its own "
               "folder and the packaged assets only); repeatable")
 
@@ -24,6 +26,7 @@ def _leaves(p):
         for q in getattr(a, "choices", {}).values():
             out += _leaves(q)
     return out or [p]
+
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
@@ -40,6 +43,11 @@ SUBCOMMANDS = {
 }
 
 
+# the subcommands that build shells: they take --max-memory (mi_shellnoise.resources)
+BUILDS_SHELLS = ("demo", "impulses", "export", "reference", "render-sequence", "realtime",
+                 "validate", "view")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="shellnoise", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -47,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (mod, help_) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         p.set_defaults(_module=mod)
+        if name in BUILDS_SHELLS:
+            resources.add_option(p)
         if "--help" in sys.argv or "-h" in sys.argv or (len(sys.argv) > 1 and sys.argv[1] == name):
             try:
                 importlib.import_module(mod).configure(p)
@@ -73,6 +83,7 @@ def main(argv=None) -> int:
     try:
         files.reset_allowed()
         files.allow(getattr(args, "allow_path", None) or [])
+        resources.set_budget(getattr(args, "max_memory", None))
         return int(importlib.import_module(args._module).run(args) or 0)
     except (ValueError, RuntimeError, OSError) as e:
         # bad input (SceneError, model errors, a missing libLLVM): one clear line, exit 2;

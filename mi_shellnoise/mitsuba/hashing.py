@@ -39,6 +39,13 @@ def rand_u32(key, n):
     return pcg(mi.UInt32(key) ^ pcg(mi.UInt32(n)))
 
 
+def layer_key(key, layer):
+    """Key of layer ``layer`` of a cell: its key for layer 0, else rand_u32(key, 2^31 + layer)."""
+    key = mi.UInt32(key)
+    layer = mi.UInt32(layer)
+    return dr.select(layer == 0, key, rand_u32(key, layer + (1 << 31)))
+
+
 def rand01(x):
     """uint32 -> uniform in [0, 1) on a 2^-24 lattice (exact in float32)."""
     return mi.Float(mi.UInt32(x) >> 8) * TWO_M24

@@ -22,9 +22,11 @@ TABLE_SEED = 0x9E3779B9
 SQRT3 = float(np.sqrt(3.0))
 
 
-def build_table(ijk: np.ndarray):
-    """Open-addressing hash table (linear probing) of cell coordinates -> cell index + 1."""
+def build_table(ijk: np.ndarray, index: np.ndarray | None = None):
+    """Open-addressing hash table (linear probing) of cell coordinates -> record index + 1
+    (``index``: the record of each row of ``ijk``, default the row; coordinates unique)."""
     C = len(ijk)
+    index = np.arange(C) if index is None else np.asarray(index, np.int64)
     size = 1 << max(4, int(np.ceil(np.log2(max(2 * C, 1)))))
     slot = (np_hash.cell_key(ijk[:, 0], ijk[:, 1], ijk[:, 2], TABLE_SEED).astype(np.int64)
             & (size - 1))
@@ -35,7 +37,7 @@ def build_table(ijk: np.ndarray):
         free = table[s] == 0
         cand, cs = pending[free], s[free]
         _, first = np.unique(cs, return_index=True)       # one winner per free slot
-        table[cs[first]] = cand[first] + 1
+        table[cs[first]] = index[cand[first]] + 1
         won = np.zeros(len(pending), bool)
         won[np.nonzero(free)[0][first]] = True
         pending = pending[~won]
@@ -53,6 +55,14 @@ class DeviceShell:
         f32 = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
         self.C = len(sn)
         self.ijk = mi.Int32(np.ascontiguousarray(sn.ijk, np.int32).ravel())
+        # layers: a cell's records are consecutive (slot 0, 1, ...); the table finds slot 0
+        # and n_layers (on every record) says how many follow
+        slot = getattr(sn, "slot", None)
+        slot = np.zeros(self.C, np.int64) if slot is None else np.asarray(slot, np.int64)
+        first = np.nonzero(slot == 0)[0]
+        n_layers = np.diff(np.append(first, self.C))
+        self.slot = mi.UInt32(slot.astype(np.uint32))
+        self.n_layers = mi.UInt32(np.repeat(n_layers, n_layers).astype(np.uint32))
         self.P_local, self.N, self.T = f32(sn.P_local), f32(sn.N), f32(sn.T)
         cut = sn.cells.cut if sn.cells.cut is not None else np.zeros((self.C, 4))
         self.cut = f32(cut)                    # open-boundary cuts (zeros: none)
@@ -64,7 +74,7 @@ class DeviceShell:
         prof = np.asarray(sn.profile, np.float32)
         self.prof_hw = prof.shape
         self.profile = f32(prof)
-        table, self.size = build_table(np.asarray(sn.ijk, np.int64))
+        table, self.size = build_table(np.asarray(sn.ijk, np.int64)[first], first)
         self.table = mi.UInt32(table)
         k = sn.kernel
         self.G = len(k)
@@ -77,12 +87,13 @@ class DeviceShell:
     @property
     def nbytes(self) -> int:
         """Device bytes of the definition: cell records + hash table + tables."""
-        return (self.C * layout.CELL_VALUES * 4 + self.size * 4 + len(self.table_np) * 4
+        return (self.C * (layout.CELL_VALUES + 1) * 4 + self.size * 4 + len(self.table_np) * 4
                 + int(np.prod(self.prof_hw)) * 4 + self.G * layout.KERNEL_GAUSSIAN_FLOATS * 4)
 
     # ------------------------------------------------------------------ traced
     def lookup(self, i, j, k, active=True):
-        """(found, cell index) of integer cell coordinates, by probing the hash table."""
+        """(found, index of the cell's first record) of integer cell coordinates, by probing
+        the hash table."""
         mask = self.size - 1
         slot = hashing.cell_key(i, j, k, TABLE_SEED) & mask
 
@@ -186,20 +197,28 @@ class DeviceShell:
             off = mi.Vector3i(mi.Int32(n % 3) - 1, mi.Int32((n // 3) % 3) - 1,
                               mi.Int32(n // 9) - 1)
             cc = base + off
-            found, c = self.lookup(cc.x, cc.y, cc.z, active)
-            key = hashing.cell_key(cc.x, cc.y, cc.z, mi.UInt32(self.p.seed))
-            cnt = dr.select(found, self.count(key), 0)
+            found, c0 = self.lookup(cc.x, cc.y, cc.z, active)
+            cell = hashing.cell_key(cc.x, cc.y, cc.z, mi.UInt32(self.p.seed))
+            ns = dr.select(found, dr.gather(mi.UInt32, self.n_layers, c0, found), 0)
 
-            def cand_body(jj, na, col):
-                kept, _, pos, frame, s, w, tint = self.candidate(c, jj, key, jj < cnt)
-                for g in range(self.G):
-                    mean, Q, sg, mass, colour = self.gaussian(g, pos, frame, s, w, tint)
-                    val = dr.select(kept, self.density_at(x, mean, Q, sg, mass), 0.0)
-                    na += val
-                    col += val * colour
-                return jj + 1, na, col
-            _, na, col = dr.while_loop((mi.UInt32(0), na, col), lambda jj, *_: jj < cnt,
-                                       cand_body, label="candidates")
+            def layer_body(sh, na, col):          # each layer of the cell: its own stream
+                c = c0 + sh
+                key = hashing.layer_key(cell, sh)
+                cnt = self.count(key)
+
+                def cand_body(jj, na, col):
+                    kept, _, pos, frame, s, w, tint = self.candidate(c, jj, key, jj < cnt)
+                    for g in range(self.G):
+                        mean, Q, sg, mass, colour = self.gaussian(g, pos, frame, s, w, tint)
+                        val = dr.select(kept, self.density_at(x, mean, Q, sg, mass), 0.0)
+                        na += val
+                        col += val * colour
+                    return jj + 1, na, col
+                _, na, col = dr.while_loop((mi.UInt32(0), na, col), lambda jj, *_: jj < cnt,
+                                           cand_body, label="candidates")
+                return sh + 1, na, col
+            _, na, col = dr.while_loop((mi.UInt32(0), na, col), lambda sh, *_: sh < ns,
+                                       layer_body, label="layers")
             return n + 1, na, col
         _, na, col = dr.while_loop((mi.UInt32(0), mi.Float(0.0), mi.Color3f(0.0)),
                                    lambda n, *_: n < 27, nb_body, label="neighbours")
@@ -211,7 +230,8 @@ class DeviceShell:
         C = self.C
         c = dr.arange(mi.UInt32, C)
         ijk = dr.gather(mi.Vector3i, self.ijk, c)
-        key = hashing.cell_key(ijk.x, ijk.y, ijk.z, mi.UInt32(self.p.seed))
+        key = hashing.layer_key(hashing.cell_key(ijk.x, ijk.y, ijk.z, mi.UInt32(self.p.seed)),
+                                dr.gather(mi.UInt32, self.slot, c))
         cnt = np.array(self.count(key))
         cells = np.repeat(np.arange(C), cnt)
         jj = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)

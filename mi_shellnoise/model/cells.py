@@ -1,20 +1,34 @@
-"""Sparse shell cells over a triangle mesh (paper Sec. 3.1, docs/MODEL.md s6).
+"""Sparse shell cells over a triangle mesh (paper Sec. 3.1, docs/MODEL.md section 6).
 
 Cell (i, j, k) is the cube [i h, (i+1) h) x [j h, (j+1) h) x [k h, (k+1) h). The shell's cells
 are all cells whose centre lies within ``reach = max(|h_min|, |h_max|) + sqrt(3)/2 h`` of the
 surface: every point of the surface moved by a height in [h_min, h_max] along its normal lies
 in such a cell (its distance to its cell's centre is at most sqrt(3)/2 h), so the impulse test
-"the candidate lies in its own cell" loses no part of the shell. Each cell stores its closest
-surface point P (relative to the cell corner, so that float32 ports stay exact far from the
-origin), the interpolated unit vertex normal N there, and the triangle and barycentrics of P
-(for per-vertex fields). No surface parameterization is used.
+"the candidate lies in its own cell" loses no part of the shell. No surface parameterization
+is used.
+
+**One record per layer.** The surface within ``reach`` of a cell's centre (the triangles of
+the mesh clipped to that ball) falls into connected pieces: two triangles are in one piece
+when they share an edge that comes within ``reach`` of the centre (plus ``LINK_TOL`` h, so that
+rounding never splits a surface that touches the ball's boundary). Each piece is a *layer* of
+the cell and gets one record: its nearest point P to the centre (relative to the cell corner,
+so that float32 ports stay exact far from the origin), the interpolated unit vertex normal N
+there, the triangle and barycentrics of P (for per-vertex fields), its distance, the
+open-boundary cut of that layer, and ``slot`` (0 for the nearest layer, 1 for the next...).
+A single surface gives one layer (the paper's closest point); layered surfaces (fur cards over
+a body, both sides of a thin ear, a crease) give one per layer, so each gets its own impulses.
+Where two layers join within reach (the rim of a thin shape, a tube thinner than reach) they
+are one piece and the cell holds its nearest point only. At most ``MAX_LAYERS`` per cell (the
+nearest; the others are counted in ``Cells.dropped``).
 
 Construction is exact and vectorized: triangles are split (for enumeration only) until their
 edges are at most ``SPLIT`` h, each piece enumerates the cells of its bounding box grown by
 ``reach``, and the closest point of each (piece, cell) pair is computed exactly (Ericson,
-Real-Time Collision Detection 5.1.5); each cell keeps its nearest pair. The true nearest
-triangle of a cell centre within ``reach`` always has the centre in its grown box, so the
-result equals a brute-force closest-point query.
+Real-Time Collision Detection 5.1.5). The true nearest triangle of a cell centre within
+``reach`` always has the centre in its grown box, so the records equal brute-force
+closest-point queries. Memory: pairs are processed in chunks of whole bricks of
+``BRICK``^3 cells (a cell's pairs are all in one chunk) of at most about ``PAIR_CHUNK`` pairs,
+so the working set is bounded and the peak is the records plus one chunk.
 """
 from __future__ import annotations
 
@@ -24,20 +38,29 @@ import numpy as np
 import trimesh
 
 SPLIT = 2.0
-MAX_CELLS = 1 << 23
-PAIR_CHUNK = 1 << 21
+MAX_CELLS = 1 << 23        # records of one shell
+MAX_LAYERS = 4             # records (layers) per cell, the nearest
+PAIR_CHUNK = 1 << 19       # (piece, cell) pairs per chunk: the working set
+BRICK = 16                 # cells per side of the bricks chunks are made of
+LINK_TOL = 1e-6            # x h: triangles this far past reach still join pieces (rounding)
 
 
 @dataclass
 class Cells:
     h: float
-    ijk: np.ndarray        # (C, 3) int64, sorted lexicographically
-    P_local: np.ndarray    # (C, 3) closest surface point - ijk h
+    ijk: np.ndarray        # (C, 3) int64, sorted lexicographically, then by slot
+    P_local: np.ndarray    # (C, 3) closest surface point of the layer - ijk h
     N: np.ndarray          # (C, 3) unit normal at P
     face: np.ndarray       # (C,)  triangle of P (index into the cleaned mesh)
     bary: np.ndarray       # (C, 3) barycentrics of P in that triangle
     distance: np.ndarray   # (C,)  |centre - P|
     cut: np.ndarray = None  # (C, 4) open-boundary cut: keep p0 with p0 . cut[:3] <= cut[3]
+    slot: np.ndarray = None  # (C,) layer of the cell: 0 nearest, 1 next, ... (seeds its hash)
+    dropped: int = 0        # layers beyond MAX_LAYERS (not stored)
+
+    def __post_init__(self):
+        if self.slot is None:
+            self.slot = np.zeros(len(self.ijk), np.int64)
 
     def __len__(self):
         return len(self.ijk)
@@ -94,156 +117,248 @@ def _dot(u, v):
 
 
 def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
-    """The sparse cells of a shell of cell size ``h`` and height range ``height`` over ``mesh``."""
+    """The sparse cells of a shell of cell size ``h`` and height range ``height`` over ``mesh``:
+    one record per (cell, layer), see the module docstring."""
     if not (np.isfinite(h) and h > 0):
         raise ValueError(f"cell size must be a positive number, got {h}")
     reach = max(abs(height[0]), abs(height[1])) + 0.5 * np.sqrt(3.0) * h
     V = np.asarray(mesh.vertices, np.float64)
     F = np.asarray(mesh.faces, np.int64)
     vn = np.asarray(mesh.vertex_normals, np.float64)
-    # pieces for enumeration: (face, barycentric corners of the piece)
-    pv, pf, pidx = _split(V, F, SPLIT * h)
-    pn = np.cross(pv[:, 1] - pv[:, 0], pv[:, 2] - pv[:, 0])      # the pieces' planes
-    pn /= np.linalg.norm(pn, axis=1, keepdims=True)
-    pd = _dot(pn, pv[:, 0])
-    lo = np.floor((pv.min(1) - reach) / h).astype(np.int64)
-    hi = np.floor((pv.max(1) + reach) / h).astype(np.int64)
-    ext = hi - lo + 1
-    n_cells = np.prod(ext, 1)
-    if n_cells.sum() > 64 * MAX_CELLS:
+    fn = np.asarray(mesh.face_normals, np.float64)
+    topo = _edges(F)
+    # pieces, for enumeration only (closest points are taken on whole triangles)
+    pv, pf = _split(V, F, SPLIT * h)
+    tri = V[F]
+    fp = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # the triangles' planes
+    fp /= np.linalg.norm(fp, axis=1, keepdims=True)
+    fd = _dot(fp, tri[:, 0])
+    del tri
+    lo, hi = _box(pv, h, reach + LINK_TOL * h)
+    if np.prod(hi - lo + 1, 1).sum() > 64 * MAX_CELLS:
         raise ValueError(f"cell size {h} is too small for this mesh (over {MAX_CELLS} cells)")
-    best_d = {}
-    keys_all, d_all, q_all, b_all, f_all = [], [], [], [], []
-    order = np.argsort(n_cells)
-    start = 0
-    cum = np.cumsum(n_cells[order])
-    while start < len(order):
-        stop = int(np.searchsorted(cum, (cum[start - 1] if start else 0) + PAIR_CHUNK, "right"))
-        stop = max(stop, start + 1)
-        sel = order[start:stop]
-        start = stop
-        cnt = n_cells[sel]
-        piece = np.repeat(sel, cnt)
-        local = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        e = ext[piece]
-        off = np.stack([local % e[:, 0], (local // e[:, 0]) % e[:, 1], local // (e[:, 0] * e[:, 1])], 1)
-        ijk = lo[piece] + off
-        c = (ijk + 0.5) * h
-        # cheap reject by the piece's plane before the exact closest point
-        near = np.abs(_dot(c, pn[piece]) - pd[piece]) <= reach
-        piece, ijk, c = piece[near], ijk[near], c[near]
-        a, b, cc = pv[piece, 0], pv[piece, 1], pv[piece, 2]
-        q, bary = closest_point_triangle(c, a, b, cc)
-        d = np.linalg.norm(c - q, axis=1)
-        ok = d <= reach
-        keys_all.append(ijk[ok]); d_all.append(d[ok]); q_all.append(q[ok])
-        f_all.append(piece[ok]); b_all.append(bary[ok])
-    ijk = np.concatenate(keys_all) if keys_all else np.zeros((0, 3), np.int64)
-    if len(ijk) == 0:
+    if max(np.abs(lo).max(), np.abs(hi).max()) >= 2 ** 31 - BRICK:
+        raise ValueError(f"cell coordinates beyond 32 bits (the mesh reaches "
+                         f"{np.abs(V).max():.3g} from the origin with cells of {h:g})")
+    # (piece, brick) rows, sorted by brick: a chunk is a run of whole bricks
+    blo, bhi = lo // BRICK, hi // BRICK
+    bext = bhi - blo + 1
+    nb = np.prod(bext, 1)
+    piece = np.repeat(np.arange(len(pv), dtype=np.int32), nb)      # compact: 16 B a row
+    local = np.arange(nb.sum())
+    local -= np.repeat(np.cumsum(nb) - nb, nb)
+    brick = np.empty((len(piece), 3), np.int32)
+    for ax in range(3):
+        e = bext[piece, ax]
+        brick[:, ax] = blo[piece, ax] + local % e
+        local //= e
+    del local, e, blo, bhi, bext, nb
+    order = np.lexsort((brick[:, 2], brick[:, 1], brick[:, 0]))
+    piece, brick = piece[order], brick[order]
+    del order
+    cnt = np.prod(np.minimum(hi[piece], brick * BRICK + BRICK - 1)
+                  - np.maximum(lo[piece], brick * BRICK) + 1, 1)
+    del lo, hi
+    new = np.ones(len(brick), bool)
+    new[1:] = np.any(brick[1:] != brick[:-1], axis=1)
+    bstart = np.append(np.nonzero(new)[0], len(brick))       # rows of each brick
+    del new
+    cum = np.cumsum(np.add.reduceat(cnt, bstart[:-1])) if len(cnt) else np.zeros(0, np.int64)
+    parts, dropped, n_rec = [], 0, 0
+    b0 = 0
+    while b0 < len(cum):
+        b1 = max(int(np.searchsorted(cum, (cum[b0 - 1] if b0 else 0) + PAIR_CHUNK, "right")),
+                 b0 + 1)
+        rows = slice(bstart[b0], bstart[b1])
+        b0 = b1
+        part, drop = _chunk(piece[rows], brick[rows], cnt[rows], h, reach, V, F, vn, fn,
+                            topo, pv, pf, fp, fd)
+        dropped += drop
+        n_rec += len(part[0])
+        if n_rec > MAX_CELLS:
+            raise ValueError(f"over {MAX_CELLS} shell cells (the cap); raise shell.cell_size")
+        parts.append(part)
+    if n_rec == 0:
         raise ValueError("the shell has no cells (is the mesh empty?)")
-    d = np.concatenate(d_all)
-    q = np.concatenate(q_all)
-    piece = np.concatenate(f_all)
-    bary_piece = np.concatenate(b_all)
-    # nearest pair per cell: sort by (cell, distance), keep the first of each cell
-    order = np.lexsort((d, ijk[:, 2], ijk[:, 1], ijk[:, 0]))
-    ijk, d, q, piece, bary_piece = ijk[order], d[order], q[order], piece[order], bary_piece[order]
-    first = np.ones(len(ijk), bool)
-    first[1:] = np.any(ijk[1:] != ijk[:-1], axis=1)
-    ijk, d, q, piece, bary_piece = ijk[first], d[first], q[first], piece[first], bary_piece[first]
-    if len(ijk) > MAX_CELLS:
-        raise ValueError(f"{len(ijk)} shell cells: more than the cap of {MAX_CELLS}; "
-                         "raise shell.cell_size")
-    face = pf[piece]
-    bary = np.einsum("kj,kjl->kl", bary_piece, pidx[piece])   # piece barycentrics -> face's
-    nrm = np.einsum("kl,kli->ki", bary, vn[F[face]])
+    # one array at a time: lexicographic (i, j, k, slot) order
+    ijk = np.concatenate([p[0] for p in parts])
+    slot = np.concatenate([p[1] for p in parts])
+    order = np.lexsort((slot, ijk[:, 2], ijk[:, 1], ijk[:, 0]))
+    ijk, slot = ijk[order], slot[order]
+    cols = []
+    for k in range(2, 8):
+        a = np.concatenate([p[k] for p in parts])[order]
+        for p in parts:
+            p[k] = None
+        cols.append(a)
+    P_local, N, face, bary, d, cut = cols
+    return Cells(float(h), ijk, P_local, N, face, bary, d, cut, slot, dropped)
+
+
+def _edges(F):
+    """Edge topology: edge id of each (face, corner k) edge (corner k to k + 1), the number of
+    triangles on each edge, and the triangles of each edge (CSR: ``start``, ``faces``)."""
+    he = np.sort(np.stack([F, np.roll(F, -1, axis=1)], -1).reshape(-1, 2), 1)
+    _, inv, count = np.unique(he, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    order = np.argsort(inv, kind="stable")
+    start = np.concatenate([[0], np.cumsum(count)])
+    return {"edge": inv.reshape(-1, 3), "count": count, "start": start,
+            "faces": order // 3}
+
+
+def _segment(c, a, b):
+    """Closest points of segments [a, b] to points c and their distances (all (K, 3))."""
+    ab = b - a
+    t = np.clip(_dot(c - a, ab) / np.maximum(_dot(ab, ab), 1e-300), 0.0, 1.0)
+    q = a + t[:, None] * ab
+    return q, np.linalg.norm(c - q, axis=1)
+
+
+def _box(pv, h, reach):
+    """Cells of each piece's bounding box grown by reach: (lo, hi) inclusive, int64."""
+    return (np.floor((pv.min(1) - reach) / h).astype(np.int64),
+            np.floor((pv.max(1) + reach) / h).astype(np.int64))
+
+
+def _chunk(piece, brick, cnt, h, reach, V, F, vn, fn, topo, pv, pf, fp, fd):
+    """Records of the cells of whole bricks: [ijk, slot, P_local, N, face, bary, distance,
+    cut] and the number of layers dropped beyond MAX_LAYERS."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    grow = reach + LINK_TOL * h     # triangles just outside reach: connectivity only
+    lo, hi = _box(pv[piece], h, grow)
+    b = brick.astype(np.int64) * BRICK
+    clo, chi = np.maximum(lo, b), np.minimum(hi, b + BRICK - 1)
+    del lo, hi, b
+    row = np.repeat(np.arange(len(piece)), cnt)
+    local = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    e = (chi - clo + 1)[row]
+    ijk = clo[row] + np.stack([local % e[:, 0], (local // e[:, 0]) % e[:, 1],
+                               local // (e[:, 0] * e[:, 1])], 1)
+    pc = piece[row]
+    del row, local, e
+    c = (ijk + 0.5) * h
+    face = pf[pc]
+    del pc
+    near = np.abs(_dot(c, fp[face]) - fd[face]) <= grow     # cheap reject by the plane
+    ijk, face, c = ijk[near], face[near], c[near]
+    # the closest point on the whole triangle (the piece only found the pair)
+    q, bary = closest_point_triangle(c, V[F[face, 0]], V[F[face, 1]], V[F[face, 2]])
+    d = np.linalg.norm(c - q, axis=1)
+    ok = d <= grow
+    ijk, face, q, bary, d = ijk[ok], face[ok], q[ok], bary[ok], d[ok]
+    # nodes: (cell, triangle) with the triangle's nearest point (its nearest piece)
+    cells, cid = np.unique(ijk, axis=0, return_inverse=True)
+    cid = cid.reshape(-1)
+    o = np.lexsort((d, face, cid))
+    first = np.ones(len(o), bool)
+    first[1:] = (cid[o][1:] != cid[o][:-1]) | (face[o][1:] != face[o][:-1])
+    o = o[first]
+    cid, face, q, bary, d = cid[o], face[o], q[o], bary[o], d[o]
+    n = len(cid)
+    cen = (cells[cid] + 0.5) * h
+    key = cid * len(F) + face                                # sorted (cid, face)
+    # links: triangles on an edge of a node's triangle that comes within reach of the centre
+    src, dst = [np.arange(n)], [np.arange(n)]
+    bnd = []                                                 # (node, corner) boundary edges
+    for k in range(3):
+        a, b = V[F[face, k]], V[F[face, (k + 1) % 3]]
+        _, de = _segment(cen, a, b)
+        edge = topo["edge"][face, k]
+        m = de <= grow
+        cm = topo["count"][edge]
+        bnd.append(np.nonzero((de <= reach) & (cm == 1))[0])
+        idx = np.nonzero(m & (cm > 1))[0]
+        rep = np.repeat(idx, cm[idx])
+        off = np.arange(len(rep)) - np.repeat(np.cumsum(cm[idx]) - cm[idx], cm[idx])
+        other = topo["faces"][topo["start"][edge[rep]] + off]
+        want = cid[rep] * len(F) + other
+        pos = np.minimum(np.searchsorted(key, want), max(n - 1, 0))
+        hit = (key[pos] == want) & (other != face[rep])
+        src.append(rep[hit])
+        dst.append(pos[hit])
+    src, dst = np.concatenate(src), np.concatenate(dst)
+    g = coo_matrix((np.ones(len(src), np.int8), (src, dst)), shape=(n, n)).tocsr()
+    _, label = connected_components(g, directed=False)
+    # a layer's record: its nearest node (ties: the lower triangle)
+    o = np.lexsort((face, d, label))
+    first = np.ones(n, bool)
+    first[1:] = label[o][1:] != label[o][:-1]
+    rec = o[first]                                           # one node per label
+    rec = rec[d[rec] <= reach]       # a piece only within the tolerance is not a layer
+    # the layer's cut: its nearest boundary edge within reach
+    cut_q = np.zeros((0, 3))
+    bi = np.concatenate([np.full(len(b), k) for k, b in enumerate(bnd)]).astype(np.int64)
+    bn = np.concatenate(bnd)
+    if len(bn):
+        fa, kk = face[bn], bi
+        a, b = V[F[fa, kk]], V[F[fa, (kk + 1) % 3]]
+        Q, dq = _segment(cen[bn], a, b)
+        ob = np.lexsort((kk, fa, dq, label[bn]))
+        fb = np.ones(len(ob), bool)
+        fb[1:] = label[bn][ob][1:] != label[bn][ob][:-1]
+        ob = ob[fb]
+        cut_label, cut_q = label[bn][ob], Q[ob]
+        cut_e = np.cross(b[ob] - a[ob], fn[fa[ob]])
+        other = V[F[fa[ob], (kk[ob] + 2) % 3]]
+        cut_e *= np.where(_dot(cut_e, other - a[ob]) > 0, -1.0, 1.0)[:, None]  # outward
+        cut_e /= np.maximum(np.linalg.norm(cut_e, axis=1, keepdims=True), 1e-300)
+    # slots: the layers of a cell by distance
+    rc, rd = cid[rec], d[rec]
+    o = np.lexsort((face[rec], rd, rc))
+    rec = rec[o]
+    rc = rc[o]
+    start = np.ones(len(rec), bool)
+    start[1:] = rc[1:] != rc[:-1]
+    first_idx = np.maximum.accumulate(np.where(start, np.arange(len(rec)), 0))
+    slot = np.arange(len(rec)) - first_idx
+    keep = slot < MAX_LAYERS
+    dropped = int(np.sum(~keep))
+    rec, slot = rec[keep], slot[keep]
+    ijk_r = cells[cid[rec]]
+    fr, br = face[rec], bary[rec]
+    nrm = np.einsum("kl,kli->ki", br, vn[F[fr]])
     ln = np.linalg.norm(nrm, axis=1, keepdims=True)
-    fn = np.asarray(mesh.face_normals, np.float64)[face]
-    nrm = np.where(ln > 1e-12, nrm / np.maximum(ln, 1e-300), fn)
+    nrm = np.where(ln > 1e-12, nrm / np.maximum(ln, 1e-300), fn[fr])
+    cut = np.zeros((len(rec), 4))
+    if len(cut_q):
+        pos = np.searchsorted(cut_label, label[rec])
+        pos = np.minimum(pos, len(cut_label) - 1)
+        has = cut_label[pos] == label[rec]
+        en = cut_e[pos[has]]
+        Nh = nrm[has]
+        en = en - _dot(en, Nh)[:, None] * Nh                  # in the layer's tangent plane
+        en /= np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300)
+        Ql = (cut_q[pos[has]] / h - ijk_r[has]) * h
+        cut[has, :3] = en
+        cut[has, 3] = _dot(Ql, en)
     # (q / h - ijk) is exact (Sterbenz) and monotone rounding keeps a point on a cell face in
     # exactly one of the two cells: P_local(k - 1) = h (rejected), P_local(k) = 0 (kept)
-    out = Cells(float(h), ijk, (q / h - ijk) * h, nrm, face, bary, d)
-    out.cut = boundary_cut(mesh, out, reach)
-    return out
-
-
-def boundary_cut(mesh, cl: Cells, reach: float) -> np.ndarray:
-    """Per-cell half-plane that stops the tangent plane at an open mesh's boundary.
-
-    For a cell whose centre is within ``reach`` of a boundary edge, the nearest boundary point Q
-    and the edge's outward direction e (in the triangle's plane, perpendicular to the edge,
-    projected on the cell's tangent plane) give the cut: a candidate's surface position p0
-    (cell-local, before the height offset) is kept iff p0 . e <= Q_local . e. Other cells (all
-    of a closed mesh) get (0, 0, 0, 0), which keeps everything. Where two boundary edges meet
-    (a corner) only the nearest edge cuts: the shell may still overhang by less than h there.
-    """
-    C = len(cl.ijk)
-    cut = np.zeros((C, 4))
-    F = np.asarray(mesh.faces, np.int64)
-    edges = np.sort(np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], 1).reshape(-1, 2), 1)
-    _, inv, cnt = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
-    bnd = np.nonzero(cnt[inv.reshape(-1)] == 1)[0]           # (face * 3 + corner) of each
-    if len(bnd) == 0 or C == 0:
-        return cut
-    V = np.asarray(mesh.vertices, np.float64)
-    f, k = bnd // 3, bnd % 3
-    a, b = V[F[f, k]], V[F[f, (k + 1) % 3]]
-    other = V[F[f, (k + 2) % 3]]
-    e = np.cross(b - a, np.asarray(mesh.face_normals, np.float64)[f])
-    e *= np.where(_dot(e, other - a) > 0, -1.0, 1.0)[:, None]  # away from the triangle
-    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
-    # candidate (cell, edge) pairs: edge midpoints within reach + half the edge of the centre
-    from scipy.spatial import cKDTree
-    centres = cl.centres()
-    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-    near = cKDTree(centres).query_ball_point(mid, reach + half)
-    best = np.full(C, np.inf)
-    for ei, cells_i in enumerate(near):
-        if not cells_i:
-            continue
-        ci = np.asarray(cells_i)
-        ab = b[ei] - a[ei]
-        t = np.clip(((centres[ci] - a[ei]) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
-        Q = a[ei] + t[:, None] * ab
-        dist = np.linalg.norm(centres[ci] - Q, axis=1)
-        upd = (dist <= reach) & (dist < best[ci])
-        ci, Q = ci[upd], Q[upd]
-        best[ci] = dist[upd]
-        N = cl.N[ci]
-        en = e[ei] - _dot(np.broadcast_to(e[ei], N.shape), N)[:, None] * N
-        en /= np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300)
-        Ql = (Q / cl.h - cl.ijk[ci]) * cl.h
-        cut[ci, :3] = en
-        cut[ci, 3] = _dot(Ql, en)
-    return cut
+    P_local = (q[rec] / h - ijk_r) * h
+    return [ijk_r, slot.astype(np.int64), P_local, nrm, fr, br, d[rec], cut], dropped
 
 
 def _split(V, F, max_edge):
-    """Pieces of triangles with edges <= max_edge: (P, 3, 3) corners, (P,) face, (P, 3, 3)
-    barycentric coordinates of each corner in its face (to map barycentrics back)."""
+    """Pieces of triangles with edges <= max_edge: (P, 3, 3) corners and (P,) their triangle
+    (the pieces only enumerate cells: a small box per piece)."""
     verts = V[F]                                     # (T, 3, 3)
-    bar = np.broadcast_to(np.eye(3), (len(F), 3, 3)).copy()
     face = np.arange(len(F))
-    out_v, out_f, out_b = [], [], []
+    out_v, out_f = [], []
     for _ in range(40):
         e = np.max(np.linalg.norm(verts - np.roll(verts, 1, axis=1), axis=2), axis=1)
         small = e <= max_edge
-        out_v.append(verts[small]); out_f.append(face[small]); out_b.append(bar[small])
-        verts, bar, face = verts[~small], bar[~small], face[~small]
+        out_v.append(verts[small]); out_f.append(face[small])
+        verts, face = verts[~small], face[~small]
         if len(face) == 0:
             break
         m = 0.5 * (verts + np.roll(verts, -1, axis=1))       # midpoints ab, bc, ca
-        mb = 0.5 * (bar + np.roll(bar, -1, axis=1))
         a, b, c = verts[:, 0], verts[:, 1], verts[:, 2]
         ab, bc, ca = m[:, 0], m[:, 1], m[:, 2]
-        Ba, Bb, Bc = bar[:, 0], bar[:, 1], bar[:, 2]
-        Bab, Bbc, Bca = mb[:, 0], mb[:, 1], mb[:, 2]
         verts = np.concatenate([np.stack(t, 1) for t in
                                 ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
-        bar = np.concatenate([np.stack(t, 1) for t in
-                              ((Ba, Bab, Bca), (Bab, Bb, Bbc), (Bca, Bbc, Bc), (Bab, Bbc, Bca))])
         face = np.tile(face, 4)
-    return np.concatenate(out_v), np.concatenate(out_f), np.concatenate(out_b)
+    return np.concatenate(out_v), np.concatenate(out_f)
 
 
 def tangent_frame(N, direction=None):

@@ -15,8 +15,12 @@ Definition (all arithmetic on unsigned 32-bit integers, wrapping mod 2^32):
     rand_u32(key, n) = pcg(key ^ pcg(n))        n: the stream counter
     rand01(x)  = (x >> 8) * 2^-24               exact in float32, in [0, 1)
 
+    layer_key(key, s) = key if s == 0 else rand_u32(key, 2^31 + s)
+                 the key of layer s of a cell (cells.py: one record per surface layer)
+
 Stream counters of a cell: n = 0 draws the impulse count; impulse j, slot q (0..15) uses
-n = 1 + 16 j + q (slot meanings in ``impulses.SLOT``).
+n = 1 + 16 j + q (slot meanings in ``impulses.SLOT``); counters from 2^31 key the cell's
+further layers (far above the at most 1 + 16 x 64 counters of its impulses).
 """
 from __future__ import annotations
 
@@ -55,6 +59,17 @@ def rand_u32(key, n) -> np.ndarray:
     return pcg(np.asarray(key, dtype=U32) ^ pcg(np.asarray(n).astype(U32)))
 
 
+LAYER_STREAM = 1 << 31
+
+
+def layer_key(key, layer) -> np.ndarray:
+    """Key of layer ``layer`` of the cell with ``key``: the cell's key for layer 0 (a cell of
+    one surface keeps its impulses), else its stream at counter 2^31 + layer."""
+    key = np.asarray(key, dtype=U32)
+    layer = np.asarray(layer)
+    return np.where(layer == 0, key, rand_u32(key, LAYER_STREAM + layer.astype(np.int64)))
+
+
 def rand01(x) -> np.ndarray:
     """uint32 -> uniform in [0, 1) on a 2^-24 lattice (exact in float32 and float64)."""
     return (np.asarray(x, dtype=U32) >> U32(8)).astype(np.float64) * TWO_M24
@@ -70,3 +85,5 @@ GOLDEN_CELL_KEY = {  # (i, j, k, seed) -> key
     (10000000, -10000000, 3, 42): 2718542416,
 }
 GOLDEN_RAND_U32 = {(2368882721, 0): 1679859887, (2368882721, 17): 3696985297}
+GOLDEN_LAYER_KEY = {(2368882721, 0): 2368882721, (2368882721, 1): 1321507056,
+                    (2368882721, 3): 3648386509, (1882059318, 2): 1100849571}

@@ -3,8 +3,9 @@
 This docstring is the specification the Dr.Jit and GLSL ports follow step for step; the
 numbers in brackets are the stream counters of ``hashing.rand_u32``.
 
-Inputs per cell c (``cells.Cells`` and the fields baked at its surface point, ``fields``):
-integer coordinates ``ijk`` (the cell covers [ijk h, (ijk + 1) h)), the closest surface point
+Inputs per cell record c (``cells.Cells``: one record per surface layer of a cell, and the
+fields baked at its surface point, ``fields``): integer coordinates ``ijk`` (the cell covers
+[ijk h, (ijk + 1) h)), the record's layer number ``slot`` (0: the nearest), the closest surface point
 ``P`` relative to the cell's corner ``ijk h`` (``P_local = (P / h - ijk) h``: exact, so a
 surface point on a cell face belongs to exactly one cell), the unit normal ``N`` and unit
 tangent ``T`` there, and the field values ``density d`` in [0, 1], ``bend theta`` and
@@ -12,7 +13,8 @@ tangent ``T`` there, and the field values ``density d`` in [0, 1], ``bend theta`
 seed, mean impulses per cell ``lam`` (impulses per h^2 of surface), height range
 [h_min, h_max], weight range [w_min, w_max], jitters, profile image and its tiling.
 
-For cell c with key = cell_key(i, j, k, seed):
+For record c with key = layer_key(cell_key(i, j, k, seed), slot) (the cell's key for its
+nearest layer, a stream of its own for each further layer: ``hashing.layer_key``):
 
 1. Candidate count [0]: n = #{k : CDF[k] <= rand_u32(key, 0)}, CDF the uint32 table of
    :func:`count_table` (Poisson of mean 3 lam, capped at ``MAX_CANDIDATES``). The table is
@@ -27,8 +29,9 @@ For cell c with key = cell_key(i, j, k, seed):
      tangent plane belongs to one cell, so the kept impulses have exactly lam / h^2 per unit
      of surface. (The paper projects random points of the cube; that concentrates impulses
      near the cube's centre, so we sample the plane's section uniformly instead.)
-   - open-boundary cut: keep only if dot(p0, cut.xyz) <= cut.w (``cells.boundary_cut``; all
-     zeros, which keeps everything, except near an open mesh's boundary)
+   - open-boundary cut: keep only if dot(p0, cut.xyz) <= cut.w (the record's layer's nearest
+     boundary edge, ``cells.shell_cells``; all zeros, which keeps everything, except near an
+     open mesh's boundary)
    - profile (Fig. 5): uv = frac((u_0 - 1/2, u_1 - 1/2) sqrt(3) tiles + 1/2) (tangent-plane
      coordinates in units of h / tiles, 0.5 at the projected centre); I = image[min(floor(uv.y
      H), H-1), min(floor(uv.x W), W-1)] (row 0 at v = 0, nearest sample, periodic)
@@ -134,12 +137,13 @@ def sample_profile(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def generate(ijk, h, P_local, N, T, fields, params: ShellParams, profile=None,
-             chunk: int = 1 << 16, cut=None) -> Impulses:
+             chunk: int = 1 << 14, cut=None, slot=None) -> Impulses:
     """The kept impulses of the given cells (steps 1-2 above), vectorized over cells.
 
     ``fields``: mapping with per-cell arrays ``density`` (C,), ``bend`` (C,), ``spin`` (C,),
     ``scale`` (C, 3), ``tint`` (C, 3). ``profile``: (H, W) float image in [0, 1] or None.
     ``cut``: (C, 4) open-boundary cuts (``cells.Cells.cut``) or None (no boundary).
+    ``slot``: (C,) layer numbers of the records (``cells.Cells.slot``) or None (all 0).
     """
     ijk = np.asarray(ijk, np.int64).reshape(-1, 3)
     table = count_table(params.impulses_per_cell)
@@ -152,7 +156,8 @@ def generate(ijk, h, P_local, N, T, fields, params: ShellParams, profile=None,
                                np.asarray(N[sl], np.float64), np.asarray(T[sl], np.float64),
                                {k: np.asarray(v)[sl] for k, v in fields.items()},
                                params, table, prof, None if cut is None else
-                               np.asarray(cut[sl], np.float64))
+                               np.asarray(cut[sl], np.float64),
+                               None if slot is None else np.asarray(slot[sl]))
         part.cell += a
         total += len(part)
         if total > MAX_IMPULSES:
@@ -167,8 +172,10 @@ def generate(ijk, h, P_local, N, T, fields, params: ShellParams, profile=None,
 
 
 def _generate_chunk(ijk, h, P_local, N, T, fields, p: ShellParams, table, prof,
-                    cut=None) -> Impulses:
+                    cut=None, slot=None) -> Impulses:
     key = hashing.cell_key(ijk[:, 0], ijk[:, 1], ijk[:, 2], p.seed)
+    if slot is not None:
+        key = hashing.layer_key(key, slot)
     count = np.searchsorted(table, hashing.rand_u32(key, 0), side="right")  # #{table <= u}
     nmax = int(count.max()) if len(count) else 0
     j = np.arange(nmax)

@@ -82,12 +82,71 @@ def clean(m: trimesh.Trimesh, name: str = "mesh") -> trimesh.Trimesh:
     e1, e2 = uniq[faces[:, 1]] - uniq[faces[:, 0]], uniq[faces[:, 2]] - uniq[faces[:, 0]]
     area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
     scale = max(np.ptp(uniq, axis=0).max(), 1e-300)
+    n_faces = len(faces)
     faces = faces[area2 > 1e-14 * scale ** 2]
     if len(faces) == 0:
         raise MeshError(f"{name}: mesh has only degenerate triangles")
     out = trimesh.Trimesh(uniq, faces, process=False)
     out.metadata["vertex_map"] = vertex_map        # file vertex -> merged vertex
     out.metadata["source_vertices"] = len(V)
+    out.metadata["dropped_faces"] = n_faces - len(faces)
+    return out
+
+
+def topology(mesh) -> dict:
+    """Counts of what the shell cares about: connected components (of triangles sharing a
+    vertex), boundary edges (used by one triangle) and their loops, non-manifold edges (used
+    by three or more), edges whose two triangles wind the opposite way (inconsistent normals)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    F = np.asarray(mesh.faces, np.int64)
+    nv = len(mesh.vertices)
+    he = np.stack([F, np.roll(F, -1, axis=1)], -1).reshape(-1, 2)      # directed half-edges
+    key = np.sort(he, 1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    # a manifold edge is consistent when its two half-edges run opposite ways
+    fwd = np.bincount(inv, weights=(he[:, 0] < he[:, 1]).astype(float), minlength=len(cnt))
+    inconsistent = int(np.sum((cnt == 2) & (fwd != 1)))
+
+    def n_components(a, b, used):
+        g = coo_matrix((np.ones(len(a)), (a, b)), shape=(nv, nv))
+        n, lab = connected_components(g, directed=False)
+        return len(np.unique(lab[used])) if len(used) else 0
+
+    used = np.unique(F)
+    comps = n_components(np.concatenate([F[:, 0], F[:, 1]]), np.concatenate([F[:, 1], F[:, 2]]),
+                         used)
+    bnd = np.unique(key, axis=0)[cnt == 1]
+    loops = n_components(bnd[:, 0], bnd[:, 1], np.unique(bnd)) if len(bnd) else 0
+    return {"components": comps, "boundary_edges": int(len(bnd)), "boundary_loops": loops,
+            "non_manifold_edges": int(np.sum(cnt > 2)), "inconsistent_edges": inconsistent,
+            "dropped_faces": int(mesh.metadata.get("dropped_faces", 0))}
+
+
+def report(mesh) -> list[str]:
+    """One line per unusual property of the mesh and what it means for the shell."""
+    t = topology(mesh)
+    out = []
+    if t["components"] > 1:
+        out.append(f"{t['components']} connected components: each is its own surface; where "
+                   "two come within the shell's reach of each other, a cell there holds a record "
+                   "(tangent plane and impulses) for each, so both keep their density")
+    if t["boundary_edges"]:
+        out.append(f"{t['boundary_edges']} boundary edges in {t['boundary_loops']} loop(s) (an "
+                   "open mesh): the shell stops at the boundary (cut at the nearest boundary "
+                   "edge; at corners it may overhang by less than h) and the surface's other "
+                   "side shows through the openings")
+    if t["non_manifold_edges"]:
+        out.append(f"{t['non_manifold_edges']} non-manifold edges (three or more triangles on "
+                   "one edge): the surfaces meeting there share averaged vertex normals, so fur "
+                   "near them may lean the wrong way")
+    if t["inconsistent_edges"]:
+        out.append(f"{t['inconsistent_edges']} edges join triangles of opposite winding: the "
+                   "normal flips across them, so the shell grows inward on the flipped side "
+                   "and vertex normals there partly cancel")
+    if t["dropped_faces"]:
+        out.append(f"{t['dropped_faces']} degenerate triangles (zero area) dropped")
     return out
 
 

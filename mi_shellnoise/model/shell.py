@@ -55,8 +55,13 @@ class ShellNoise:
         return self.cells.N
 
     @property
+    def slot(self):
+        """(C,) layer number of each cell record (0: the cell's nearest layer)."""
+        return self.cells.slot
+
+    @property
     def cut(self):
-        """(C, 4) open-boundary cuts (zeros: none), cell-local: see cells.boundary_cut."""
+        """(C, 4) open-boundary cuts (zeros: none), cell-local: see cells.shell_cells."""
         return self.cells.cut
 
     def __len__(self):
@@ -65,17 +70,28 @@ class ShellNoise:
     def count_table(self) -> np.ndarray:
         return imp_mod.count_table(self.params.impulses_per_cell)
 
+    def check_resources(self, stage: str):
+        """Refuse (resources.ResourceError) an expansion that cannot fit the memory budget."""
+        from .. import resources
+        if self.mesh is None:
+            return
+        d = float(np.mean(self.fields["density"])) if len(self) else 0.0
+        est = resources.estimate(self.mesh, self.params, len(self.kernel), d)
+        resources.check(est, stage, where=getattr(self, "source", ""))
+
     def impulses(self) -> imp_mod.Impulses:
         if self.cells is None:
             raise ValueError("an explicit shell has no procedural impulses; use gaussians()")
+        self.check_resources("impulses")
         return imp_mod.generate(self.cells.ijk, self.h, self.cells.P_local, self.cells.N,
                                 self.T, self.fields, self.params, self.profile,
-                                cut=self.cells.cut)
+                                cut=self.cells.cut, slot=self.cells.slot)
 
     def gaussians(self) -> GaussianSet:
         """The explicit world-space Gaussians of the noise (one row per Gaussian)."""
         if self.cells is None:
             return self.explicit
+        self.check_resources("gaussians")
         return imp_mod.to_gaussians(self.impulses(), self.kernel, self.params.truncation)
 
     def definition_bytes(self) -> int:

@@ -12,5 +12,6 @@ void main() {
     uvec4 a = args[2 * i], b = args[2 * i + 1];
     if (a.x == 0u) res[i] = pcg(a.y);
     else if (a.x == 1u) res[i] = cell_key(ivec3(int(a.y), int(a.z), int(a.w)), b.x);
-    else res[i] = rand_u32(a.y, a.z);
+    else if (a.x == 2u) res[i] = rand_u32(a.y, a.z);
+    else res[i] = layer_key(a.y, a.z);
 }

@@ -13,4 +13,6 @@ uint cell_key(ivec3 c, uint seed) {
     return pcg(h + uint(c.z));
 }
 uint rand_u32(uint key, uint n) { return pcg(key ^ pcg(n)); }
+// key of layer s of a cell (one record per surface layer): the cell's key for s = 0
+uint layer_key(uint key, uint s) { return s == 0u ? key : rand_u32(key, 2147483648u + s); }
 float rand01(uint x) { return float(x >> 8u) * (1.0 / 16777216.0); }   // exact in float32

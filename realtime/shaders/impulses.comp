@@ -32,7 +32,7 @@ void main() {
     int c = int(gl_GlobalInvocationID.x + gl_GlobalInvocationID.y * uint(groups_x) * 64u);
     if (c >= n_items) return;
     Cell cl = cells[c];
-    uint key = cell_key(cl.ijk.xyz, seed);
+    uint key = layer_key(cell_key(cl.ijk.xyz, seed), uint(cl.ijk.w));   // ijk.w: the layer
     uint u0 = rand_u32(key, 0u);
     uint n = 0u;
     for (int k = 0; k < MAX_CANDIDATES; ++k) n += count_table[k] <= u0 ? 1u : 0u;
