@@ -194,7 +194,10 @@ class Scene:
                                      f"{sorted(meshes.PROCEDURAL)}, got {shape!r}")
                 args = {k: m[k] for k in ("size", "divisions", "radius", "subdivisions",
                                           "major_radius", "minor_radius") if k in m}
-                resources.check_procedural(shape, args, self.path)    # before building it
+                try:                                   # before building it
+                    resources.check_procedural(shape, args, self.path)
+                except resources.ResourceError as e:   # names the file and the key
+                    raise SceneError(str(e)) from None
                 mesh = meshes.PROCEDURAL[shape](**args)
             elif "file" in m:
                 f = m["file"]

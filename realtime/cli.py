@@ -79,7 +79,8 @@ def configure(p):
     p.add_argument("--radius", type=float,
                    help="instancing: opaque shape radius in sigmas (default: each Gaussian's "
                         "shape of the same coverage)")
-    p.add_argument("--step", type=float, help="raymarch: step length, world units (default h/16)")
+    p.add_argument("--step", type=float, help="raymarch: step length, world units (default "
+                   "h/16, or half the smallest filtered Gaussian sigma when larger)")
     p.add_argument("--t-stop", type=float, dest="t_stop",
                    help="raymarch: stop below this transmittance (default 1e-4)")
     p.add_argument("--sort", choices=("auto", "cpu", "gpu"),
@@ -180,7 +181,10 @@ def format_stats(st, generate_ms=None) -> str:
     for name, p in st["passes"].items():
         q = "      n/a" if p["gpu_ms"] is None else f"{p['gpu_ms']:9.2f}"
         lines.append(f"  {name:16s} {p['wall_ms']:9.2f} ms wall  {q} ms GPU query"
-                     + (f"  {p['fragments']} fragments" if "fragments" in p else ""))
+                     + (f"  {p['fragments']} fragments" if "fragments" in p else "")
+                     + (f"  {p['passes']} passes, step {p['step']:.4g}"
+                        + (f", {p['rays_cut']} rays cut by the driver and resumed"
+                           if p.get("rays_cut") else "") if "passes" in p else ""))
     mem = st["memory"]
     lines.append("  GPU memory: " + ", ".join(f"{k} {v / 2**20:.2f} MiB" for k, v in mem.items())
                  + f" (total {sum(mem.values()) / 2**20:.2f} MiB)")
