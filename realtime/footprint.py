@@ -33,6 +33,18 @@ first convolve the kernel with the pixel. Two parts:
    finite; in the limit it is a line of zero width). Truncation at r_c is left out of A
    (0.3 % of the mass at r_c = 3).
 
+3. **The box's shape** (footprint "box", the default). A Gaussian smaller than the pixel must
+   deposit its coverage in the pixel it lies in, wherever in it (the box is a partition of
+   unity; its Gaussian approximation at 1/12 px^2 deposits 0.4x to 1.9x depending on the
+   sub-pixel position). Per fragment the filtered optical depth is multiplied by the exact box
+   over its Gaussian approximation per axis (erf of the box over the projected marginals, their
+   correlation folded in so that their product keeps the determinant), and the mass factor is
+   taken from ``box_table``: the box-shaped profile's own opacity integral solved numerically
+   (2.5 % better than the Gaussian's c for dense pixel-sized kernels). Both are blended in for
+   Gaussians under 0.7 box widths (fully under 0.35): for wider ones the Gaussian filter is
+   exact to its ripple 2 exp(-2 pi^2 (s^2 + 1/12)) and an axis-aligned box stand-in would
+   misshape elongated, rotated kernels (grass blades).
+
 The direction of projection is the ray to the Gaussian's centre (one value per Gaussian and
 view, computed in the vertex shader). Compositing several kernels in one pixel multiplies
 their pixel-averaged transmittances: exact in expectation for kernels placed independently
@@ -130,6 +142,76 @@ def gauss_scale(tau0, rho, rc):
     tau1 = ein_rc_inv(rho * ein_rc(tau0, rc), rc)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(rho * tau0 > 0, tau1 / (rho * tau0), 1.0)
+
+
+def truncated_coverage(tau0, rc):
+    """Opacity integral over 2 pi P of a Gaussian truncated at rc (projected profile
+    tau0 e^-u erf(sqrt(rc^2/2 - u)), u = e2 / 2), by Gauss-Legendre quadrature in u (64
+    points, to 1e-6 relative): the exact value ein_rc approximates."""
+    tau0 = np.atleast_1d(np.asarray(tau0, np.float64))
+    U = 0.5 * rc * rc
+    x, w = np.polynomial.legendre.leggauss(64)
+    # u = U (1 - s^2) puts the nodes densest at the rim, where erf's square root has its kink
+    sq = 0.5 * (x + 1)                               # s in (0, 1)
+    u = U * (1 - sq * sq)
+    du = U * 2 * sq * 0.5 * w
+    prof = np.exp(-u) * erf(np.sqrt(np.maximum(U - u, 0.0)))
+    return np.sum(-np.expm1(-tau0[:, None] * prof[None]) * du[None], axis=1)
+
+
+BOX_SIGMA_MAX = 2.0              # px (in box widths): wider Gaussians take the Gaussian factor
+BOX_TABLE = (24, 33)             # samples of each sigma axis and of log10 tau0 in [-4, 4]
+
+
+def box_sigma_axis(n=BOX_TABLE[0]):
+    """The table's sigma samples (box widths): sigma = u / (2 (1 - u)), u uniform in [0, 0.8]."""
+    u = np.linspace(0.0, 0.8, n)
+    return np.maximum(0.5 * u / (1 - u), 1e-3)
+
+
+def box_table(rc, n_sigma=BOX_TABLE[0], n_tau=BOX_TABLE[1], grid=128):
+    """Mass factor c of the pixel box (footprint "box"), float32 (n_sigma, n_sigma, n_tau), axes
+    (sigma_y, sigma_x, log10 tau0): the filtered profile the fragments draw, c M (box * N(sx^2))
+    (box * N(sy^2)) x the dilated Gaussian's truncation at rc, keeps the kernel's exact opacity
+    integral 2 pi sx sy truncated_coverage(tau0) (sigmas in box widths, axis-aligned; solved on
+    a grid of the profile, numerically). Limits: c -> 1 for wide or faint Gaussians, the flat
+    box -ln(1 - A) / M for dense sub-pixel ones."""
+    sig = box_sigma_axis(n_sigma)
+    tau0 = 10.0 ** np.linspace(-4, 4, n_tau)
+    b2 = 1.0 / 12
+    E = truncated_coverage(tau0, rc)
+    Ts = np.geomspace(1e-16, 1e8, 97)
+    out = np.zeros((n_sigma, n_sigma, n_tau))
+    prof = []
+    for sg in sig:
+        v = sg * sg + b2
+        h = rc * np.sqrt(v)
+        x = (np.arange(grid) + 0.5) / grid * 2 * h - h
+        k = 0.5 * (erf((x + 0.5) / (np.sqrt(2) * sg)) - erf((x - 0.5) / (np.sqrt(2) * sg)))
+        prof.append((x, k, v, 2 * h / grid))
+    for i in range(n_sigma):
+        xi, ki, vi, di = prof[i]
+        for j in range(i + 1):
+            xj, kj, vj, dj = prof[j]
+            e2 = xi[:, None] ** 2 / vi + xj[None, :] ** 2 / vj
+            K = np.outer(ki, kj) * erf(np.sqrt(np.maximum(rc * rc - e2, 0.0) / 2))
+            K = K[K > 0]
+            C = np.array([np.sum(-np.expm1(-T * K)) for T in Ts]) * di * dj
+            A = 2 * np.pi * sig[i] * sig[j] * E
+            T = np.exp(np.interp(np.log(A), np.log(np.maximum(C, 1e-300)), np.log(Ts)))
+            out[i, j] = out[j, i] = T / (2 * np.pi * sig[i] * sig[j] * tau0)
+    return out.astype(np.float32)
+
+
+def box_scale(tau0, sx, sy, table):
+    """The table's c at (tau0, sx, sy in box widths <= BOX_SIGMA_MAX), trilinear as the GPU's
+    3D texture samples it (the twin of common.glsl box_scale)."""
+    from scipy.interpolate import RegularGridInterpolator
+    n_s, _, n_t = table.shape
+    u = lambda s: np.clip(2 * s / (1 + 2 * s), 0, 0.8) / 0.8 * (n_s - 1)
+    f = RegularGridInterpolator((np.arange(n_s), np.arange(n_s), np.arange(n_t)), table)
+    v = (np.clip(np.log10(np.maximum(tau0, 1e-30)), -4, 4) + 4) / 8 * (n_t - 1)
+    return f(np.stack(np.broadcast_arrays(u(sy), u(sx), v), -1))
 
 
 def filter_sigma(camera, means, variance=PIXEL_VARIANCE):

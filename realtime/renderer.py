@@ -38,6 +38,7 @@ METHOD_KNOBS = {"instancing": _SPLAT | {"radius"},
                 "sorted": _SPLAT | {"sort", "msaa"},
                 "raymarch": frozenset({"lowpass", "supersample", "step", "t_stop"})}
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
+_BOX_TABLES: dict = {}  # (context, truncation) -> the box footprint's 3D texture
 LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
                         # filtered thickness); the splatting methods use the pixel's own filter
 FOOTPRINTS = ("box", "gauss", "depth")         # shaders' footprint = 2, 1, 0
@@ -206,9 +207,26 @@ class Renderer:
         near = float(np.linalg.norm(np.maximum(0, np.maximum(lo - o, o - hi))))
         return max(near, 1e-6 * far, 1e-12), max(far, 1e-12)
 
+    def bind_box_table(self, prog):
+        """The pixel box's mass-factor table (footprint.box_table) at texture unit 14, for
+        programs that sample it (one 3D texture per context and truncation, built once)."""
+        if "box_c" not in prog:
+            return
+        key = (id(self.ctx), float(self.truncation))
+        if key not in _BOX_TABLES:
+            import moderngl
+            tab = footprint_mod.box_table(float(self.truncation))
+            n_s, _, n_t = tab.shape
+            tex = self.ctx.texture3d((n_t, n_s, n_s), 1, tab.tobytes(), dtype="f4")
+            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            tex.repeat_x = tex.repeat_y = tex.repeat_z = False
+            _BOX_TABLES[key] = tex
+        _BOX_TABLES[key].use(location=14)
+
     def draw_splats(self, prog, order=None, gauss=None):
         """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices."""
         import moderngl
+        self.bind_box_table(prog)
         (gauss or self.gauss_buffer).bind_to_storage_buffer(0)
         (order or self._dummy).bind_to_storage_buffer(1)
         if "use_order" in prog:
@@ -219,6 +237,7 @@ class Renderer:
 
     def draw_fullscreen(self, prog):
         import moderngl
+        self.bind_box_table(prog)
         self.gauss_buffer.bind_to_storage_buffer(0)
         vao = self.ctx.vertex_array(prog, [])
         vao.render(moderngl.TRIANGLES, vertices=3)

@@ -75,6 +75,42 @@ def test_projected_area_of_sheets_and_volumes():
     assert F.projected_area([0.2, 0.5, 0.0], [1.0, 0, 0]) == 0.0                # edge-on: no area
 
 
+def box_profile_coverage(T, sx, sy, rc=RC, n=200):
+    """Opacity integral of T (box * N(sx^2)) (box * N(sy^2)) x the truncation of the dilated
+    Gaussian (box width 1), on a finer grid than the table's."""
+    def axis(s):
+        v = s * s + 1 / 12
+        h = rc * np.sqrt(v)
+        x = (np.arange(n) + 0.5) / n * 2 * h - h
+        k = 0.5 * (special.erf((x + 0.5) / (np.sqrt(2) * s)) - special.erf((x - 0.5) / (np.sqrt(2) * s)))
+        return x, k, v, 2 * h / n
+    (x, kx, vx, dx), (y, ky, vy, dy) = axis(sx), axis(sy)
+    e2 = y[:, None] ** 2 / vy + x[None, :] ** 2 / vx
+    K = np.outer(ky, kx) * special.erf(np.sqrt(np.maximum(rc * rc - e2, 0) / 2))
+    return float(np.sum(-np.expm1(-T * K)) * dx * dy)
+
+
+@pytest.fixture(scope="module")
+def table():
+    return F.box_table(RC)
+
+
+def test_box_table_keeps_the_opacity_integral(table):
+    """The box's mass factor between the table's samples: the box-shaped profile scaled by c
+    covers the kernel's exact opacity integral (1.5 %, finer grid, off-grid points); faint or
+    wide kernels keep c ~ 1, dense sub-pixel ones get the flat box's -ln(1 - A) / M."""
+    for sx, sy, tau0 in ((0.05, 0.07, 3.0), (0.3, 0.12, 10.0), (0.45, 0.9, 0.5), (1.3, 0.6, 30.0),
+                         (0.2, 0.2, 0.01)):
+        c = float(F.box_scale(tau0, sx, sy, table)[0])
+        want = 2 * np.pi * sx * sy * F.truncated_coverage(tau0, RC)[0]
+        got = box_profile_coverage(c * 2 * np.pi * sx * sy * tau0, sx, sy)
+        assert abs(got / want - 1) < 0.015, (sx, sy, tau0, c, got, want)
+    assert F.box_scale(1e-4, 1.9, 1.9, table)[0] == pytest.approx(1.0, abs=2e-3)
+    A = 2 * np.pi * 0.01 * 0.01 * F.truncated_coverage(20.0, RC)[0]          # ~0.01 px: flat box
+    flat = -np.log1p(-A) / (2 * np.pi * 0.01 * 0.01 * 20.0 * 0.99)
+    assert float(F.box_scale(20.0, 0.01, 0.01, table)[0]) == pytest.approx(flat, rel=0.03)
+
+
 moderngl = pytest.importorskip("moderngl")
 from realtime import context  # noqa: E402
 
@@ -102,6 +138,29 @@ def test_glsl_footprint_functions_match_the_twin():
     assert rel(got[:, 2], F.ein_rc(x32, RC)).max() < 1e-3             # Ein(x) - Ein(x q) cancels
     fine = ok & (y32 < 4.0)                                           # below saturation (4.55)
     assert rel(got[fine, 3], F.ein_rc_inv(y32[fine], RC)).max() < 2e-3
+
+
+def test_glsl_box_table_matches_the_twin(table):
+    """common.glsl box_scale (the 3D texture, trilinear) against footprint.box_scale."""
+    from realtime.renderer import Renderer
+    ctx = context.create()
+    rng = np.random.default_rng(3)
+    n = 300
+    args = np.stack([10 ** rng.uniform(-4, 4, n), rng.uniform(0.001, 2, n), rng.uniform(0.001, 2, n),
+                     np.zeros(n)], 1)
+    r = Renderer(GaussianSet(np.zeros((1, 3)), [np.eye(3)], [[0.1] * 3], [0.01], [[1, 1, 1]]),
+                 CAM)
+    cs = context.compute(ctx, "depth_probe.comp")
+    r.bind_box_table(cs)
+    inp = ctx.buffer(args.astype(np.float32).tobytes())
+    out = ctx.buffer(reserve=16 * n)
+    inp.bind_to_storage_buffer(1)
+    out.bind_to_storage_buffer(2)
+    context.set_uniforms(cs, {"mode": 3, "n_items": n, "rc": RC, "lowpass": 1 / 12})
+    cs.run(n)
+    got = np.frombuffer(out.read(), np.float32).reshape(n, 4)[:, 0].astype(np.float64)
+    want = F.box_scale(args[:, 0], args[:, 1], args[:, 2], table)
+    assert np.isfinite(got).all() and np.max(np.abs(got / want - 1)) < 0.02
 
 
 # --------------------------------------------------------------------------- rendered

@@ -197,10 +197,31 @@ float box_ratio(float d, float sig) {
     float gau = exp(-0.5 * d * d / v) * inversesqrt(2.0 * PI * v);
     return gau > 1e-30 ? box / gau : 0.0;
 }
+// How much of the box a Gaussian takes: 1 below 0.35 box widths, 0 above 0.7 (its larger axis-
+// aligned std dev). The box's shape matters for sub-pixel Gaussians (their deposit must not
+// depend on where in the pixel they lie); for wider ones its Gaussian approximation is exact to
+// the ripple 2 exp(-2 pi^2 (s^2 + 1/12)) < 0.2 %, and the axis-aligned stand-in of an elongated,
+// rotated one (a grass blade) would misshape it.
+float box_weight(vec4 fp) {
+    return fp.z < 0.0 ? 0.0 : smoothstep(0.7, 0.35, max(fp.z, fp.w) / sqrt(12.0 * lowpass));
+}
 // Factor turning a Gaussian's filtered optical depth at image point p into its box-filtered one.
 float box_factor(vec2 p, vec4 fp) {
-    if (fp.z < 0.0) return 1.0;
-    return box_ratio(p.x - fp.x, fp.z) * box_ratio(p.y - fp.y, fp.w);
+    float b = box_weight(fp);
+    if (!(b > 0.0)) return 1.0;
+    return mix(1.0, box_ratio(p.x - fp.x, fp.z) * box_ratio(p.y - fp.y, fp.w), b);
+}
+// Mass factor of the pixel box (footprint 2) for Gaussians of projected std devs (sx, sy) up
+// to BOX_SIGMA_MAX box widths: the table footprint.box_table solved numerically (the box-shaped,
+// truncated profile the fragments draw keeps the exact opacity integral), sampled trilinearly.
+layout(binding = 14) uniform sampler3D box_c;       // x: log10 tau0 in [-4, 4], y: sx, z: sy
+const float BOX_SIGMA_MAX = 2.0;
+float box_scale(float tau0, vec2 sig) {
+    vec3 n = vec3(textureSize(box_c, 0));
+    vec2 u = clamp(2.0 * sig / (1.0 + 2.0 * sig), 0.0, 0.8) / 0.8;
+    float v = (clamp(log(max(tau0, 1e-30)) / log(10.0), -4.0, 4.0) + 4.0) / 8.0;
+    vec3 t = (vec3(v, u) * (n - 1.0) + 0.5) / n;
+    return texture(box_c, t).r;
 }
 // Mass factors of kernel k's Gaussians under the pixel filter (footprint >= 1), seen along the
 // ray to the kernel's centre: each Gaussian's c (its opacity integral kept), times the kernel's
@@ -226,7 +247,17 @@ void kernel_footprint(int k, out float cs[KG]) {
     for (int i = 0; i < KG; ++i) {
         pk[i] = gauss_peaks(gs[k * KG + i], d, L);
         float a = gs[k * KG + i].mean_mass.w / (L * L);
+        vec4 fp = screen_footprint(gs[k * KG + i]);
+        vec2 sw = fp.zw / sqrt(12.0 * lowpass);             // std devs in box widths
         if (pk[i].Pf > 0.0 && a > 0.0) cs[i] = pk[i].tau1 * 2.0 * PI * pk[i].Pf / a;
+        if (fp.z >= 0.0 && max(sw.x, sw.y) <= BOX_SIGMA_MAX && a > 0.0) {
+            // the box's factor over the Gaussian filter's, both for the axis-aligned stand-in
+            // (exact for an axis-aligned Gaussian; a rotated one keeps its own Gaussian factor)
+            vec2 v = sw * sw + 1.0 / 12.0;
+            float rho = sw.x * sw.y * inversesqrt(v.x * v.y);
+            float cg = rho > 0.0 && rho < 1.0 ? ein_rc_inv(rho * ein_rc(pk[i].tau0)) / (rho * pk[i].tau0) : 1.0;
+            cs[i] *= pow(box_scale(pk[i].tau0, sw) / max(cg, 1e-30), box_weight(fp));
+        }
     }
 #if KG > 1
     vec3 e1 = normalize(cross(d, abs(d.y) < 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));

@@ -8,6 +8,7 @@ layout(local_size_x = 1) in;
 //         half-width of support, line mass) of gauss_seg + seg_tau
 // mode 2: per item (x, y, -, -): out = (ein(x), ein_inv(y), ein_rc(x), ein_rc_inv(y)), the pixel
 //         footprint's functions (realtime/footprint.py is their float64 twin)
+// mode 3: per item (tau0, sx, sy, -): out = (box_scale(tau0, (sx, sy)), 0, 0, 0), the box table
 layout(std430, binding = 1) readonly buffer In { vec4 args[]; };
 layout(std430, binding = 2) writeonly buffer Out { vec4 res[]; };
 uniform int mode;
@@ -21,6 +22,9 @@ void main() {
     } else if (mode == 2) {
         vec4 a = args[i];
         res[i] = vec4(ein(a.x), ein_inv(a.y), ein_rc(a.x), ein_rc_inv(a.y));
+    } else if (mode == 3) {
+        vec4 a = args[i];
+        res[i] = vec4(box_scale(a.x, a.yz), 0.0, 0.0, 0.0);
     } else {
         vec4 a = args[2 * i], b = args[2 * i + 1];
         Seg s = gauss_seg(gs[i], a.xyz, b.xyz, 1.0);
