@@ -119,3 +119,19 @@ def test_cell_building_memory_per_cell(monkeypatch):
     per_cell = (p1 - p0) / (n1 - n0)
     assert n1 > 1.8 * n0 and per_cell < resources.RECORD_BYTES, (n0, n1, per_cell)
     assert p1 < n1 * resources.RECORD_BYTES + 50e6, p1
+
+
+def test_realtime_generator_refuses_before_allocating():
+    """The GPU generator counts the impulses first and checks their buffers against the
+    budget before allocating them."""
+    pytest.importorskip("moderngl")
+    from realtime.renderer import Renderer
+    sc = scene_mod.loads('[mesh]\nshape = "sphere"\nsubdivisions = 3\n[shell]\ncell_size = 0.05\n'
+                         'impulses_per_cell = 4.0\n' + KERNEL)
+    sn = sc.noise()
+    n = len(sn.impulses())
+    resources.set_budget(n * 50)               # under the n x (96 + 80) bytes of the buffers
+    with pytest.raises(resources.ResourceError, match="impulses_per_cell"):
+        Renderer(sn, sc.camera)
+    resources.set_budget(n * 1000)
+    assert abs(Renderer(sn, sc.camera).generator.n_impulses - n) <= max(1, n // 10000)
