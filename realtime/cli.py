@@ -18,7 +18,7 @@ KNOBS = tuple(sorted(set().union(*METHOD_KNOBS.values())))
 # accepted ranges of the knobs (lo, hi, integer): beyond them a frame is blank or meaningless
 RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False), "supersample": (1, 16, True),
           "depth_unit": (1e-9, 1e9, False), "alpha_cut": (0.0, 1.0, False),
-          "radius": (1e-3, 6.0, False), "step": (1e-12, 1e9, False),
+          "radius": (1e-3, 6.0, False), "step": (1e-12, 1e9, False), "step_rel": (1e-6, 1e3, False),
           "t_stop": (0.0, 0.5, False)}
 MAX_PIXELS = 4096 * 4096     # a frame's render targets: about 64 bytes a pixel
 
@@ -54,13 +54,25 @@ def check_resolution(resolution, key: str) -> None:
                          "targets of a frame take about 64 bytes a pixel)")
 
 
+def measured_defaults() -> str:
+    """One line per method: the knobs it starts from (realtime/defaults.json)."""
+    from . import defaults
+    rows = [f"{m}: " + (", ".join(f"{k}={v}" for k, v in defaults.knobs(m).items()) or "-")
+            for m in METHODS]
+    return ("knobs not given take the measured defaults (realtime/defaults.json, the knee of "
+            "each method's error-vs-time front; `shellnoise validate --write-defaults`): "
+            + "; ".join(rows))
+
+
+
 def configure(p):
+    p.epilog = measured_defaults()
     p.add_argument("scene", help="scene TOML")
     p.add_argument("-o", "--output", required=True, help="output image (.exr linear, .png sRGB)")
     p.add_argument("--method", choices=METHODS, default="hybrid")
-    p.add_argument("--ns", type=int, help="samples per kernel ray, Eq. 10 (0: analytic; default 0)")
+    p.add_argument("--ns", type=int, help="samples per kernel ray, Eq. 10 (0: analytic)")
     p.add_argument("--weight", type=int, choices=(0, 7, 8, 9, 10),
-                   help="OIT depth weight: 0 constant, 7-10 McGuire-Bavoil 2013 Eq. 7-10 (default 7)")
+                   help="OIT depth weight: 0 constant, 7-10 McGuire-Bavoil 2013 Eq. 7-10")
     p.add_argument("--depth-unit", type=float, dest="depth_unit",
                    help="world length of the weight functions' depth unit (default 1)")
     p.add_argument("--lowpass", type=float,
@@ -81,6 +93,8 @@ def configure(p):
                         "shape of the same coverage)")
     p.add_argument("--step", type=float, help="raymarch: step length, world units (default "
                    "h/16, or half the smallest filtered Gaussian sigma when larger)")
+    p.add_argument("--step-rel", type=float, dest="step_rel",
+                   help="raymarch: step as a fraction of the cell size h (default 1/16)")
     p.add_argument("--t-stop", type=float, dest="t_stop",
                    help="raymarch: stop below this transmittance (default 1e-4)")
     p.add_argument("--sort", choices=("auto", "cpu", "gpu"),

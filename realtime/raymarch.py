@@ -117,14 +117,20 @@ def grid(r, timer, lowpass):
     return r.grid
 
 
-def render(r, timer, step=None, lowpass=None, t_stop=1e-4):
+def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None):
+    """``step``: world units; else ``step_rel`` x h (h: the shell's cell size, or the grid's
+    cell for explicit Gaussians; default 1/16), never finer than half the finest dilated
+    Gaussian (below)."""
     lp = r_lowpass(lowpass)
     g = grid(r, timer, lp)
     h = r.generator.h if r.generator is not None else g.c
-    # default: h / 16, or half the finest dilated Gaussian where the filter makes every
+    # default: step_rel h, or half the finest dilated Gaussian where the filter makes every
     # Gaussian wider (low resolutions): the midpoint rule's error on a Gaussian of sigma s at
     # step s / 2 is the truncation's (about 0.2 % of its mass), a finer step only costs time
-    step = float(step) if step else max(h / 16, g.sigma_min / 2)
+    rel = 1 / 16 if step_rel is None else float(step_rel)
+    if not (np.isfinite(rel) and rel > 0):
+        raise ValueError(f"step_rel must be a positive number, got {step_rel}")
+    step = float(step) if step else max(rel * h, g.sigma_min / 2)
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive number, got {step}")
     if not (np.isfinite(t_stop) and 0 <= t_stop < 1):

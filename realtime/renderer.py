@@ -12,6 +12,8 @@ the splatting methods: ``ns`` (0: analytic optical depth per kernel; N: Eq. 10 w
 ``footprint`` and ``lowpass`` (the pixel filter, Eq. 4, docs/MODEL.md s10: :func:`filter_uniforms`). Every method takes
 ``supersample`` = N: rendered at N x N the resolution, box-downsampled on the GPU (the pixel
 filter then acts on the sub-pixels, so the two compose into the pixel's box).
+Knobs not given take the measured defaults of ``defaults.json`` (``realtime.defaults``: the knee
+of each method's error-vs-time front), then the method's own keyword defaults.
 
 Kernels: ``group`` consecutive Gaussians of the Gaussian buffer (binding 0); a ShellNoise's
 impulses are generated and expanded on the GPU (``gpu_impulses``), so a field or kernel edit
@@ -25,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import context, gaussians
+from . import context, defaults, gaussians
 from . import footprint as footprint_mod
 
 METHODS = ("instancing", "oit", "hybrid", "sorted", "raymarch")
@@ -36,7 +38,7 @@ METHOD_KNOBS = {"instancing": _SPLAT | {"radius"},
                 "oit": _SPLAT | {"weight", "depth_unit"},
                 "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
                 "sorted": _SPLAT | {"sort", "msaa"},
-                "raymarch": frozenset({"lowpass", "supersample", "step", "t_stop"})}
+                "raymarch": frozenset({"lowpass", "supersample", "step", "step_rel", "t_stop"})}
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
 _BOX_TABLES: dict = {}  # (context, truncation) -> the box footprint's 3D texture
 LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
@@ -244,18 +246,25 @@ class Renderer:
         vao.release()
 
     # ------------------------------------------------------------------ rendering
-    def render(self, method: str, lit: bool = True, supersample: int = 1, **knobs) -> np.ndarray:
+    def render(self, method: str, lit: bool = True, supersample: int | None = None,
+               measured: bool = True, **knobs) -> np.ndarray:
         """Render one frame: float32 (H, W, 4), top row first; stats in ``last_stats``.
         With a lit shot (``set_shot``) the noise is shaded and composited over the scene's
         surfaces (``lit=False``: the unlit noise alone, as without a shot).
 
         ``supersample`` = N renders N W x N H pixels (the camera's sub-pixels, each with the
         method's own pixel filter at that size) and box-downsamples them on the GPU (a lit
-        shot composites its surfaces per sub-pixel first, then averages on the CPU)."""
+        shot composites its surfaces per sub-pixel first, then averages on the CPU).
+        ``measured=False``: knobs not given take the method's code defaults, not the measured
+        table (the validation sweep, which measures that table, renders so)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}: one of {', '.join(METHODS)}")
-        n = supersample_factor(supersample, self.camera, self.ctx)
         mod = importlib.import_module(f"realtime.{method}")
+        if supersample is not None:
+            knobs["supersample"] = supersample
+        if measured:               # the measured defaults, then the caller's knobs
+            knobs = defaults.apply(method, mod.render, knobs)
+        n = supersample_factor(knobs.pop("supersample", 1), self.camera, self.ctx)
         timer = context.Timer(self.ctx)
         cam = self._native = self.camera
         if n > 1:

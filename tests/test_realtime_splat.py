@@ -143,7 +143,7 @@ def test_camera_matches_mitsuba():
         "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1, 1, 1]}}}}))
     ref = np.array(mi.render(scn, integrator=mi.load_dict({"type": "direct"}), spp=16))[..., 0]
     gs = GaussianSet([p], [np.eye(3)], [[1e-3] * 3], [1e-5], [[1, 1, 1]])
-    img = Renderer(gs, cam).render("sorted")
+    img = Renderer(gs, cam).render("sorted", lowpass=0.3)    # the 1e-3 kernel reaches a centre
     assert np.unravel_index(np.argmax(ref), ref.shape) == np.unravel_index(
         np.argmax(img[..., 3]), ref.shape)
 

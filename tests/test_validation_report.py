@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from validation import cases, cli, methods, report
+from validation import cases, cli, compare, methods, report
 
 
 class OffsetMethod:
@@ -26,12 +26,22 @@ class OffsetMethod:
         off = self.offset
 
         class S:
-            def frame(self, gain=1.0):
+            def frame(self, gain=1.0, supersample=1):
+                if supersample > 1:                   # pixels integrated: the box filter
+                    box = oracle.render(case.gaussians(), case.camera, case.background,
+                                        spp_grid=supersample)
+                    return (box + off * gain).astype(np.float32), 1.0 + gain
                 return (img + off * gain).astype(np.float32), 1.0 + gain
 
             def close(self):
                 pass
         return S()
+
+    def options(self):
+        return {"gain", "supersample"}
+
+    def default_knobs(self):
+        return {"gain": 1.0}
 
 
 class Missing:
@@ -47,7 +57,8 @@ def _suite(tmp_path):
     return {"_path": str(tmp_path / "t.toml"),
             "suite": {"name": "t", "resolution": [12, 12], "warmup": 0, "repeats": 1,
                       "reference": "oracle", "reference_spp": 2, "reference_max_spp": 2,
-                      "reference_budget_s": 1, "flip_targets": [0.5], "oracle_check": False},
+                      "reference_budget_s": 1, "flip_targets": [0.5], "oracle_check": False,
+                      "pixel_integration": 4},
             "methods": {"off": {"gain": [1.0, 2.0]}, "ghost": {}},
             "scene": [{"name": "explicit", "file": str(scene), "views": ["far"]},
                       {"name": "nowhere", "file": str(tmp_path / "missing.toml")}]}
@@ -71,8 +82,8 @@ def test_report_files_and_contents(run_dir):
     data = json.loads((out / "results.json").read_text())
     (case,) = data["cases"]
     assert case["name"] == "explicit/far" and len(case["points"]) == 2
-    for name in ("plots/explicit_flip.png", "plots/explicit_rmse.png", case["name"].replace("/", "_")):
-        assert (out / name).exists() or (out / "images" / name / "grid.png").exists()
+    assert (out / "plots" / "explicit_flip.png").exists()
+    assert (out / "images" / "explicit_far" / "grid.png").exists()
     for img in ("grid.png", "reference.exr", "off.png", "off_flip.png"):
         assert (out / "images" / "explicit_far" / img).exists(), img
     assert data["headline"][0]["method"] == "off"
@@ -98,24 +109,27 @@ def test_known_offset_is_measured(run_dir):
 def test_compare_reports_better_and_worse(run_dir):
     out, res = run_dir
     a = json.loads((out / "results.json").read_text())
-    same = report.compare(a, a)
+    same = compare.compare(a, a)
     assert same[-1].startswith("summary: 0 better, 0 worse, 2 points")
     b = copy.deepcopy(a)
     p0, p1 = b["cases"][0]["points"]
     p0["metrics"]["flip"] *= 1.5
     p1["metrics"]["rmse"] *= 0.5
     p1["ms"] *= 3
+    p1["timing"]["ci"] = [3 * x for x in p1["timing"]["ci"]]
+    p0["ms"] *= 1.3                                            # slower, but within its noise:
+    p0["timing"]["ci"] = [p0["timing"]["ci"][0], 2 * p0["timing"]["ci"][1]]   # not reported
     b["hardcases"] = [{"case": "empty", "method": "sorted", "pass": False}]
     a["hardcases"] = [{"case": "empty", "method": "sorted", "pass": True}]
-    lines = report.compare(a, b)
+    lines = compare.compare(a, b)
     text = "\n".join(lines)
     assert "WORSE" in text and "flip" in text
     assert "better" in text and "rmse" in text
-    assert "SLOWER" in text
+    assert "SLOWER" in text and text.count("SLOWER") == 1
     assert "BROKEN  hard case empty sorted" in text
     assert lines[-1].startswith("summary: 1 better, 2 worse")
     del b["cases"][0]["points"][1]
-    assert any(l.startswith("gone") for l in report.compare(a, b))
+    assert any(l.startswith("gone") for l in compare.compare(a, b))
 
 
 def test_compare_command(run_dir, capsys):
@@ -156,3 +170,31 @@ def test_list_prints_the_plan(capsys):
     assert main_cli.main(["validate", "smoke", "--list"]) == 0
     out = capsys.readouterr().out
     assert "explicit/far" in out and "12 knob points in 2 cases" in out
+
+
+def test_summary_plot_labels_and_defaults(run_dir):
+    out, res = run_dir
+    md = (out / "report.md").read_text()
+    first = md.split("\n\n")[1]                                # the paragraph under the title
+    assert first.startswith("Summary") and "**explicit**" in first
+    # gain 1 (2 ms, FLIP lower) is best at every budget; gain 2 costs 3 ms
+    assert "best at every budget: off gain=1" in first
+    assert "Best realtime image: off gain=1" in first
+    html = (out / "report.html").read_text()
+    assert "<svg" in html and "<title>#1 off gain=1.0: FLIP" in html     # hover labels
+    assert "| 1 | off gain=1.0 |" in md and "| 2 | off gain=2.0 |" in md  # the plot's key
+    d = json.loads((out / "defaults.json").read_text())
+    assert d["methods"]["off"]["default"] == {"gain": 1.0}
+    assert "Realtime defaults from this run" in md
+
+
+def test_error_due_to_pixel_integration(run_dir):
+    out, res = run_dir
+    (row,) = res["cases"][0]["pixel_integration"]
+    assert row["method"] == "off" and row["supersample"] == 4 and row["knobs"]["gain"] == 1.0
+    # the method's image is pixel centres + an offset: integrating the pixels removes the
+    # sampling part of the error, the offset remains
+    assert row["rmse_ss"] < row["rmse"] and row["rmse_ss"] >= 0.02 * 0.5
+    (p1,) = [p for p in res["cases"][0]["points"] if p["knobs"] == {"gain": 1.0}]
+    assert row["flip"] == pytest.approx(p1["metrics"]["flip"])   # the same setting, 1 sample
+    assert "Error due to pixel integration" in (out / "report.md").read_text()

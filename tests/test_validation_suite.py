@@ -13,8 +13,19 @@ def test_smoke_suite_end_to_end(tmp_path):
         if reg[name].missing():
             pytest.skip(f"{name} missing here: {reg[name].missing()}")
     out, cache = tmp_path / "out", tmp_path / "cache"
-    assert cli.main(["validate", "smoke", "-o", str(out), "--cache", str(cache), "--quiet"]) == 0
+    table = tmp_path / "defaults.json"
+    assert cli.main(["validate", "smoke", "-o", str(out), "--cache", str(cache), "--quiet",
+                     "--write-defaults", str(table)]) == 0
     res = json.loads((out / "results.json").read_text())
+    # the written defaults are the knee points of this run's own fronts
+    from validation import defaults as vdefaults
+    tab = json.loads(table.read_text())
+    assert tab == json.loads((out / "defaults.json").read_text())
+    assert set(tab["methods"]) == {"oit", "sorted"}
+    for m, t in tab["methods"].items():
+        used, cands = vdefaults.candidates(res, m)
+        assert used == ["explicit/far", "explicit/close"] and len(cands) == 2
+        assert cands[vdefaults.choose(cands)]["knobs"] == t["default"]
     assert [c["name"] for c in res["cases"]] == ["explicit/far", "explicit/close"]
     for c in res["cases"]:
         ref = c["reference"]

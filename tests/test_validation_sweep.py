@@ -50,3 +50,24 @@ def test_no_gl_context_is_reported_missing(monkeypatch):
     why = methods.RealtimeMethod("oit").missing()
     assert why and "no OpenGL 4.3 context" in why and "no EGL display" in why
     assert "has no 'nope'" in methods.RealtimeMethod("nope").missing()
+
+
+def test_time_point_repeats_until_the_interval_is_tight():
+    from validation import timing
+
+    class S:
+        def __init__(self, times):
+            self.times = iter(times)
+
+        def frame(self):
+            return np.zeros((1, 1, 3), np.float32), next(self.times)
+    # steady frames: stops at 6 (the first count with a 95 % interval) once it is within 5 %
+    _, ms, all_ms = sweep.time_point(S([100.0] + [10.0] * 40), {}, 1, 3, 25, 0.05, 60)
+    assert len(all_ms) == 6 and ms == 10.0
+    # noisy frames: keeps going to the cap
+    rng = np.random.default_rng(0)
+    noisy = list(rng.uniform(5, 20, 40))
+    _, _, all_ms = sweep.time_point(S(noisy), {}, 0, 3, 25, 0.05, 60)
+    assert len(all_ms) == 25
+    t = timing.summary(all_ms)
+    assert t["ci"][0] <= t["ms"] <= t["ci"][1] and t["coverage"] >= 0.95

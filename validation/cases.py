@@ -25,6 +25,7 @@ from mi_shellnoise.camera import Camera
 CLOSE = 0.35
 GRAZING_DEG = 4.0
 SUITES = Path(__file__).parent / "suites"
+SCENE_SETTINGS = ("warmup", "repeats", "max_repeats", "timing_rel_ci", "timing_budget_s")
 
 
 @dataclass
@@ -39,6 +40,7 @@ class Case:
     methods: list | None = None        # None: the suite's methods
     lit: bool = False                  # the whole shot (lights, environment, surfaces)
     drop: tuple = ()                   # lit variants: "environment", "lights", "surfaces"
+    settings: dict = field(default_factory=dict)   # the scene's own timing settings (SCENE_SETTINGS)
     _scene: object = field(default=None, repr=False)
     _gs: object = field(default=None, repr=False)
 
@@ -171,7 +173,7 @@ def load_suite(name_or_path) -> dict:
 
 
 VIEW_KEYS = {"name", "origin", "target", "up", "fov_y"}
-SCENE_KEYS = {"name", "file", "views", "resolution", "methods", "lit", "drop"}
+SCENE_KEYS = {"name", "file", "views", "resolution", "methods", "lit", "drop", *SCENE_SETTINGS}
 
 
 def _resolution(path, key, r):
@@ -202,6 +204,10 @@ def check_suite(suite: dict, path: str) -> None:
         if not isinstance(s.get("file"), str) or not s["file"]:
             raise SuiteError(f"{path}: {k}.file: required: the scene TOML, relative to the "
                              f"suite file (got {s.get('file')!r})")
+        for key in SCENE_SETTINGS:
+            if key in s and not (isinstance(s[key], (int, float)) and not isinstance(s[key], bool)
+                                 and s[key] >= 0):
+                raise SuiteError(f"{path}: {k}.{key}: expected a number >= 0, got {s[key]!r}")
         if "name" in s and not isinstance(s["name"], str):
             raise SuiteError(f"{path}: {k}.name: expected a string, got {s['name']!r}")
         if "resolution" in s:
@@ -264,5 +270,6 @@ def suite_cases(suite: dict) -> tuple[list[Case], list[dict]]:
             c.drop = tuple(s.get("drop", ()))
             if c.drop and not c.lit:
                 problems.append({"scene": c.scene, "error": "drop: only for lit = true"})
+            c.settings = {k: s[k] for k in SCENE_SETTINGS if k in s}
         cases.extend(cs)
     return cases, problems

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from . import cases as cases_mod
+from . import compare as compare_mod, defaults as defaults_mod
 from . import hardcases, methods as methods_mod, report, sweep
 from .refcache import RefCache
 
@@ -33,6 +34,9 @@ def configure(p):
     p.add_argument("--no-hardcases", action="store_true", help="skip the hard-case suite")
     p.add_argument("--list", action="store_true", help="print the suite's cases and knob "
                    "points and exit (renders nothing)")
+    p.add_argument("--write-defaults", nargs="?", const="", default=None, metavar="FILE",
+                   help="write this run's knee points as the realtime defaults (default FILE: "
+                   "the packaged realtime/defaults.json, which the renderers read)")
     p.add_argument("--quiet", action="store_true")
     from mi_shellnoise import farm
     farm.add_arguments(p, "cases (each case's timings stay on the one worker that ran it)")
@@ -109,9 +113,12 @@ def run_one_case(case, grid, cfg: dict, cache_dir: str, ref_name: str, reg_h, th
 
 
 def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
-              hard: bool | None = None, log=print, registry=None, farm=None) -> dict:
+              hard: bool | None = None, log=print, registry=None, farm=None,
+              write_defaults=None) -> dict:
     """Run a loaded suite; write the report into ``out``; returns the results dict.
-    ``farm``: a ``mi_shellnoise.farm.Farm`` that runs the cases as tasks (default: here)."""
+    ``farm``: a ``mi_shellnoise.farm.Farm`` that runs the cases as tasks (default: here).
+    ``write_defaults``: a path ("" = the packaged table) to write the run's realtime defaults
+    (their knee points, ``validation.defaults``) to; always written to ``out/defaults.json``."""
     import mi_shellnoise  # noqa: F401  (points Dr.Jit at a working libLLVM before first use)
     t0 = time.perf_counter()
     load0 = [round(x, 2) for x in os.getloadavg()]
@@ -186,6 +193,15 @@ def run_suite(suite: dict, out, cache_dir=None, only=None, method_names=None,
         results["hardcases"] = hardcases.run(hm, log=log)
     results["seconds"] = time.perf_counter() - t0
     results["device"] = dict(device_info(), load_average_start=load0)  # after Mitsuba's variant
+    results["defaults"] = defaults_mod.compute(results)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    defaults_mod.write(results["defaults"], Path(out) / "defaults.json")
+    if write_defaults is not None and results["defaults"]["methods"]:
+        from realtime import defaults as rt_defaults
+        path = write_defaults or rt_defaults.TABLE
+        defaults_mod.write(results["defaults"], path)
+        results["defaults_written"] = str(path)
+        log(f"realtime defaults written to {path}")
     paths = report.write(results, out)
     log(f"wrote {', '.join(paths.values())} ({results['seconds']:.0f} s)")
     return results
@@ -220,7 +236,7 @@ def list_suite(suite, only=None, method_names=None) -> int:
 def run(args) -> int:
     if args.compare:
         a, b = (_load_results(p) for p in args.compare)
-        for line in report.compare(a, b):
+        for line in compare_mod.compare(a, b):
             print(line)
         return 0
     name = args.suite or ("full" if args.full else "default")
@@ -249,7 +265,8 @@ def run(args) -> int:
     with farm.maybe_session(args) as f:
         res = run_suite(suite, args.output, args.cache, args.only, args.methods,
                         False if args.no_hardcases else None, log,
-                        farm=None if isinstance(f, farm.Local) else f)
+                        farm=None if isinstance(f, farm.Local) else f,
+                        write_defaults=args.write_defaults)
     if res.get("farm"):
         print(res["farm"])
     missing = [m for m, v in res["methods"].items() if v["missing"]]

@@ -218,8 +218,11 @@ def run(methods: dict, full: bool = False, log=print, only=None) -> list[dict]:
                     grid = hc.box or 4
                     rec["knobs"] = {"spp": spp}
                 else:
-                    knobs = {"lowpass": 0.0} if (m.family == "realtime" and name != "raymarch"
-                                                 and not hc.box) else {}
+                    # the defaults in use (measured table), pixel centres against a
+                    # pixel-centre oracle
+                    knobs = dict(getattr(m, "default_knobs", dict)())
+                    if m.family == "realtime" and name != "raymarch" and not hc.box:
+                        knobs["lowpass"] = 0.0
                     s = m.open(case)
                     img, ms = s.frame(**knobs)
                     grid, noise = (hc.box or 1), None

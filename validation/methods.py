@@ -12,7 +12,7 @@ GPU work finished and the image read back; every knob of ``Renderer.render`` pas
 ``supersample`` = N among them (N x N sub-pixels per pixel, box-downsampled on the GPU: with
 N = 8 the method's error is what is left when pixel integration is taken out), ``footprint``
 and ``lowpass`` the pixel filter; adapter knobs: ``kernels`` = fraction of kernels
-kept, see :func:`kernel_subset`, and raymarch's ``step_rel`` = step / its cell grid's side), "reference" (Mitsuba emission-absorption: frame
+kept, see :func:`kernel_subset`), "reference" (Mitsuba emission-absorption: frame
 time = one ``render(spp)`` call) or "oracle" (the float64 model, mi_shellnoise.model.oracle).
 A *reference* adapter (refcache) has ``name``, ``version()`` and ``render(case, spp, seed)``.
 A renderer whose module is missing is reported by ``missing()``, never an exception.
@@ -89,14 +89,8 @@ class _RealtimeSession:
         knobs = dict(knobs)
         shot = tuple(sorted((k, knobs.pop(k)) for k in SHOT_KNOBS if k in knobs))
         r = self.renderer(float(knobs.pop("kernels", 1.0)), shot)
-        if "step_rel" in knobs:              # raymarch step as a fraction of its grid's cell
-            from realtime import context, raymarch
-            from realtime.oit import r_lowpass
-            rel = float(knobs.pop("step_rel"))
-            g = raymarch.grid(r, context.Timer(r.ctx), r_lowpass(knobs.get("lowpass")))
-            knobs["step"] = rel * g.c
         t = time.perf_counter()
-        img = r.render(self.method, **knobs)
+        img = r.render(self.method, measured=False, **knobs)   # knobs not given: the code's
         ms = (time.perf_counter() - t) * 1e3
         return np.asarray(img[..., :3], np.float32), ms
 
@@ -129,6 +123,16 @@ class RealtimeMethod:
 
     def open(self, case):
         return _RealtimeSession(self.name, case)
+
+    def options(self) -> set:
+        """Knobs the method's renderer takes (``realtime.<name>.render``)."""
+        from realtime import defaults
+        return defaults.accepted(importlib.import_module(f"realtime.{self.name}").render)
+
+    def default_knobs(self) -> dict:
+        """The knobs it renders with when given none (the measured table)."""
+        from realtime import defaults
+        return {k: v for k, v in defaults.knobs(self.name).items() if k in self.options()}
 
 
 # --------------------------------------------------------------------------- Mitsuba

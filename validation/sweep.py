@@ -3,24 +3,30 @@
 For each case:
 1. the reference (``refcache``: cached, else rendered at the suite's ``reference_spp``);
 2. every available method at every point of its knob grid (the product of the suite's lists):
-   ``warmup`` frames, then ``repeats`` timed frames, all on this device in this run; the point's
-   time is the median, its image the last frame; a non-finite image is recorded, never scored;
+   ``warmup`` frames, then at least ``repeats`` timed frames (more until the median's 95 %
+   interval is within ``timing_rel_ci``, up to ``max_repeats`` or ``timing_budget_s``:
+   ``timing``), all on this device in this run; the point's time is the median, its image the
+   last frame; a non-finite image is recorded, never scored;
 3. the smallest RMSE any non-reference method reaches, e_min: the reference is refined until
    its noise estimate is under ``noise_ratio`` e_min (or its spp/time caps; the result says
    which), then every point is scored again against the refined reference;
 4. Pareto fronts (ms, error) per metric, and for each FLIP target the fastest point reaching it;
-5. an oracle spot check of the reference at a few pixels (box filter by a 4x4 grid of the float64
+5. where a realtime method has a ``supersample`` option, its default setting rendered with
+   one sample and with ``pixel_integration`` x ``pixel_integration`` samples per pixel (8):
+   the part of its error due to pixel integration, against the same reference;
+6. an oracle spot check of the reference at a few pixels (box filter by a 4x4 grid of the float64
    oracle), where the case is small enough for the oracle.
 """
 from __future__ import annotations
 
 import itertools
 import json
+import os
 import time
 
 import numpy as np
 
-from . import metrics, pareto
+from . import metrics, pareto, timing
 from .refcache import RefCache
 
 ORACLE_CHECK_MAX_GAUSSIANS = 100_000     # grass, 10.8k: 1.6 s for 8 pixels x 16 rays
@@ -43,15 +49,15 @@ def label(method: str, knobs: dict) -> str:
     return method + ("" if not knobs else " " + " ".join(f"{k}={v}" for k, v in knobs.items()))
 
 
-def time_point(session, knobs, warmup: int, repeats: int):
-    """(last image, median ms, all ms) of one knob point."""
-    img = None
-    for _ in range(warmup):
-        img, _ = session.frame(**knobs)
-    ms = []
-    for _ in range(max(1, repeats)):
-        img, t = session.frame(**knobs)
-        ms.append(t)
+def time_point(session, knobs, warmup: int, repeats: int, max_repeats: int | None = None,
+               rel_ci: float = 0.05, budget_s: float = 2.0):
+    """(last image, median ms, all ms) of one knob point: ``warmup`` frames, then at least
+    ``repeats`` timed frames, more (up to ``max_repeats``; default: exactly ``repeats``) until
+    the median's confidence interval is within ``rel_ci`` or ``budget_s`` is spent
+    (``timing.measure``)."""
+    img, ms = timing.measure(lambda: session.frame(**knobs), warmup, max(1, repeats),
+                             max(1, repeats) if max_repeats is None else max_repeats,
+                             rel_ci, budget_s)
     return img, float(np.median(ms)), ms
 
 
@@ -72,6 +78,65 @@ def fronts(points) -> dict:
         err = [metrics.error_value(points[i]["metrics"], m) for i in idx]
         out[m] = [idx[k] for k in pareto.front(ms, err)]
     return out
+
+
+def pixel_integration_frames(method, session, n: int, budget_s: float = 20.0) -> list[dict]:
+    """The method's default setting rendered once as is and once supersampled n x n (when its
+    renderer has a ``supersample`` option): what is left of its error when pixels are
+    integrated, against the same box-filtered reference. [] otherwise. The n x n frame is
+    skipped (and said so) when n^2 times the one-sample frame would exceed ``budget_s``."""
+    if n <= 1 or "supersample" not in getattr(method, "options", lambda: set())():
+        return []
+    base = {k: v for k, v in method.default_knobs().items() if k != "supersample"}
+    out = []
+    for ss in (1, n):
+        knobs = dict(base, supersample=ss)
+        rec = {"method": method.name, "family": method.family, "knobs": knobs, "supersample": ss}
+        est = out[0].get("ms", 0) * ss * ss / 1e3 if out and out[0].get("ms") else 0.0
+        if ss > 1 and est > budget_s:
+            rec.update(ms=None, finite=False, skipped=f"about {est:.0f} s > {budget_s:g} s")
+            out.append(rec)
+            continue
+        try:
+            img, ms = session.frame(**knobs)
+            rec.update(ms=ms, image=img, finite=bool(np.all(np.isfinite(img))))
+        except Exception as e:
+            rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
+        out.append(rec)
+    return out
+
+
+def pixel_table(pixel_points) -> list[dict]:
+    """Per method: its default's error with one sample per pixel and supersampled."""
+    by = {}
+    for p in pixel_points:
+        by.setdefault(p["method"], {})[p["supersample"]] = p
+    rows = []
+    for m, d in by.items():
+        one, many = d.get(1), next((d[k] for k in sorted(d) if k > 1), None)
+        if one and many and one.get("metrics") and (many.get("skipped") or many.get("error")):
+            rows.append({"method": m, "knobs": one["knobs"], "supersample": many["supersample"],
+                         "flip": one["metrics"]["flip"], "flip_ss": None,
+                         "rmse": one["metrics"]["rmse"], "rmse_ss": None, "ms": one["ms"],
+                         "ms_ss": None, "note": many.get("skipped") or many.get("error")})
+            continue
+        if not (one and many and one.get("metrics") and many.get("metrics")):
+            continue
+        rows.append({"method": m, "knobs": one["knobs"], "supersample": many["supersample"],
+                     "flip": one["metrics"]["flip"], "flip_ss": many["metrics"]["flip"],
+                     "rmse": one["metrics"]["rmse"], "rmse_ss": many["metrics"]["rmse"],
+                     "ms": one["ms"], "ms_ss": many["ms"]})
+    return rows
+
+
+def tied_with(points, i, candidates) -> list[int]:
+    """The candidates (other than ``i``) whose time is a tie with point ``i``'s (overlapping
+    confidence intervals of the median, ``timing.tie``)."""
+    a = points[i].get("timing")
+    if not a:
+        return []
+    return [j for j in candidates if j != i and points[j].get("timing")
+            and timing.tie(a, points[j]["timing"])]
 
 
 def oracle_check(case, ref, n=ORACLE_CHECK_PIXELS, grid=4, seed=0) -> dict | None:
@@ -116,15 +181,16 @@ def check_content(case, ref_img) -> None:
 
 def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, log=print) -> dict:
     """Sweep one case; returns its results (images kept in memory under ``image`` keys)."""
-    s = settings
+    s = {**settings, **(getattr(case, "settings", None) or {})}   # a scene's own timing knobs
     t0 = time.perf_counter()
+    load0 = [round(x, 2) for x in os.getloadavg()]
     gs = case.gaussians()
     log(f"[{case.name}] {len(gs)} Gaussians, {case.camera.width}x{case.camera.height}")
     ref = cache.get(case, reference, int(s.get("reference_spp", 64)))
     log(f"[{case.name}] reference {reference.name}: {ref.spp} spp, noise {ref.noise_rmse:.2e}"
         f"{' (cached)' if ref.cached else ''}")
     check_content(case, ref.image)
-    points, problems = [], []
+    points, problems, pixel_points = [], [], []
     for mname, grid in methods.items():
         m = s["_registry"][mname]
         try:
@@ -137,13 +203,17 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
             rec = {"method": mname, "family": m.family, "knobs": knobs,
                    "label": label(mname, knobs)}
             try:
-                img, ms, all_ms = time_point(sess, knobs, int(s.get("warmup", 1)),
-                                             int(s.get("repeats", 3)))
-                rec.update(ms=ms, ms_all=all_ms, image=img,
+                img, ms, all_ms = time_point(
+                    sess, knobs, int(s.get("warmup", 1)), int(s.get("repeats", 3)),
+                    int(s["max_repeats"]) if "max_repeats" in s else None,
+                    float(s.get("timing_rel_ci", 0.05)), float(s.get("timing_budget_s", 2.0)))
+                rec.update(ms=ms, ms_all=all_ms, timing=timing.summary(all_ms), image=img,
                            finite=bool(np.all(np.isfinite(img))))
             except Exception as e:
                 rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
             points.append(rec)
+        pixel_points += pixel_integration_frames(m, sess, int(s.get("pixel_integration", 8)),
+                                                 float(s.get("pixel_integration_budget_s", 20)))
         sess.close()
     score(points, ref.image, full=False)
     # 3. refine the reference to a tenth of the smallest error of a non-reference method
@@ -162,14 +232,17 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
         else:
             ref.meta.update(target_noise=target, converged=True)
     score(points, ref.image)
+    score(pixel_points, ref.image)
     f = fronts(points)
     for i, p in enumerate(points):
         p["pareto"] = [m for m, idx in f.items() if i in idx]
-    fastest = {}
+    fastest, fastest_ties = {}, {}
     for target in s.get("flip_targets", [0.05, 0.1]):
         ok = [(p["ms"], i) for i, p in enumerate(points)
               if p.get("metrics") and p["metrics"]["flip"] <= target]
         fastest[str(target)] = points[min(ok)[1]]["label"] if ok else None
+        fastest_ties[str(target)] = [points[i]["label"] for i in tied_with(points, min(ok)[1],
+                                     [i for _, i in ok])] if ok else []
     check = None
     if s.get("oracle_check", True) and not getattr(case, "lit", False):   # oracle: unlit only
         try:
@@ -191,7 +264,9 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
                        "target": list(map(float, case.camera.target)),
                        "fov_y": float(case.camera.fov_y_deg)},
             "reference": refrec, "points": points, "fronts": f, "fastest_flip": fastest,
-            "problems": problems, "seconds": time.perf_counter() - t0}
+            "fastest_flip_ties": fastest_ties, "pixel_integration": pixel_table(pixel_points),
+            "problems": problems, "seconds": time.perf_counter() - t0,
+            "load_average": {"start": load0, "end": [round(x, 2) for x in os.getloadavg()]}}
 
 
 def strip_images(obj):

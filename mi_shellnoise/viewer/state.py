@@ -35,6 +35,8 @@ class Viewer(Drawing):
         # None: the method's default (lowpass: its pixel filter; radius: instancing's shapes of
         # each kernel's coverage)
         self.knobs = {"ns": 0, "weight": 7, "lowpass": None, "radius": None, "step": 0.0}
+        from realtime import defaults           # the method's measured defaults, where it has them
+        self.knobs.update({k: v for k, v in defaults.knobs(method).items() if k in self.knobs})
         self.lit = True                 # lit preview (the scene's lights and surfaces)
         self.live = Live(self.doc, self.camera(), ctx=self.ctx)
         self.frame = None

@@ -1,0 +1,50 @@
+"""Every ```python block of README.md and docs/*.md runs, each in a fresh interpreter (what a
+reader pasting it would get) from the repository root.
+
+A block may be skipped only with a stated reason, written on the line before its fence:
+``<!-- snippet: skip (why) -->``; a skip marker without a reason is an error.
+"""
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FENCE = re.compile(r"^```python[ \t]*\n(.*?)^```[ \t]*$", re.S | re.M)
+SKIP = re.compile(r"<!--\s*snippet:\s*skip\s*(.*?)\s*-->\s*$")
+
+
+def snippets():
+    out = []
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        text = doc.read_text()
+        for k, m in enumerate(FENCE.finditer(text)):
+            line = text.count("\n", 0, m.start()) + 1
+            before = text[:m.start()].rstrip("\n").rsplit("\n", 1)[-1]
+            skip = SKIP.search(before)
+            out.append(pytest.param(doc, line, m.group(1), skip.group(1) if skip else None,
+                                    id=f"{doc.relative_to(ROOT)}:{line}"))
+    return out
+
+
+def test_blocks_found():
+    found = {p.values[0].name for p in snippets()}
+    assert "README.md" in found           # the parser sees the README's block
+
+
+@pytest.mark.parametrize("doc, line, code, skip", snippets())
+def test_snippet_runs(doc, line, code, skip, tmp_path):
+    if skip is not None:
+        reason = skip.strip("() ")
+        assert reason, f"{doc.name}:{line}: a skipped block must say why"
+        pytest.skip(reason)
+    path = tmp_path / f"{doc.stem}_{line}.py"
+    path.write_text(code)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    r = subprocess.run([sys.executable, str(path)], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=120)       # paths in the docs: from the root
+    assert r.returncode == 0, f"{doc.name}:{line} failed:\n{r.stderr[-3000:]}"

@@ -1,0 +1,247 @@
+"""Figures of the report: one error-vs-time plot per scene, one image grid per case.
+
+The plot (:func:`pareto_plot`): mean FLIP on a log axis against ms per frame (log), one panel per
+view, one colour per method; every point carries its number in the scene's key (the report's
+table of settings) and, on the Pareto front, its settings written out; the front is drawn as a
+staircase, the realtime methods' defaults in use are starred and the frame budgets (16 and 33 ms)
+are dashed lines. The SVG twin has each point's settings, FLIP and ms as a hover title.
+
+The grid (:func:`case_grid`): top row, the reference and each method's lowest-FLIP image;
+bottom row, under the reference the FLIP map of its two independent halves (how visible its own
+noise is), under each method its FLIP map against the reference, all on one colour bar.
+"""
+from __future__ import annotations
+
+import html
+import io
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from mi_shellnoise import imageio
+from mi_shellnoise.files import atomic_path
+
+from . import images, metrics
+
+METHOD_ORDER = ("instancing", "oit", "hybrid", "sorted", "raymarch", "mitsuba_ea",
+                "mitsuba_volprim", "oracle")          # one colour per method in every plot
+BUDGETS_MS = (16.0, 33.0)
+SHORT = {"lowpass": "lp", "weight": "w", "kernels": "keep", "step_rel": "step", "radius": "r",
+         "supersample": "ss", "depth_unit": "du", "alpha_cut": "acut"}
+
+
+def setting_key(p) -> str:
+    """A point's identity across the views of a scene: method and knobs."""
+    return p["method"] + " " + json.dumps(p["knobs"], sort_keys=True)
+
+
+def short_label(method: str, knobs: dict) -> str:
+    """``sorted lp=0 ns=8``: the method and its knobs, abbreviated for a plot."""
+    return " ".join([method] + [f"{SHORT.get(k, k)}={v:g}" if isinstance(v, (int, float))
+                                else f"{SHORT.get(k, k)}={v}" for k, v in knobs.items()])
+
+
+def scene_key(cases) -> dict:
+    """{setting key: number} over the scene's cases, in order of first appearance."""
+    out = {}
+    for c in cases:
+        for p in c["points"]:
+            out.setdefault(setting_key(p), len(out) + 1)
+    return out
+
+
+def is_default(p, in_use: dict) -> bool:
+    """A point rendered with exactly its method's defaults in use (a level-of-detail point,
+    ``kernels``, renders other content and is not)."""
+    if p["method"] not in in_use or "kernels" in p["knobs"]:
+        return False
+    return p["knobs"] == in_use[p["method"]]
+
+
+def colours(methods):
+    import matplotlib.pyplot as plt
+    return {m: plt.cm.tab10((METHOD_ORDER + tuple(methods)).index(m) % 10) for m in methods}
+
+
+def _method_list(cases):
+    present = {p["method"] for c in cases for p in c["points"]}
+    return [m for m in METHOD_ORDER if m in present] + sorted(present - set(METHOD_ORDER))
+
+
+def pareto_plot(scene: str, cases: list, out: Path, defaults: dict | None = None,
+                metric: str = "flip") -> tuple[str, str]:
+    """The scene's plot: (PNG path relative to ``out``, SVG text with hover labels)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
+    defaults = defaults or {}
+    key = scene_key(cases)
+    methods = _method_list(cases)
+    col = colours(methods)
+    fig, axes = plt.subplots(1, len(cases), figsize=(6.2 * len(cases), 5.0), squeeze=False)
+    gids = {}
+    for v, (ax, c) in enumerate(zip(axes[0], cases)):
+        pts = [p for p in c["points"] if p.get("metrics") and p.get("ms")]
+        labels = []
+        front = {i for i in c["fronts"].get(metric, [])}
+        for m in methods if v == 0 else []:
+            ax.scatter([], [], color=col[m], label=m, s=20)          # legend entries
+        for i, p in enumerate(c["points"]):
+            if p not in pts:
+                continue
+            x, y = p["ms"], max(metrics.error_value(p["metrics"], metric), 1e-6)
+            k = key[setting_key(p)]
+            default = is_default(p, defaults)
+            sc = ax.scatter([x], [y], s=90 if default else 22, color=col[p["method"]],
+                            marker="*" if default else "o", edgecolors="k" if default else "none",
+                            linewidths=0.6, alpha=0.9, zorder=3)
+            gid = f"pt{v}_{i}"
+            sc.set_gid(gid)
+            tm = p.get("timing") or {}
+            ci = tm.get("ci")
+            gids[gid] = (f"#{k} {p['label']}: FLIP {p['metrics']['flip']:.4f}, {p['ms']:.3g} ms"
+                         + (f" (95% {ci[0]:.3g}-{ci[1]:.3g}, n={tm.get('n')})" if ci else "")
+                         + (" [default]" if default else "") + (" [front]" if i in front else ""))
+            labels.append((x, y, f"{k}" if i not in front else
+                           f"{k} {short_label(p['method'], p['knobs'])}", i in front))
+        fr = [c["points"][i] for i in c["fronts"].get(metric, [])]
+        if fr:
+            x = [p["ms"] for p in fr]
+            y = [max(metrics.error_value(p["metrics"], metric), 1e-6) for p in fr]
+            ax.step(x, y, where="post", color="k", lw=1, label="Pareto front" if v == 0 else None,
+                    zorder=2)
+            ax.scatter(x, y, s=60, facecolors="none", edgecolors="k", lw=0.8, zorder=2)
+        for b in BUDGETS_MS:
+            ax.axvline(b, color="0.5", ls="--", lw=0.8, zorder=1)
+            ax.annotate(f"{b:g} ms", (b, 1), xycoords=("data", "axes fraction"), xytext=(2, -10),
+                        textcoords="offset points", fontsize=7, color="0.4")
+        if v == 0:
+            ax.scatter([], [], marker="*", s=90, color="w", edgecolors="k", label="default in use")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            axis.set_minor_formatter(FuncFormatter(
+                lambda v, _: f"{v:g}" if f"{v:.1e}"[0] in "25" else ""))
+        place_labels(ax, labels)
+        ax.tick_params(which="minor", labelsize=7)
+        ax.set_xlabel("ms per frame (median, this device)")
+        ax.set_ylabel(metrics.LABEL[metric] + " (log)")
+        ax.set_title(f"{c['name']}: numbers = settings in the key", fontsize=10)
+        ax.grid(True, which="both", alpha=0.25)
+    handles, names = axes[0][0].get_legend_handles_labels()
+    ncol = len(names) if len(cases) > 1 else 3
+    rows = -(-len(names) // ncol)
+    fig.legend(handles, names, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.045 * rows, 1, 1))
+    path = out / "plots" / f"{scene}_{metric}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    buf = io.StringIO()                          # the SVG text, in memory (no file)
+    from matplotlib.backends.backend_svg import FigureCanvasSVG
+    FigureCanvasSVG(fig).print_svg(buf)
+    plt.close(fig)
+    return f"plots/{scene}_{metric}.png", _hover(buf.getvalue(), gids)
+
+
+def place_labels(ax, labels, fontsize=6.5):
+    """Annotate points, each label at the first of a few offsets where its box (estimated in
+    display pixels) overlaps no label placed before; front labels first."""
+    ax.figure.canvas.draw()                      # final limits, so data -> pixels is known
+    tr = ax.transData
+    scale = ax.figure.dpi / 72.0
+    placed = []
+    for x, y, text, front in sorted(labels, key=lambda t: not t[3]):
+        px, py = tr.transform((x, y))
+        w, h = (0.58 * fontsize * len(text) + 2) * scale, (fontsize + 2) * scale
+        for dx, dy in ((4, 3), (4, -10), (-6 - w / scale, 3), (-6 - w / scale, -10), (4, 12),
+                       (4, -19), (-6 - w / scale, 12), (-6 - w / scale, -19)):
+            box = (px + dx * scale, py + dy * scale, px + dx * scale + w, py + dy * scale + h)
+            if not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3]
+                       for b in placed):
+                break
+        else:
+            dx, dy = 4, 3
+            box = (px + dx * scale, py + dy * scale, px + dx * scale + w, py + dy * scale + h)
+        placed.append(box)
+        ax.annotate(text, (x, y), xytext=(dx, dy), textcoords="offset points",
+                    fontsize=fontsize if front else fontsize - 0.5,
+                    color="k" if front else "0.35", zorder=4)
+
+
+def _hover(svg: str, titles: dict) -> str:
+    """Insert a ``<title>`` (the browser's hover text) into each point's group; drop the XML
+    prologue so that the SVG can sit inline in the HTML."""
+    svg = svg[svg.index("<svg"):]
+
+    def sub(m):
+        t = titles.get(m.group(1))
+        return m.group(0) + (f"<title>{html.escape(t)}</title>" if t else "")
+    return re.sub(r'<g id="(pt\d+_\d+)"[^>]*>', sub, svg)
+
+
+def best_points(case) -> dict:
+    """Per method, the index of its lowest-FLIP point (ties: faster)."""
+    best = {}
+    for i, p in enumerate(case["points"]):
+        if not p.get("metrics"):
+            continue
+        k = (p["metrics"]["flip"], p["ms"])
+        if p["method"] not in best or k < best[p["method"]][0]:
+            best[p["method"]] = (k, i)
+    return {m: i for m, (_, i) in best.items()}
+
+
+def case_grid(case, out: Path) -> dict:
+    """EXR/PNG of the reference and of each method's best point, FLIP maps, the grid figure."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    slug = case["name"].replace("/", "_")
+    d = out / "images" / slug
+    ref = case["reference"]["image"]
+    images.write_exr(d / "reference.exr", ref)
+    images.write_png(d / "reference.png", imageio.to_srgb8(ref))
+    files = {"reference": f"images/{slug}/reference.png"}
+    noise = metrics.error_maps(case["reference"]["a"], case["reference"]["b"])["flip"]
+    cols = [("reference", ref, f"reference\n{case['reference']['spp']} spp", noise,
+             f"FLIP(A, B) {float(noise.mean()):.3f}\n(its own noise)")]
+    for m, i in best_points(case).items():
+        p = case["points"][i]
+        images.write_exr(d / f"{m}.exr", p["image"])
+        images.write_png(d / f"{m}.png", imageio.to_srgb8(p["image"]))
+        em = metrics.error_maps(ref, p["image"])
+        images.write_png(d / f"{m}_flip.png", imageio.heat(em["flip"], 1.0))
+        images.write_png(d / f"{m}_de.png", imageio.heat(em["de"], 10.0, "inferno"))
+        files[m] = f"images/{slug}/{m}.png"
+        cols.append((m, p["image"], short_label(m, p["knobs"]).replace(" ", "\n", 1)
+                     + f"\n{p['ms']:.3g} ms", em["flip"],
+                     f"FLIP {p['metrics']['flip']:.3f}"))
+    n = len(cols)
+    fig = plt.figure(figsize=(1.6 * n + 0.6, 4.0))
+    gs = fig.add_gridspec(2, n + 1, width_ratios=[1] * n + [0.07], hspace=0.5, wspace=0.08)
+    im = None
+    for k, (name, img, top, fmap, bottom) in enumerate(cols):
+        a0, a1 = fig.add_subplot(gs[0, k]), fig.add_subplot(gs[1, k])
+        a0.imshow(imageio.to_srgb8(img), interpolation="nearest")
+        a0.set_title(top, fontsize=6.5)
+        im = a1.imshow(fmap, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+        a1.set_title(bottom, fontsize=6.5)
+        for a in (a0, a1):
+            a.set_xticks([])
+            a.set_yticks([])
+    cb = fig.colorbar(im, cax=fig.add_subplot(gs[1, n]))
+    cb.set_label("FLIP", fontsize=7)
+    cb.ax.tick_params(labelsize=6)
+    fig.suptitle(f"{case['name']}: reference and each method's lowest-FLIP setting (top), "
+                 "FLIP error maps against the reference (bottom)", fontsize=7.5, y=1.04)
+    d.mkdir(parents=True, exist_ok=True)
+    with atomic_path(d / "grid.png") as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    plt.close(fig)
+    files["grid"] = f"images/{slug}/grid.png"
+    return files
