@@ -2,7 +2,8 @@
 reader pasting it would get) from the repository root.
 
 A block may be skipped only with a stated reason, written on the line before its fence:
-``<!-- snippet: skip (why) -->``; a skip marker without a reason is an error.
+``<!-- snippet: skip (why) -->``, or left to the slow run (``pytest -m slow``) with
+``<!-- snippet: slow (why) -->``; a marker without a reason is an error.
 """
 import os
 import re
@@ -14,7 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FENCE = re.compile(r"^```python[ \t]*\n(.*?)^```[ \t]*$", re.S | re.M)
-SKIP = re.compile(r"<!--\s*snippet:\s*skip\s*(.*?)\s*-->\s*$")
+MARK = re.compile(r"<!--\s*snippet:\s*(skip|slow)\s*(.*?)\s*-->\s*$")
 
 
 def snippets():
@@ -24,8 +25,10 @@ def snippets():
         for k, m in enumerate(FENCE.finditer(text)):
             line = text.count("\n", 0, m.start()) + 1
             before = text[:m.start()].rstrip("\n").rsplit("\n", 1)[-1]
-            skip = SKIP.search(before)
-            out.append(pytest.param(doc, line, m.group(1), skip.group(1) if skip else None,
+            mark = MARK.search(before)
+            kind, why = (mark.group(1), mark.group(2)) if mark else (None, None)
+            out.append(pytest.param(doc, line, m.group(1), kind, why,
+                                    marks=[pytest.mark.slow] if kind == "slow" else [],
                                     id=f"{doc.relative_to(ROOT)}:{line}"))
     return out
 
@@ -35,16 +38,16 @@ def test_blocks_found():
     assert "README.md" in found           # the parser sees the README's block
 
 
-@pytest.mark.parametrize("doc, line, code, skip", snippets())
-def test_snippet_runs(doc, line, code, skip, tmp_path):
-    if skip is not None:
-        reason = skip.strip("() ")
-        assert reason, f"{doc.name}:{line}: a skipped block must say why"
-        pytest.skip(reason)
+@pytest.mark.parametrize("doc, line, code, kind, why", snippets())
+def test_snippet_runs(doc, line, code, kind, why, tmp_path):
+    if kind is not None:
+        assert why.strip("() "), f"{doc.name}:{line}: a {kind} block must say why"
+    if kind == "skip":
+        pytest.skip(why.strip("() "))
     path = tmp_path / f"{doc.stem}_{line}.py"
     path.write_text(code)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
     r = subprocess.run([sys.executable, str(path)], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=120)       # paths in the docs: from the root
+                       text=True, timeout=3600 if kind == "slow" else 120)   # from the root
     assert r.returncode == 0, f"{doc.name}:{line} failed:\n{r.stderr[-3000:]}"
