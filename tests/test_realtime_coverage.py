@@ -62,7 +62,7 @@ def render_all(sc):
     r = Renderer(sc.noise(), sc.camera, sc.background)
     out, stats = {}, {}
     for m in METHODS:
-        out[m] = r.render(m)
+        out[m] = r.render(m, measured=False)   # the code's defaults: a renderer property
         stats[m] = r.last_stats
         assert np.isfinite(out[m]).all(), m
     # raymarch's own filter (the optical depth filtered by 0.3 px^2), for comparing it to sorted

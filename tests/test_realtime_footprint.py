@@ -274,7 +274,7 @@ def test_coverage_masks_keep_isolated_kernels_and_share_overlapping_ones(probe):
     pixel-averaged transmittance) 4x closer to the 16x16 oracle than without masks."""
     gs, ref = probe
     r = Renderer(gs, CAM, BG)
-    img = r.render("sorted", msaa=4)
+    img = r.render("sorted", msaa=4, measured=False)      # the code's footprint (the box)
     assert np.isfinite(img).all() and np.sqrt(np.mean((img[..., :3] - ref) ** 2)) < 0.006
     cam = Camera(origin=(0.0, 0.0, 4.0), resolution=(4, 4), fov_y_deg=30.0)
     px = 2 * 4 * np.tan(np.radians(15)) / 4
@@ -287,7 +287,7 @@ def test_coverage_masks_keep_isolated_kernels_and_share_overlapping_ones(probe):
                         np.full(n, 1.0 * 2 * np.pi * s * s), np.ones((n, 3)))
     want = oracle.render(stack, cam, BG, pixels=[(0, 1), (1, 1)], spp_grid=16)
     rs = Renderer(stack, cam, BG)
-    got = {k: rs.render("sorted", msaa=k)[1, :2, :3] for k in (0, 4)}
+    got = {k: rs.render("sorted", msaa=k, measured=False)[1, :2, :3] for k in (0, 4)}
     err = {k: np.abs(v - want).max() for k, v in got.items()}
     assert err[4] < 0.1 and err[4] < 0.25 * err[0], err        # measured 0.061 against 0.52
     with pytest.raises(ValueError):

@@ -21,7 +21,7 @@ def all_methods(r, **knobs):
         if m == "raymarch":
             k.setdefault("step", 0.01)
             k.pop("footprint", None)
-        out[m] = r.render(m, **k)
+        out[m] = r.render(m, measured=False, **k)   # the code's filter: exactness is stated for it
         assert np.isfinite(out[m]).all(), m
         assert out[m][..., 3].min() >= 0 and out[m][..., 3].max() <= 1 + 1e-6, m
     return out
@@ -96,7 +96,8 @@ def test_subpixel_kernels_neither_vanish_nor_flicker():
         for m in ("sorted", "oit"):
             a = r.render(m, lowpass=0.3, footprint="depth")[..., 3].astype(np.float64)
             totals.append(-np.log1p(-a).sum() / want)
-            boxed.append(r.render(m)[..., 3].astype(np.float64).sum() / cover)
+            boxed.append(r.render(m, footprint="box", ns=0)[..., 3].astype(np.float64).sum()
+                         / cover)
         raw.append(-np.log1p(-r.render("sorted", lowpass=0.0)[..., 3].astype(np.float64)).sum() / want)
     assert np.abs(np.array(totals) - 1).max() < 0.015, totals
     assert np.abs(np.array(boxed) - 1).max() < 0.03, boxed

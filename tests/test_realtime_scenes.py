@@ -27,9 +27,11 @@ def render_all(name, res=(64, 64)):
         assert np.isfinite(img).all(), (name, m)
         assert r.last_stats["kernels"] > 0
         out[m] = img
-    # the scene shows something, and the splatting methods agree on the revealage
+    # the scene shows something, and the splatting methods agree on the revealage at the same
+    # pixel filter (their measured defaults may differ in footprint and ns)
     assert out["sorted"][..., 3].max() > 0.05, name
-    assert np.abs(out["oit"][..., 3] - out["sorted"][..., 3]).max() < 1e-4
+    same = {"footprint": "box", "ns": 0}
+    assert np.abs(r.render("oit", **same)[..., 3] - r.render("sorted", **same)[..., 3]).max() < 1e-4
     return out
 
 

@@ -72,7 +72,7 @@ def test_oit_and_hybrid_exact_on_isolated_kernels(scene, method, knobs):
     """One kernel per pixel: WBOIT's normalisation is exact, so it equals sorted."""
     gs, cam, ref = scene
     r = Renderer(gs, cam, BG)
-    a = r.render(method, lowpass=0.0, **knobs)
+    a = r.render(method, lowpass=0.0, ns=0, **knobs)          # analytic optical depth
     assert np.isfinite(a).all()
     assert np.abs(a[..., :3] - ref).max() < 2e-5
 
@@ -95,7 +95,8 @@ def test_wboit_differs_from_sorted_when_kernels_overlap():
                      rng.uniform(0, 1, (n, 3)))
     cam = Camera(origin=(0, 0, 2.5), resolution=(40, 40))
     r = Renderer(gs, cam, BG)
-    s, o = r.render("sorted"), r.render("oit")
+    same = {"ns": 0, "footprint": "box"}                 # one pixel filter for both
+    s, o = r.render("sorted", **same), r.render("oit", **same)
     assert np.abs(s[..., 3] - o[..., 3]).max() < 1e-5           # revealage: exact
     assert np.abs(s[..., :3] - o[..., :3]).max() > 1e-3          # colour mix: approximate
 

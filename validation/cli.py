@@ -85,7 +85,23 @@ def versions() -> dict:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             out[pkg] = "missing"
+    out["shellnoise source"] = source_revision()
     return out
+
+
+def source_revision() -> str:
+    """The git commit of the checkout these modules run from (+ "dirty" with local edits), or
+    "unknown" outside a git checkout: which code a run (and its defaults table) measured."""
+    import subprocess
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
+                             capture_output=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, text=True, capture_output=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (rev + (" dirty" if dirty else "")) if rev else "unknown"
 
 
 def default_cache() -> str:

@@ -98,6 +98,7 @@ def compute(results: dict) -> dict:
     dev = results.get("device", {})
     return {"rule": RULE, "tolerance": TOLERANCE, "metric": METRIC,
             "suite": results.get("suite", {}).get("name"), "started": results.get("started"),
+            "source": results.get("versions", {}).get("shellnoise source"),
             "device": {k: dev.get(k) for k in ("cpu", "cores", "gl_renderer", "load_average_start",
                                                "load_average")},
             "methods": methods}

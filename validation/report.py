@@ -100,7 +100,8 @@ def fastest_blocks(results) -> list:
         for t in targets:
             best = c["fastest_flip"].get(str(t))
             tied = ties.get(str(t)) or []
-            row.append("none" if not best else best + (f" (tie in time: {', '.join(tied)})"
+            shown = ", ".join(tied[:3]) + (f" and {len(tied) - 3} more" if len(tied) > 3 else "")
+            row.append("none" if not best else best + (f" (tie in time: {shown})"
                                                        if tied else ""))
         rows.append(row)
     return [("h", 2, "Fastest point reaching a FLIP target"),
@@ -109,9 +110,13 @@ def fastest_blocks(results) -> list:
             ("table", ["case"] + [f"FLIP <= {t}" for t in targets], rows)]
 
 
+def _knobs_text(knobs: dict) -> str:
+    return json.dumps(knobs) if knobs else "code defaults"
+
+
 def pixel_blocks(results) -> list:
-    rows = [[c["name"], r["method"], json.dumps({k: v for k, v in r["knobs"].items()
-                                                 if k != "supersample"}),
+    rows = [[c["name"], r["method"], _knobs_text({k: v for k, v in r["knobs"].items()
+                                                  if k != "supersample"}),
              r["flip"], r["flip_ss"], None if r["flip_ss"] is None else r["flip"] - r["flip_ss"],
              r["ms"], r["ms_ss"], r.get("note", "")]
             for c in results["cases"] for r in c.get("pixel_integration") or []]
