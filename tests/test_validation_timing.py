@@ -37,4 +37,9 @@ def test_knee_cheapest_within_tolerance():
     assert pareto.knee([2.0, 2.1, 9.0], [0.108, 0.101, 0.1], 0.1,
                        tie=lambda i, j: {i, j} <= {0, 1}) == 1
     assert pareto.knee([2.0, 2.1, 9.0], [0.108, 0.101, 0.1], 0.1) == 0
+    # ... but not for a gain within the error tie (2 %): the faster median stays
+    assert pareto.knee([2.0, 3.0, 9.0], [0.1015, 0.101, 0.1], 0.1,
+                       tie=lambda i, j: {i, j} <= {0, 1}) == 0
+    assert pareto.knee([2.0, 3.0, 9.0], [0.1015, 0.101, 0.1], 0.1, tie=lambda i, j: True,
+                       err_tie=0.0) == 2
     assert pareto.knee([np.nan], [0.1]) is None

@@ -10,7 +10,8 @@ of its median ms, with the geometric mean of the cases' 95 % interval ends as it
 
 Rule (``RULE``): the knee of M's own error-vs-time front, the cheapest candidate whose error
 is within ``TOLERANCE`` (10 %) of M's best candidate, a tie in time (overlapping intervals)
-going to the lower error. The table (``realtime/defaults.json``) keeps the candidates with
+going to the lower error where it is lower by more than ``ERR_TIE`` (2 %), else to the faster
+median (a 1 % gain does not pay for a setting measured 40 % slower). The table (``realtime/defaults.json``) keeps the candidates with
 their numbers, so the choice can be checked against the rule (tests/test_realtime_defaults.py).
 """
 from __future__ import annotations
@@ -23,11 +24,13 @@ import numpy as np
 from . import pareto
 
 TOLERANCE = 0.10
+ERR_TIE = 0.02
 METRIC = "flip"
 ADAPTER_KNOBS = ("kernels",)
 RULE = ("knee of the method's own front: the cheapest setting whose error (geometric mean of "
         "mean FLIP over the cases) is within 10 % of the method's best setting; a tie in time "
-        "(overlapping 95 % intervals of the median) goes to the lower error")
+        "(overlapping 95 % intervals of the median) goes to the lower error where it is lower by "
+        "more than 2 %, else to the faster median")
 
 
 def _key(knobs) -> str:
@@ -78,7 +81,8 @@ def choose(cands: list[dict], tol: float = TOLERANCE):
     """Index of the knee among candidates (``RULE``), or None."""
     if not cands:
         return None
-    return pareto.knee([c["ms"] for c in cands], [c["flip"] for c in cands], tol, _tie(cands))
+    return pareto.knee([c["ms"] for c in cands], [c["flip"] for c in cands], tol, _tie(cands),
+                       ERR_TIE)
 
 
 def compute(results: dict) -> dict:

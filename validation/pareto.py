@@ -43,11 +43,14 @@ def fastest_reaching(ms, err, target: float):
     return None if not len(ok) else int(ok[np.argmin(ms[ok])])
 
 
-def knee(ms, err, tol: float = 0.1, tie=None):
+def knee(ms, err, tol: float = 0.1, tie=None, err_tie: float = 0.02):
     """The knee of a front: index of the cheapest point whose error is within ``tol`` of the
     best error (err <= (1 + tol) min err); ``tie(i, j)``: True where two points' times are
-    within noise, and then the lower error of the tied points is taken (then the faster).
-    None when no point is finite. The point is on the front unless a tie moved it."""
+    within noise, and then a tied point with a clearly lower error (below the cheapest's by
+    more than ``err_tie``, relative) is taken, the lowest such error first. Errors within
+    ``err_tie`` are a tie too, and a tie in both goes to the faster median: a slower setting
+    must buy a visible gain. None when no point is finite. The point is on the front unless a
+    tie moved it."""
     ms = np.asarray(ms, np.float64).ravel()
     err = np.asarray(err, np.float64).ravel()
     ok = np.nonzero(np.isfinite(ms) & np.isfinite(err))[0]
@@ -57,6 +60,7 @@ def knee(ms, err, tol: float = 0.1, tie=None):
     good = [int(i) for i in ok if err[i] <= (1 + tol) * best]
     i = min(good, key=lambda k: (ms[k], err[k], k))
     if tie is not None:
-        tied = [j for j in good if j == i or tie(i, j)]
-        i = min(tied, key=lambda k: (err[k], ms[k], k))
+        better = [j for j in good if j != i and tie(i, j) and err[j] * (1 + err_tie) < err[i]]
+        if better:
+            i = min(better, key=lambda k: (err[k], ms[k], k))
     return i
