@@ -25,6 +25,10 @@ from mi_shellnoise.mitsuba import reference, reference_farm  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRASS = os.path.join(ROOT, "validation", "scenes", "grass.toml")
 
+# A cluster that cannot schedule (Ray's memory guard refusing workers on a loaded machine) waits
+# forever: fail the test instead of the CI job.
+pytestmark = pytest.mark.timeout(300)
+
 
 @pytest.fixture(scope="module")
 def cluster():
