@@ -144,7 +144,8 @@ def test_surfaces_only_equal_mitsuba_path():
 
 @pytest.mark.parametrize("flat", [False, True])
 @pytest.mark.parametrize("phase", [{"phase": "isotropic"}, {"phase": "hg", "g": 0.6},
-                                   {"phase": "fibre", "beta": 0.3}])
+                                   {"phase": "fibre", "beta": 0.3},
+                                   {"phase": "hair", "eumelanin": 0.0, "pheomelanin": 0.0}])
 def test_white_furnace(flat, phase):
     """(b) albedo 1, white kernels, a white diffuse ball, constant environment of radiance 1:
     nothing absorbs, so every pixel is 1: Student t per pixel from 16 independent renders
