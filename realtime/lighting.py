@@ -256,6 +256,9 @@ class Lighting:
                "sm_depth": np.zeros((n, 4), np.float32), "sm_surf": np.zeros((n, 2), np.float32),
                "env_dir": np.zeros((8, 3), np.float32), "env_lum": np.zeros(8, np.float32)}
         out["env_dir"][:len(dirs)], out["env_lum"][:len(dirs)] = dirs, lum
+        # each direction stands for a cone of 4 pi / K sr: cos(half-angle) = 1 - 2 / K
+        c = 1.0 - 2.0 / max(len(dirs), 2)
+        out["env_cone_tan"] = float(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-3))
         for i, f in enumerate(frames):
             u0, v0, u1, v1 = f["box"]
             out["sm_r"][i], out["sm_u"][i], out["sm_d"][i] = f["r"], f["u"], f["d"]

@@ -220,3 +220,78 @@ def test_environment_occlusion_by_env_shadows():
     assert np.allclose(out[0], lit, rtol=1e-3)     # the SH term alone: no occlusion
     assert out[8][14:18, 14:18].mean() < 0.35 * lit
     assert out[8][0, 0].mean() > 0.8 * lit
+
+
+
+def ball_on_floor(ks=(0, 8), R=0.5, rho=0.5):
+    """A diffuse ball of radius R resting on a floor under a constant environment of radiance 1,
+    seen from above: the surfaces' radiance for each env_shadows in ``ks``, the closed form
+    rho (1 - F) on the floor (F = R^2 R / d^3: the form factor of the ball from a floor point at
+    distance d from its centre), and the mask of floor pixels off the contact point."""
+    text = f"""
+[mesh]
+shape = "plane"
+size = [0.1, 0.1]
+[shell]
+cell_size = 0.5
+impulses_per_cell = 1.0
+[[shell.kernel]]
+scales = [0.02, 0.02, 0.02]
+mass = 1e-9
+colour = [1.0, 1.0, 1.0]
+[[object]]
+name = "ball"
+shape = "sphere"
+scale = {R}
+translate = [0.0, {R}, 0.0]
+bsdf = {{ type = "diffuse", reflectance = [{rho}, {rho}, {rho}] }}
+[[object]]
+name = "floor"
+shape = "plane"
+size = [40.0, 40.0]
+bsdf = {{ type = "diffuse", reflectance = [{rho}, {rho}, {rho}] }}
+[environment]
+type = "constant"
+radiance = [1.0, 1.0, 1.0]
+[camera]
+origin = [0.0, 7.0, 0.0]
+target = [0.0, 0.0, 0.0]
+up = [0.0, 0.0, -1.0]
+fov_y = 40.0
+resolution = [64, 64]
+"""
+    sc = S.loads(text, "ball.toml")
+    gs = GaussianSet([[0.0, R, 0.0]], np.eye(3)[None], [[0.02] * 3], [1e-9], [[1.0] * 3])
+    cam = sc.camera
+    o = np.asarray(cam.origin, float)
+    d = cam.pixel_rays().reshape(cam.height, cam.width, 3)
+    p = o + d * (-o[1] / d[..., 1:2])                       # the floor point of each pixel
+    c = np.array([0.0, R, 0.0])
+    oc = o - c                                              # rays that hit the ball first
+    b = np.einsum("hwk,k->hw", d, oc)
+    hits_ball = b * b - (oc @ oc - R * R) > 0.0
+    dist = np.linalg.norm(p - c, axis=-1)
+    want = rho * (1.0 - R ** 3 / dist ** 3)
+    out = {}
+    for k in ks:
+        r = Renderer(gs, cam, sc.background, shot=sc, size=128, env_shadows=k)
+        out[k] = r.lighting.prepare(r, context.Timer(r.ctx)).mean(-1)
+        r.release()
+    return out, want, ~hits_ball & (dist > 1.2 * R), dist
+
+
+def test_environment_occlusion_of_a_ball_on_a_floor_against_its_closed_form():
+    """With env_shadows each of the K directions stands for its cone of the sphere (soft
+    shadows): the floor around a ball follows the closed form (ball_on_floor), with no hard
+    streaks and no edge where a direction's shadow map ends."""
+    rho, R = 0.5, 0.5
+    out, want, floor, dist = ball_on_floor((0, 8), R, rho)
+    assert np.allclose(out[0][floor], rho, rtol=1e-3)       # unshadowed: rho L everywhere
+    err = out[8] - want
+    # measured: RMSE 0.015 (point lookups per direction, hard-edged: 0.032), and beyond 2 R
+    # 0.011 (0.026); right at the contact the cones' estimate is light (0.44 against 0.41)
+    assert np.sqrt(np.mean(err[floor] ** 2)) < 0.02, np.sqrt(np.mean(err[floor] ** 2))
+    away = floor & (dist > 2 * R)
+    assert np.sqrt(np.mean(err[away] ** 2)) < 0.016, np.sqrt(np.mean(err[away] ** 2))
+    near = floor & (dist < 2 * R)                           # the contact shadow is there
+    assert out[8][near].mean() < 0.93 * rho

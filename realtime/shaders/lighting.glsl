@@ -47,6 +47,7 @@ uniform bool sm_deep;
 uniform int n_env;
 uniform vec3 env_dir[8];
 uniform float env_lum[8];
+uniform float env_cone_tan;   // tan of the half-angle of the cone each direction stands for
 
 // Phase (propagation convention as the Mitsuba reference: light travels along d_in, leaves
 // along w_out): 0 isotropic, 1 Henyey-Greenstein (g), 2 fibre (lobe width beta about axis t).
@@ -171,6 +172,63 @@ float env_visible(vec3 x, vec3 n, float offset, float w[8]) {
         int l = n_shadowed + k;
         vec3 y = lookup_point(x, n, offset, env_dir[k]);
         num += w[k] * noise_T(l, y) * surface_V(l, y);
+        den += w[k];
+    }
+    return den > 0.0 ? num / den : 1.0;
+}
+
+// The same fraction for a receiving surface, each direction standing for its cone of the sphere
+// (solid angle 4 pi / n_env, half-angle atan(env_cone_tan)): a point lookup would give each
+// direction a hard shadow (long sharp streaks from the low ones). Percentage-closer soft shadows
+// (Fernando 2005) with the cone as the light: the mean depth of the blockers found in a disk,
+// then visibility averaged over the penumbra that cone casts from that depth, 8 taps each on a
+// Vogel spiral rotated per pixel.
+// A tap at offset o (across tile l's light frame) from y: where the ray from y tilted within the
+// cone passes at lateral offset o (orthographic map: y + o, the depth of y), unless the
+// receiver's own plane through y (normal n) is in front there: then the tap slides along the
+// light onto that plane, so the receiver never shadows itself (a cone around a low direction
+// dips below the horizon, which the cosine weight of the direction already accounts for).
+vec3 cone_tap(vec3 y, vec3 n, int l, vec3 o) {
+    float c = dot(sm_d[l], n);
+    vec3 q = y + o - sm_d[l] * (dot(o, n) / (abs(c) > 0.1 ? c : (c < 0.0 ? -0.1 : 0.1)));
+    return dot(q - y, sm_d[l]) < 0.0 ? q : y + o;
+}
+float env_visible_soft(vec3 x, vec3 n, float offset, float w[8], float jitter) {
+    const int TAPS = 8;
+    float num = 0.0, den = 0.0;
+    for (int k = 0; k < n_env; ++k) {
+        int l = n_shadowed + k;
+        vec3 y = lookup_point(x, n, offset, env_dir[k]);
+        float sy = dot(y, sm_d[l]);
+        float range = 1.0 / sm_surf[l].y;
+        float tile = 1.0 / max(sm_box[l].z, sm_box[l].w);       // the tile's width in world units
+        // blockers: surfaces (depth map) and the noise's first hit (deep map) before y
+        float search = env_cone_tan * (sy - sm_surf[l].x);
+        search = min(search, tile);
+        float near_b = -3.0e38, n_b = 0.0;   // the nearest blocker: contact shadows stay tight
+        for (int i = 0; i < TAPS; ++i) {
+            float a = 2.39996323 * (float(i) + jitter), r = sqrt((float(i) + 0.5) / float(TAPS));
+            vec3 q = cone_tap(y, n, l, search * r * (cos(a) * sm_r[l] + sin(a) * sm_u[l]));
+            vec2 uv = sm_uv(l, q);
+            if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) continue;
+            vec2 t = tile_uv(l, uv);
+            float m = textureLod(surf_atlas, t, 0.0).r;
+            float bm = m < 1.0 ? sm_surf[l].x + m * range : 3.0e38;
+            float b = min(bm, sm_deep ? textureLod(first_atlas, t, 0.0).r : 3.0e38);
+            if (b < dot(q, sm_d[l]) - sm_depth[l].w * range) { near_b = max(near_b, b); n_b += 1.0; }
+        }
+        float v = 1.0;
+        if (n_b > 0.0) {
+            float pen = min(env_cone_tan * (sy - near_b), tile);
+            v = 0.0;
+            for (int i = 0; i < TAPS; ++i) {
+                float a = 2.39996323 * (float(i) + jitter), r = sqrt((float(i) + 0.5) / float(TAPS));
+                vec3 q = cone_tap(y, n, l, pen * r * (cos(a) * sm_r[l] + sin(a) * sm_u[l]));
+                v += noise_T(l, q) * surface_V(l, q);
+            }
+            v /= float(TAPS);
+        }
+        num += w[k] * v;
         den += w[k];
     }
     return den > 0.0 ? num / den : 1.0;

@@ -2,7 +2,7 @@
 #define FRAGMENT
 // Shaded opaque surfaces: diffuse reflectance rho / pi times the light's irradiance, its
 // shadows (noise opacity map x surface depth map) and the environment's SH irradiance
-// (unshadowed). Writes radiance and the distance along the camera ray (the noise passes
+// (its occlusion soft-shadowed with env_shadows). Writes radiance and the distance along the camera ray (the noise passes
 // integrate each ray only up to it: common.glsl clip_tmax). Light-view mode writes depth only.
 #include "common.glsl"
 #include "lighting.glsl"
@@ -33,7 +33,9 @@ void main() {
             float w[8];
             for (int k = 0; k < 8; ++k)
                 w[k] = k < n_env ? max(dot(n, env_dir[k]), 0.0) * env_lum[k] : 0.0;
-            Ee *= env_visible(v_pos, n, normal_offset, w);
+            // a per-pixel rotation of the taps (interleaved gradient noise): banding -> fine grain
+            float jit = fract(52.9829189 * fract(dot(gl_FragCoord.xy, vec2(0.06711056, 0.00583715))));
+            Ee *= env_visible_soft(v_pos, n, normal_offset, w, jit);
         }
         E += Ee;
     }
