@@ -125,6 +125,98 @@ def ein_rc_inv(y, rc, iterations: int = 4):
     return np.where(y > 0, x, 0.0)
 
 
+F1_SPLIT = 4.0                    # f1: series below, asymptotic expansion above
+
+
+def f1(x):
+    """F1(x) = int_0^inf u (1 - exp(-x e^-u)) du, the second moment of the opacity profile
+    1 - exp(-x g) of a unit-peak 2D Gaussian g (per axis, over 2 pi): sum (-1)^(n+1) x^n / (n! n^2)
+    below F1_SPLIT (x F1'(x) = Ein(x) term by term), (ln x)^2 / 2 + gamma ln x + gamma^2 / 2 +
+    pi^2 / 12 above (the rest is O(e^-x): 3e-4 relative at 4)."""
+    x = np.asarray(x, np.float64)
+    xs = np.minimum(x, F1_SPLIT)
+    term, s = xs.copy(), xs.copy()
+    for n in range(2, 22):                     # x^n / (n n!) -> x^n / (n^2 n!): < 1e-9 at 4
+        term = -term * xs * (n - 1) * (n - 1) / (n * n * n)
+        s = s + term
+    lx = np.log(np.maximum(x, F1_SPLIT))
+    big = 0.5 * lx * lx + EULER_GAMMA * lx + 0.5 * EULER_GAMMA ** 2 + np.pi ** 2 / 12
+    return np.where(x < F1_SPLIT, s, big)
+
+
+def _trunc(rc):
+    U = 0.5 * rc * rc
+    q = np.exp(-U)
+    return U, q, mass_in_rc(rc) / (1 - q)
+
+
+def f1_rc(x, rc):
+    """The second moment of the truncated profile over 2 pi P (per axis, in units of the
+    covariance), ein_rc's disc of radius rc: int_0^U u (1 - exp(-x e^-u)) du =
+    F1(x) - F1(x q) - U Ein(x q), times ein_rc's mc / (1 - q)."""
+    x = np.asarray(x, np.float64)
+    U, q, K = _trunc(rc)
+    return K * (f1(x) - f1(x * q) - U * ein(x * q))
+
+
+def kappa(x, rc):
+    """How much wider than its Gaussian of optical depth a kernel's opacity is: the opacity
+    profile's covariance over the Gaussian's, f1_rc / ein_rc, normalised to 1 for faint kernels
+    (1 - U q / (1 - q) there); grows like ln(x) / 2 (2.37 at saturation, r_c = 3)."""
+    x = np.asarray(x, np.float64)
+    U, q, _ = _trunc(rc)
+    k0 = 1 - U * q / (1 - q)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = f1_rc(x, rc) / ein_rc(x, rc) / k0
+    return np.where(x > 1e-6, r, 1.0)
+
+
+def moment_peak(y, tau0, rc, iterations: int = 5):
+    """t in (0, tau0] with H(t) = ein_rc(t) / kappa(t) = y (y <= H(tau0)): the peak of the
+    moment-matched filtered Gaussian. Newton on ln H in ln t from the tangent at tau0 (ln H is
+    concave: that lands left of the root, then climbs to it), kept in [y / mc, tau0]
+    (H(t) <= mc t). 5 steps (the GLSL's): H within 1e-6 but for saturated kernels far wider
+    than the pixel (rho > 0.98, tau0 > 700: H flat, 0.6 %)."""
+    y = np.maximum(np.asarray(y, np.float64), 0.0)
+    tau0 = np.asarray(tau0, np.float64)
+    U, q, K = _trunc(rc)
+    mc = mass_in_rc(rc)
+    lo = np.log(np.maximum(y / mc, 1e-30))
+    hi = np.log(np.maximum(tau0, 1e-30))
+    ly = np.log(np.maximum(y / (1 - U * q / (1 - q)), 1e-300))
+
+    def step(s):
+        t = np.exp(s)
+        E, Fm = ein_rc(t, rc), f1_rc(t, rc)
+        tE = -K * np.exp(-t * q) * np.expm1(-t * (1 - q))          # t dE/dt
+        tF = K * (ein(t) - ein(t * q) + U * np.expm1(-t * q))      # t dF/dt (t F1' = Ein)
+        g = 2 * np.log(np.maximum(E, 1e-300)) - np.log(np.maximum(Fm, 1e-300)) - ly
+        dg = 2 * tE / np.maximum(E, 1e-300) - tF / np.maximum(Fm, 1e-300)
+        return np.clip(s - g / np.maximum(dg, 1e-6), lo, hi)
+    s = step(hi)                 # the tangent at tau0: left of the root (g concave), then up
+    for _ in range(iterations - 1):
+        s = step(s)
+    return np.where(y > 0, np.exp(s), 0.0)
+
+
+def moment_filter(tau0, P, Pm, rc):
+    """The moment-matched pixel filter of one Gaussian (footprint "gauss", and "box" above
+    its box's width; the GLSL twin is common.glsl kernel_footprint): the box-filtered opacity
+    of a kernel has its opacity integral A = 2 pi P ein_rc(tau0) and covariance
+    kappa0 Sigma + B (B = 1/12 px^2 per axis: the box's variance adds to the opacity's), and
+    the filtered kernel is the Gaussian of optical depth that has both: covariance
+    (kappa0 Sigma + B) / kappa1, kappa1 = kappa(t), peak t with H(t) = (P / Pm) ein_rc(tau0),
+    Pm = sqrt(det(kappa0 Sigma + B)) (3D scales sqrt(kappa0 s^2 + sigma^2) / sqrt(kappa1)).
+    Returns (t, kappa1, c): c = t / (rho kappa1 tau0), rho = P / Pm, the mass factor."""
+    tau0, P, Pm = (np.asarray(v, np.float64) for v in (tau0, P, Pm))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.where(Pm > 0, P / Pm, 1.0)
+        t = moment_peak(rho * ein_rc(tau0, rc), tau0, rc)
+        k1 = kappa(t, rc)
+        c = np.where(rho * tau0 > 0, t / (rho * k1 * tau0), 1.0)
+    return t, k1, c
+
+
 def projected_area(s, dR):
     """P = sqrt(det) of the covariance R diag(s)^2 R^T projected along the unit direction d,
     dR = R^T d: sqrt(|Sigma| d^T Sigma^-1 d), finite for a sheet (one s = 0)."""

@@ -81,6 +81,8 @@ class Renderer:
         self._native = camera           # the output's camera while a supersampled frame renders
         self._cpu_downsample = False    # a lit supersampled frame: readback keeps the sub-pixels
         self._dummy = self.ctx.buffer(reserve=16)
+        self._frame = 0                 # frames rendered: the footprint pre-pass's cache key
+        self._fp_key = None
         if getattr(source, "explicit", None) is not None:       # explicit shell: its Gaussians
             self.set_gaussians(source.explicit)
         elif getattr(source, "cells", None) is not None:        # ShellNoise: GPU generation
@@ -225,9 +227,45 @@ class Renderer:
             _BOX_TABLES[key] = tex
         _BOX_TABLES[key].use(location=14)
 
+    FOOTPRINT_UNIFORMS = ("cam_o", "cam_r", "cam_u", "cam_f", "cam_tan", "viewport", "rc",
+                          "lowpass", "footprint")
+
+    def footprint_pass(self, prog, gauss=None):
+        """Each kernel's pixel footprint (common.glsl kernel_footprint: mass and moment factors)
+        solved once per kernel by shaders/footprint.comp with ``prog``'s own camera and filter
+        uniforms, for ``prog`` to read (fp_ready) instead of solving it at each of a quad's four
+        corners (splat.vert) or each pixel (oit_composite.frag). Computed once per frame and
+        uniform set (the passes of one frame share it)."""
+        if "fp_ready" not in prog:
+            return
+        vals = {k: prog[k].value for k in self.FOOTPRINT_UNIFORMS if k in prog}
+        if not vals.get("footprint") or self.n_kernels == 0:
+            prog["fp_ready"].value = False
+            return
+        buf = gauss or self.gauss_buffer
+        key = (self._frame, id(buf), tuple(sorted((k, tuple(v) if isinstance(v, (tuple, list)) else v)
+                                                   for k, v in vals.items())))
+        if self._fp_key != key:
+            size = 16 * max(self.n_gaussians, 1)
+            out = self.buffers.get("footprints")
+            if out is None or out.size != size:
+                if out is not None:
+                    out.release()
+                out = self.buffers["footprints"] = self.ctx.buffer(reserve=size)
+            cs = self.program("footprint.comp")
+            context.set_uniforms(cs, vals)
+            self.bind_box_table(cs)
+            buf.bind_to_storage_buffer(0)
+            out.bind_to_storage_buffer(13)
+            context.dispatch(cs, self.n_kernels)
+            self._fp_key = key
+        self.buffers["footprints"].bind_to_storage_buffer(13)
+        prog["fp_ready"].value = True
+
     def draw_splats(self, prog, order=None, gauss=None):
         """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices."""
         import moderngl
+        self.footprint_pass(prog, gauss)
         self.bind_box_table(prog)
         (gauss or self.gauss_buffer).bind_to_storage_buffer(0)
         (order or self._dummy).bind_to_storage_buffer(1)
@@ -239,6 +277,7 @@ class Renderer:
 
     def draw_fullscreen(self, prog):
         import moderngl
+        self.footprint_pass(prog)
         self.bind_box_table(prog)
         self.gauss_buffer.bind_to_storage_buffer(0)
         vao = self.ctx.vertex_array(prog, [])
@@ -266,6 +305,7 @@ class Renderer:
             knobs = defaults.apply(method, mod.render, knobs)
         n = supersample_factor(knobs.pop("supersample", 1), self.camera, self.ctx)
         timer = context.Timer(self.ctx)
+        self._frame += 1
         cam = self._native = self.camera
         if n > 1:
             self.camera = replace(cam, resolution=(cam.width * n, cam.height * n))

@@ -292,3 +292,102 @@ def test_coverage_masks_keep_isolated_kernels_and_share_overlapping_ones(probe):
     assert err[4] < 0.1 and err[4] < 0.25 * err[0], err        # measured 0.061 against 0.52
     with pytest.raises(ValueError):
         rs.render("sorted", msaa=2)
+
+
+# ------------------------------------------------------------- the moment-matched filter
+
+def f1_quad(x):
+    return integrate.quad(lambda u: u * -np.expm1(-x * np.exp(-u)), 0, 60 + np.log1p(x), limit=400)[0]
+
+
+def test_f1_and_kappa_against_quadrature():
+    """F1 (the opacity profile's second moment) against quadrature; kappa is 1 for faint
+    kernels, grows with the peak, and is the truncated disc's at saturation."""
+    xs = np.array([1e-6, 1e-2, 0.5, 1.0, 3.9, 4.0, 4.1, 10.0, 100.0, 1e4])
+    want = np.array([f1_quad(x) for x in xs])
+    assert np.max(np.abs(F.f1(xs) / want - 1)) < 5e-4                  # 2.5e-4 at the split
+    k = F.kappa(np.geomspace(1e-6, 1e4, 200), RC)
+    assert abs(k[0] - 1) < 1e-5 and np.all(np.diff(k) > -1e-9) and 2.3 < k[-1] < 2.4
+
+
+def test_moment_peak_solves_its_equation():
+    rng = np.random.default_rng(0)
+    tau0, rho = 10 ** rng.uniform(-4, 4, 4000), 10 ** rng.uniform(-6, 0, 4000)
+    H = lambda t: F.ein_rc(t, RC) / F.kappa(t, RC)
+    y = rho * H(tau0)
+    t = F.moment_peak(y, tau0, RC)
+    err = np.abs(H(t) / y - 1)
+    assert np.isfinite(t).all() and np.all(t <= tau0 * (1 + 1e-12))
+    assert err.max() < 0.006 and np.percentile(err, 99) < 1e-5
+    assert F.moment_peak(0.0, 3.0, RC) == 0.0
+
+
+def _opacity_moments(img, X, Y, h):
+    m = img.sum() * h * h
+    return m, (img * X ** 2).sum() * h * h / m, (img * Y ** 2).sum() * h * h / m
+
+
+def test_moment_filter_keeps_coverage_and_spread_of_dense_blades():
+    """The box-filtered opacity of a dense elongated Gaussian (a grass blade's tip seen from
+    far: 0.2 x 0.75 px, peak 3 to 30) against the filtered kernel's opacity, on a 2D grid:
+    the moment-matched filter keeps its integral (2 %) and its variance along both axes (5 %);
+    the plain dilation (covariance + B, peak from the integral, the previous filter) keeps
+    the integral but its long axis is 11 % to 38 % too narrow (the tips' coverage lost)."""
+    from scipy.signal import fftconvolve
+    h = 0.02
+    x = np.arange(-7, 7, h)
+    X, Y = np.meshgrid(x, x)
+    box = ((np.abs(X) < 0.5) & (np.abs(Y) < 0.5)).astype(float)
+    box /= box.sum()
+
+    def prof(sx, sy, t):       # truncated at rc (the disc of ein_rc's model)
+        e2 = X ** 2 / sx ** 2 + Y ** 2 / sy ** 2
+        return np.where(e2 < RC * RC, -np.expm1(-t * np.exp(-0.5 * e2)), 0.0)
+    for sx, sy, tau0 in ((0.2, 0.75, 3.0), (0.2, 0.75, 10.0), (0.1, 0.75, 30.0), (0.3, 0.3, 10.0)):
+        true = fftconvolve(prof(sx, sy, tau0), box, mode="same")
+        A, vx, vy = _opacity_moments(true, X, Y, h)
+        P = sx * sy
+        k0 = float(F.kappa(tau0, RC))
+        Vx, Vy = k0 * sx * sx + 1 / 12, k0 * sy * sy + 1 / 12
+        t, k1, c = F.moment_filter(tau0, P, np.sqrt(Vx * Vy), RC)
+        got = prof(np.sqrt(Vx / k1), np.sqrt(Vy / k1), float(t))
+        gA, gx, gy = _opacity_moments(got, X, Y, h)
+        assert abs(gA / A - 1) < 0.02 and abs(gx / vx - 1) < 0.05 and abs(gy / vy - 1) < 0.05, \
+            (sx, sy, tau0, gA / A, gx / vx, gy / vy)
+        assert float(c) == pytest.approx(float(t) / (P / np.sqrt(Vx * Vy) * float(k1) * tau0))
+        if sy > 2 * sx:        # the old dilation: integral kept, long axis too narrow
+            Dx, Dy = sx * sx + 1 / 12, sy * sy + 1 / 12
+            t_old = F.ein_rc_inv(P / np.sqrt(Dx * Dy) * F.ein_rc(tau0, RC), RC)
+            oA, _, oy = _opacity_moments(prof(np.sqrt(Dx), np.sqrt(Dy), float(t_old)), X, Y, h)
+            assert abs(oA / A - 1) < 0.03 and oy / vy < 0.9, (sx, sy, tau0, oA / A, oy / vy)
+
+
+def test_glsl_moment_filter_matches_the_twin():
+    """common.glsl kappa, ein_f1 (F1) and moment_peak (float32, 5 steps) against the twin:
+    the peak t to 1e-4 (median), the opacity integral it keeps within 1 % everywhere."""
+    ctx = context.create()
+    rng = np.random.default_rng(5)
+    n = 500
+    x = np.concatenate([np.geomspace(1e-6, 1e4, n - 4), [0.0, 3.999, 4.0, 4.001]])
+    tau0 = 10 ** rng.uniform(-4, 4, n)
+    y = 10 ** rng.uniform(-6, 0, n) * F.ein_rc(tau0, RC) / F.kappa(tau0, RC)
+    cs = context.compute(ctx, "depth_probe.comp")
+    inp = ctx.buffer(np.stack([x, y, tau0, 0 * x], 1).astype(np.float32).tobytes())
+    out = ctx.buffer(reserve=16 * n)
+    ctx.buffer(np.zeros(20, np.float32).tobytes()).bind_to_storage_buffer(0)
+    inp.bind_to_storage_buffer(1)
+    out.bind_to_storage_buffer(2)
+    context.set_uniforms(cs, {"mode": 4, "n_items": n, "rc": RC, "lowpass": 0.0})
+    cs.run(n)
+    got = np.frombuffer(out.read(), np.float32).reshape(n, 4).astype(np.float64)
+    assert np.isfinite(got).all()
+    f32 = lambda v: v.astype(np.float32).astype(np.float64)
+    x32, y32, t32 = f32(x), f32(y), f32(tau0)
+    rel = lambda a, b: np.abs(a - b) / np.maximum(np.abs(b), 1e-30)
+    assert rel(got[:, 0], F.kappa(x32, RC)).max() < 2e-3
+    assert rel(got[x32 > 0, 1], F.f1(x32[x32 > 0])).max() < 1e-4
+    t = F.moment_peak(y32, t32, RC)
+    H = lambda t: F.ein_rc(t, RC) / F.kappa(t, RC)
+    assert np.median(rel(got[:, 2], t)) < 1e-4           # t ill-conditioned where H saturates:
+    assert rel(H(got[:, 2]), y32).max() < 0.01           # what it keeps (the opacity integral)
+    assert rel(got[:, 3], F.kappa(got[:, 2], RC)).max() < 3e-3

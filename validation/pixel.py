@@ -36,12 +36,12 @@ VARIANTS = {
     "old": {"lowpass": 0.3, "footprint": "depth"},
     "old x2": {"lowpass": 0.3, "footprint": "depth", "supersample": 2},
     "old x4": {"lowpass": 0.3, "footprint": "depth", "supersample": 4},
-    "box": {},
+    "box": {"footprint": "box"},
     "gauss": {"footprint": "gauss"},
-    "box x2": {"supersample": 2},
-    "box x4": {"supersample": 4},
-    "box x8": {"supersample": 8},
-    "box msaa": {"msaa": 4},
+    "box x2": {"footprint": "box", "supersample": 2},
+    "box x4": {"footprint": "box", "supersample": 4},
+    "box x8": {"footprint": "box", "supersample": 8},
+    "box msaa": {"footprint": "box", "msaa": 4},
     "point": {"lowpass": 0.0},
 }
 ONLY = {"box msaa": ("sorted",)}      # variants a method lacks are left out ("-")

@@ -52,12 +52,15 @@ float filter_sigma(vec3 x) {
     float z = max(dot(x - cam_o, cam_f), 0.0);
     return sqrt(lowpass) * 2.0 * z * cam_tan / viewport.y;
 }
-vec3 dilated_scale(Gauss g) {
+// kk = (kappa0, kappa1): the moment-matched filter (kernel_footprint) scales the covariance by
+// kappa0 before the filter's variance is added and divides the sum by kappa1; (1, 1): dilation.
+vec3 filtered_scale(Gauss g, vec2 kk) {
     vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w);
     float sg = filter_sigma(g.mean_mass.xyz);
-    s = sqrt(s * s + sg * sg);
+    s = sqrt((kk.x * s * s + sg * sg) / kk.y);
     return max(s, vec3(1e-7 * max(s.x, max(s.y, s.z))));   // sheet with lowpass off: 1e-7 thin
 }
+vec3 dilated_scale(Gauss g) { return filtered_scale(g, vec2(1.0)); }
 
 // erf / erfc (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7); erfc without 1 - erf cancellation in
 // the tail (relative error 5e-5 at u = 3/sqrt2, 4e-3 at 6/sqrt2: tests/test_realtime_glsl_probe.py).
@@ -78,11 +81,12 @@ float opacity(float tau) { return tau < 1e-4 ? tau * (1.0 - 0.5 * tau) : 1.0 - e
 // ---- Pixel footprint (realtime/footprint.py is the float64 twin and the derivation) ----
 // Ein(x) = int_0^x (1 - e^-t) / t dt: 2 pi P Ein(tau0) is the opacity integral of a Gaussian of
 // peak optical depth tau0 and projected area factor P. Series below 1, A&S 5.1.54 above.
+const float EIN_C[21] = float[21](1.000000000e+00, -2.500000000e-01, 5.555555556e-02, -1.041666667e-02, 1.666666667e-03, -2.314814815e-04, 2.834467120e-05, -3.100198413e-06, 3.061924358e-07, -2.755731922e-08, 2.277464399e-09, -1.739729749e-10, 1.235311064e-11, -8.193389713e-13, 5.098109155e-14, -2.987173333e-15, 1.653798385e-16, -8.677337205e-18, 4.326650130e-19, -2.055158812e-20, 9.320448125e-22);
 float ein(float x) {
-    if (x < 1.0) {
-        float term = x, s = x;
-        for (int n = 2; n < 12; ++n) { term *= -x * float(n - 1) / float(n * n); s += term; }
-        return s;
+    if (x < 1.0) {                  // Horner on the series' first 11 terms: < 3e-9 at x = 1
+        float e = EIN_C[10];
+        for (int n = 9; n >= 0; --n) e = e * x + EIN_C[n];
+        return e * x;
     }
     float p = (((x + 8.5733287401) * x + 18.0590169730) * x + 8.6347608925) * x + 0.2677737343;
     float q = (((x + 9.5733223454) * x + 25.6329561486) * x + 21.0996530827) * x + 3.9584969228;
@@ -120,11 +124,52 @@ float ein_rc_inv(float y) {
     }
     return x;
 }
+// Ein(x) and the second moment F1(x) = int_0^inf u (1 - exp(-x e^-u)) du of the opacity profile
+// of a unit-peak Gaussian of peak x (footprint.py ein, f1), together: one alternating series
+// below 4 (x^n / n! over n and n^2; x F1' = Ein), A&S 5.1.54 and F1's asymptotic expansion
+// (3e-4 at 4) above.
+const float F1_C[21] = float[21](1.000000000e+00, -1.250000000e-01, 1.851851852e-02, -2.604166667e-03, 3.333333333e-04, -3.858024691e-05, 4.049238743e-06, -3.875248016e-07, 3.402138176e-08, -2.755731922e-09, 2.070422181e-10, -1.449774791e-11, 9.502392803e-13, -5.852421223e-14, 3.398739436e-15, -1.866983333e-16, 9.728225794e-18, -4.820742892e-19, 2.277184279e-20, -1.027579406e-21, 4.438308631e-23);
+vec2 ein_f1(float x) {
+    if (x < 4.0) {               // Horner: sum c_n x^n, c_n = (-1)^(n+1) / (n! n) and / (n! n^2)
+        float e = EIN_C[20], f = F1_C[20];
+        for (int n = 19; n >= 0; --n) { e = e * x + EIN_C[n]; f = f * x + F1_C[n]; }
+        return vec2(e * x, f * x);
+    }
+    float l = log(x);
+    return vec2(ein(x), 0.5 * l * l + 0.5772156649 * l + 0.9890559953);   // gamma^2/2 + pi^2/12
+}
+// The truncated profile over 2 pi P (ein_rc's disc of radius rc, U = rc^2 / 2, q = e^-U, K =
+// mc / (1 - q)): (ein_rc, second moment f1_rc = K (F1(x) - F1(x q) - U Ein(x q)), t dE/dt,
+// t dF/dt) at x.
+vec4 trunc_moments(float x, float U, float q, float K) {
+    vec2 a = ein_f1(x), b = ein_f1(x * q);
+    float eq = exp(-x * q);         // opacity(): 1 - e^-u without cancellation for small x
+    return K * vec4(a.x - b.x, a.y - b.y - U * b.x, eq * opacity(x * (1.0 - q)),
+                    a.x - b.x - U * opacity(x * q));
+}
+// kappa: the opacity's covariance over the optical depth's (f1_rc / ein_rc, 1 for faint
+// kernels, 2.37 at saturation for r_c = 3), from trunc_moments; k0n = 1 - U q / (1 - q).
+float kappa_of(vec4 m, float x, float k0n) { return x > 1e-6 ? m.y / max(m.x, 1e-30) / k0n : 1.0; }
+// t in (0, tau0] with ein_rc(t) / kappa(t) = y: Newton on the log in log t from the tangent at
+// tau0 (footprint.py moment_peak), 5 steps kept in [y / mc, tau0]; returns (t, kappa(t)).
+vec2 moment_peak(float y, float tau0, float U, float q, float K, float k0n) {
+    if (!(y > 0.0) || !(tau0 > 0.0)) return vec2(0.0, 1.0);
+    float lo = log(max(y / (K * (1.0 - q)), 1e-30)), hi = log(tau0), ly = log(max(y / k0n, 1e-30));
+    float s = hi;
+    vec4 m;
+    for (int i = 0; i < 5; ++i) {
+        m = trunc_moments(exp(s), U, q, K);
+        float E = max(m.x, 1e-30), Fm = max(m.y, 1e-30);
+        s = clamp(s - (2.0 * log(E) - log(Fm) - ly) / max(2.0 * m.z / E - m.w / Fm, 1e-6), lo, hi);
+    }
+    float t = exp(s);
+    return vec2(t, kappa_of(trunc_moments(t, U, q, K), t, k0n));
+}
 // One Gaussian seen along d (unit), lengths in units of L (float32 range): peak optical depth
 // tau0 and projected area factor P unfiltered, tau1 and Pf filtered, with tau1 the peak that
 // keeps the opacity integral A = 2 pi P ein_rc(tau0) (coverage-preserving filter, c = tau1 / (rho tau0)).
 struct Peaks { float tau0; float P; float tau1; float Pf; };
-Peaks gauss_peaks(Gauss g, vec3 d, float L) {
+Peaks gauss_peaks(Gauss g, vec3 d, float L, bool filtered) {   // filtered: solve tau1
     float a = g.mean_mass.w / (L * L);
     vec3 dR = d * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
     vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w) / L, sf = dilated_scale(g) / L;
@@ -132,7 +177,7 @@ Peaks gauss_peaks(Gauss g, vec3 d, float L) {
     r.P = projected_area(s, dR);
     r.Pf = projected_area(sf, dR);
     r.tau0 = r.P > a / (2.0 * PI * TAU_CAP) ? a / (2.0 * PI * r.P) : TAU_CAP;
-    r.tau1 = r.P < r.Pf ? ein_rc_inv(r.P / r.Pf * ein_rc(r.tau0)) : r.tau0;
+    r.tau1 = filtered && r.P < r.Pf ? ein_rc_inv(r.P / r.Pf * ein_rc(r.tau0)) : r.tau0;
     return r;
 }
 // Instancing's opaque shape of the same coverage: the squared Mahalanobis radius (in the
@@ -144,7 +189,7 @@ float cover_radius2(Gauss g) {
     vec3 sf = dilated_scale(g);
     float L = max(sf.x, max(sf.y, sf.z));
     if (!(dot(m, m) > 0.0) || !(L > 0.0) || !(g.mean_mass.w > 0.0)) return 0.0;
-    Peaks pk = gauss_peaks(g, normalize(m), L);
+    Peaks pk = gauss_peaks(g, normalize(m), L, true);
     return pk.Pf > 0.0 ? min(2.0 * pk.P / pk.Pf * ein_rc(pk.tau0), rc * rc) : 0.0;
 }
 // A Gaussian's opacity as a Gaussian of its peak opacity and opacity integral, in the plane
@@ -228,8 +273,8 @@ float box_scale(float tau0, vec2 sig) {
 // f = (A - O) / (A - O'), A = sum A_i, O and O' the pairwise overlaps of the Gaussians' opacity
 // blobs unfiltered and filtered (1 - prod(1 - alpha_i) to second order): the kernel's opacity
 // integral kept, not only its Gaussians' (a fur strand's root and tip overlap by 8 %).
-void kernel_footprint(int k, out float cs[KG]) {
-    for (int i = 0; i < KG; ++i) cs[i] = 1.0;
+void kernel_footprint(int k, out float cs[KG], out vec2 kk[KG]) {
+    for (int i = 0; i < KG; ++i) { cs[i] = 1.0; kk[i] = vec2(1.0); }
     if (footprint == 0) return;
     vec3 c = vec3(0.0);
     float w = 0.0, L = 0.0;
@@ -243,20 +288,50 @@ void kernel_footprint(int k, out float cs[KG]) {
     vec3 m = (w > 0.0 ? c / w : gs[k * KG].mean_mass.xyz) - cam_o;
     if (!(dot(m, m) > 0.0) || !(L > 0.0)) return;
     vec3 d = normalize(m);
+    float U = 0.5 * rc * rc, q = exp(-U), K = mass_in_rc() / (1.0 - q), k0n = 1.0 - U * q / (1.0 - q);
     Peaks pk[KG];
+    float tauf[KG];                                         // filtered peak along d
     for (int i = 0; i < KG; ++i) {
-        pk[i] = gauss_peaks(gs[k * KG + i], d, L);
-        float a = gs[k * KG + i].mean_mass.w / (L * L);
-        vec4 fp = screen_footprint(gs[k * KG + i]);
+        Gauss g = gs[k * KG + i];
+        pk[i] = gauss_peaks(g, d, L, false);
+        float a = g.mean_mass.w / (L * L);
+        tauf[i] = pk[i].tau1;
+        if (!(pk[i].Pf > 0.0) || !(a > 0.0)) continue;
+        // Moment-matched filter (footprint.py moment_filter): the box-filtered opacity has the
+        // kernel's opacity integral and covariance kappa0 Sigma + B (a dense kernel's opacity
+        // is wider than its optical depth: kappa0 > 1); the filtered Gaussian, of covariance
+        // (kappa0 Sigma + B) / kappa1 and peak t, has both. Dilating by B alone (kappa = 1)
+        // keeps the integral but narrows a dense blade's long axis (its tips lose coverage).
+        vec3 dR = d * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
+        vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w) / L;
+        float sg = filter_sigma(g.mean_mass.xyz) / L;
+        vec4 m0 = trunc_moments(pk[i].tau0, U, q, K);
+        float k0 = kappa_of(m0, pk[i].tau0, k0n);
+        float Pm = projected_area(sqrt(k0 * s * s + sg * sg), dR);
+        vec2 tk = Pm > 0.0 ? moment_peak(pk[i].P / Pm * m0.x, pk[i].tau0, U, q, K, k0n)
+                           : vec2(pk[i].tau0, k0);
+        float t = tk.x, k1 = tk.y;
+        float cm = t * 2.0 * PI * Pm / (k1 * a);
+        cs[i] = cm;
+        kk[i] = vec2(k0, k1);
+        tauf[i] = t;
+        vec4 fp = screen_footprint(g);
         vec2 sw = fp.zw / sqrt(12.0 * lowpass);             // std devs in box widths
-        if (pk[i].Pf > 0.0 && a > 0.0) cs[i] = pk[i].tau1 * 2.0 * PI * pk[i].Pf / a;
-        if (fp.z >= 0.0 && max(sw.x, sw.y) <= BOX_SIGMA_MAX && a > 0.0) {
+        float bw = box_weight(fp);
+        if (fp.z >= 0.0 && max(sw.x, sw.y) <= BOX_SIGMA_MAX && bw > 0.0) {
+            if (pk[i].P < pk[i].Pf) pk[i].tau1 = ein_rc_inv(pk[i].P / pk[i].Pf * ein_rc(pk[i].tau0));
             // the box's factor over the Gaussian filter's, both for the axis-aligned stand-in
-            // (exact for an axis-aligned Gaussian; a rotated one keeps its own Gaussian factor)
+            // (exact for an axis-aligned Gaussian; a rotated one keeps its own Gaussian factor),
+            // on the dilated Gaussian (kappa = 1) the box's table was solved for; blended in
+            // below 0.7 box widths, shape (kk) and mass factor together
             vec2 v = sw * sw + 1.0 / 12.0;
             float rho = sw.x * sw.y * inversesqrt(v.x * v.y);
             float cg = rho > 0.0 && rho < 1.0 ? ein_rc_inv(rho * ein_rc(pk[i].tau0)) / (rho * pk[i].tau0) : 1.0;
-            cs[i] *= pow(box_scale(pk[i].tau0, sw) / max(cg, 1e-30), box_weight(fp));
+            float cb = pk[i].tau1 * 2.0 * PI * pk[i].Pf / a * box_scale(pk[i].tau0, sw) / max(cg, 1e-30);
+            cs[i] = pow(max(cm, 1e-30), 1.0 - bw) * pow(max(cb, 1e-30), bw);
+            kk[i] = mix(kk[i], vec2(1.0), bw);
+            float Pk = projected_area(filtered_scale(g, kk[i]) / L, dR);
+            tauf[i] = Pk > 0.0 ? cs[i] * a / (2.0 * PI * Pk) : pk[i].tau1;
         }
     }
 #if KG > 1
@@ -267,7 +342,7 @@ void kernel_footprint(int k, out float cs[KG]) {
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
         b0[i] = opacity_blob(g, vec3(g.c0.w, g.c1.w, g.c2.w), pk[i].tau0, e1, e2, L);
-        b1[i] = opacity_blob(g, dilated_scale(g), pk[i].tau1, e1, e2, L);
+        b1[i] = opacity_blob(g, filtered_scale(g, kk[i]), tauf[i], e1, e2, L);
         A += g.mean_mass.w > 0.0 ? 2.0 * PI * pk[i].P * ein_rc(pk[i].tau0) : 0.0;
     }
     float O0 = 0.0, O1 = 0.0;
@@ -277,6 +352,17 @@ void kernel_footprint(int k, out float cs[KG]) {
     for (int i = 0; i < KG; ++i) cs[i] *= f;
 #endif
 }
+// The same, read from footprint.comp's pre-pass when the drawing program has it (fp_ready).
+#ifndef FOOTPRINT_PASS
+layout(std430, binding = 13) readonly buffer FpBuf { vec4 fps[]; };
+uniform bool fp_ready;
+void kernel_footprint_get(int k, out float cs[KG], out vec2 kk[KG]) {
+    if (!fp_ready) { kernel_footprint(k, cs, kk); return; }
+    for (int i = 0; i < KG; ++i) { vec4 v = fps[k * KG + i]; cs[i] = v.x; kk[i] = v.yz; }
+}
+#else
+void kernel_footprint_get(int k, out float cs[KG], out vec2 kk[KG]) { kernel_footprint(k, cs, kk); }
+#endif
 
 // One truncated Gaussian along o + t d (|d| = 1), t >= 0: the closed form of docs/MODEL.md s3 in
 // the Gaussian's whitened frame, exponent by Lagrange's identity |o' x d'|^2 / |d'|^2.
@@ -295,8 +381,8 @@ Seg seg_whitened(vec3 qo, vec3 qd, float a, float sprod) {
     r.line = a * exp(-0.5 * e2) / (2.0 * PI * sqrt(qd2) * sprod);
     return r;
 }
-Seg gauss_seg(Gauss g, vec3 o, vec3 d, float cscale) {   // cscale: kernel_footprint's factor
-    vec3 s = dilated_scale(g);
+Seg gauss_seg(Gauss g, vec3 o, vec3 d, float cscale, vec2 kk) {   // kernel_footprint's factors
+    vec3 s = filtered_scale(g, kk);
     mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
     return seg_whitened(((o - g.mean_mass.xyz) * R) / s, (d * R) / s,
                         g.mean_mass.w * cscale, s.x * s.y * s.z);
@@ -382,10 +468,11 @@ KEval kernel_eval(int k, vec3 o, vec3 d, vec2 p) {    // p: image point of the r
     Seg sg[KG];
     vec3 col[KG];
     float cs[KG];
-    kernel_footprint(k, cs);
+    vec2 kk[KG];
+    kernel_footprint_get(k, cs, kk);
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
-        sg[i] = gauss_seg(g, o, d, cs[i]);
+        sg[i] = gauss_seg(g, o, d, cs[i], kk[i]);
         sg[i].line *= box_factor(p, screen_footprint(g));
         col[i] = g.mean_mass.w > 0.0 ? g.colour.rgb : vec3(0.0);
     }

@@ -33,10 +33,11 @@ void main() {
     int n = 0;
     bool full = false;
     float cfp[KG];
-    kernel_footprint(k, cfp);
+    vec2 kk[KG];
+    kernel_footprint_get(k, cfp, kk);
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
-        vec3 sd = dilated_scale(g), s3 = rc * sd;
+        vec3 sd = filtered_scale(g, kk[i]), s3 = rc * sd;
         vec3 m = g.mean_mass.xyz - cam_o;
         vec3 Rr = vec3(dot(g.c0.xyz, cam_r), dot(g.c1.xyz, cam_r), dot(g.c2.xyz, cam_r));
         vec3 Ru = vec3(dot(g.c0.xyz, cam_u), dot(g.c1.xyz, cam_u), dot(g.c2.xyz, cam_u));
