@@ -29,6 +29,13 @@ first convolve the kernel with the pixel. Two parts:
    Exact in both limits: a kernel much larger than the pixel (rho -> 1: c -> 1, the pixel-centre
    value), and a sub-pixel one (rho -> 0: the filter's shape carrying exactly the kernel's
    coverage A). In between, the shape is the filtered Gaussian's, the total coverage exact.
+   Its spread too (``moment_filter``, the shaders' Gaussian filter): a dense kernel's opacity
+   1 - exp(-tau) is wider than its optical depth (covariance kappa Sigma, kappa = F1 / Ein
+   from 1 when faint to 2.37 saturated), and the box adds its variance to the opacity's, so
+   the filtered kernel is the Gaussian of optical depth whose opacity has both the integral A
+   and the covariance kappa0 Sigma + B: covariance (kappa0 Sigma + B) / kappa1, peak t. Adding
+   B to Sigma alone (the plain dilation) keeps A but narrows a dense elongated kernel's long
+   axis by 11 to 38 % (a grass blade's tip loses its coverage to its sides).
    A sheet seen edge-on has P = 0, so A = 0: no coverage (its truncated line integral stays
    finite; in the limit it is a line of zero width). Truncation at r_c is left out of A
    (0.3 % of the mass at r_c = 3).
@@ -41,7 +48,8 @@ first convolve the kernel with the pixel. Two parts:
    correlation folded in so that their product keeps the determinant), and the mass factor is
    taken from ``box_table``: the box-shaped profile's own opacity integral solved numerically
    (2.5 % better than the Gaussian's c for dense pixel-sized kernels). Both are blended in for
-   Gaussians under 0.7 box widths (fully under 0.35): for wider ones the Gaussian filter is
+   Gaussians under 0.7 box widths (fully under 0.35), on the plain dilation the table was
+   solved for (the moment factors blended out with it): for wider ones the Gaussian filter is
    exact to its ripple 2 exp(-2 pi^2 (s^2 + 1/12)) and an axis-aligned box stand-in would
    misshape elongated, rotated kernels (grass blades).
 
