@@ -4,9 +4,10 @@
 The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
 median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS`` cells and
 ``MAX_ENTRIES`` list entries) with, per cell, the list of Gaussians whose support, dilated by
-the low-pass sigma at that Gaussian's depth, reaches it: CSR lists built with numpy from the
-Gaussian records (read back from the GPU when it generated them), rebuilt when the content,
-the camera or the filter changes. shaders/raymarch.comp marches a global lattice of samples
+the low-pass sigma at that Gaussian's depth, reaches it: CSR lists built by
+``mi_shellnoise.candidates`` (shared with the Dr.Jit grid) from the Gaussian records (read back
+from the GPU when it generated them), rebuilt when the content, the camera or the filter
+changes. shaders/raymarch.comp marches a global lattice of samples
 ``step`` apart and stops where the ray leaves the grid or its transmittance is at most
 ``t_stop`` (bias at most t_stop x the radiance behind). Exact in the limit step -> 0 up to the
 low-pass filter; sheets need step < the filter's thickness, i.e. a fraction of a pixel's
@@ -24,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mi_shellnoise import candidates
+
 from . import context, gaussians
 from .oit import r_lowpass
 
@@ -39,39 +42,31 @@ class CellGrid:
         mean = r[:, 0, :3]
         R = np.stack([r[:, i, :3] for i in (1, 2, 3)], -1)            # columns
         s = np.sqrt(r[:, 1:4, 3] ** 2 + pad[:, None] ** 2)
-        ext = truncation * np.sqrt(np.einsum("nij,nj->ni", R ** 2, s ** 2))   # AABB half sides
+        half = candidates.support_half(R, s, truncation)        # of the dilated supports
         # per Gaussian: its filter sigma and the squared radius of a sphere holding its dilated
         # support (the shader's cheap reject before it reads the whole record)
         bound = np.stack([pad, (truncation * s.max(1, initial=0.0)) ** 2 * (1 + 1e-5)], 1)
         self.pad = ctx.buffer(bound.astype(np.float32).tobytes() or b"\0" * 8)
-        if len(mean) == 0:
-            mean, ext = np.zeros((1, 3)), np.zeros((1, 3))
-        lo, hi = (mean - ext).min(0), (mean + ext).max(0)
+        n_g = len(mean)
+        if n_g == 0:
+            mean, half = np.zeros((1, 3)), np.zeros((1, 3))
+        box_lo, box_hi = mean - half, mean + half
+        lo, hi = box_lo.min(0), box_hi.max(0)
         size = np.maximum(hi - lo, 1e-9)
         # cell side: the shell's h (explicit sets: twice the median reach), coarsened until the
         # lists hold at most MAX_ENTRIES entries (a strong low-pass at a low resolution makes
         # every reach large: the fur bunny at 64x64 would need 800M entries at h)
-        c = float(cell) if cell else 2.0 * float(np.median(ext.max(1)))
+        c = float(cell) if cell else 2.0 * float(np.median(half.max(1)))
         c = max(c, float(np.prod(size) / MAX_CELLS) ** (1 / 3), float(size.max()) / 1024, 1e-9)
         while True:
-            dims = np.maximum(np.ceil(size / c).astype(np.int64), 1)
-            a = np.clip(np.floor((mean - ext - lo) / c).astype(np.int64), 0, dims - 1)
-            b = np.clip(np.floor((mean + ext - lo) / c).astype(np.int64), 0, dims - 1)
-            n = np.prod(b - a + 1, axis=1) if len(records) else np.zeros(0, np.int64)
+            lo, dims = candidates.lattice(box_lo, box_hi, c)
+            a, b = candidates.cell_ranges(box_lo[:n_g], box_hi[:n_g], lo, c, dims)
+            n = candidates.entries(a, b)
             if n.sum() <= MAX_ENTRIES:
                 break
             c *= 1.5
-        gid = np.repeat(np.arange(len(n)), n)
-        k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)          # rank within its box
-        span = (b - a + 1)[gid]
-        ix = a[gid, 0] + k % span[:, 0]
-        iy = a[gid, 1] + (k // span[:, 0]) % span[:, 1]
-        iz = a[gid, 2] + k // (span[:, 0] * span[:, 1])
-        cid = (iz * dims[1] + iy) * dims[0] + ix
-        order = np.argsort(cid, kind="stable")
-        start = np.zeros(int(np.prod(dims)) + 1, np.uint32)
-        np.cumsum(np.bincount(cid, minlength=int(np.prod(dims))), out=start[1:])
-        self.entries = ctx.buffer(gid[order].astype(np.uint32).tobytes() or b"\0" * 4)
+        start, items = candidates.dense_lists(*candidates.pairs(a, b), dims)
+        self.entries = ctx.buffer(items.tobytes() or b"\0" * 4)
         self.start = ctx.buffer(start.tobytes())
         self.lo, self.c, self.dims = lo, c, dims
         self.n_entries = int(n.sum())

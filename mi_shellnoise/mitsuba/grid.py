@@ -2,7 +2,8 @@
 that walks a ray through it (Amanatides and Woo 1987).
 
 Every Gaussian is listed in every cell that its truncated support's bounding box overlaps
-(half-extent r_c sqrt(Sigma_kk) per axis: the exact box of the ellipsoid), so the optical depth
+(half-extent r_c sqrt(Sigma_kk) per axis: the exact box of the ellipsoid; the lists are built
+by ``mi_shellnoise.candidates``, shared with the realtime ray march), so the optical depth
 of a ray over a cell segment is exactly the sum of its candidates' closed forms over that
 segment: the grid decides only which Gaussians are evaluated, never what they contribute.
 Storage is sparse, in bricks of 8^3 cells: ``brick_slot`` (one uint32 per brick of the dense
@@ -20,20 +21,20 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .. import candidates
 from ..model.gaussian import GaussianSet
 
 # cell side / median support-box side: measured best of 0.35..1.5 on a 3k-Gaussian slab and
 # the grass (0.6: 48 ms/spp vs 60 at 1.0; grass 95 vs 150), ~5-15 entries per Gaussian
 DEFAULT_CELL_FACTOR = 0.6
 BRICK = 8                       # cells per brick side (the shift and mask below assume 8)
-EMPTY = 0xFFFFFFFF
+EMPTY = candidates.EMPTY
 
 
 def support_boxes(gs: GaussianSet, centre):
     """(lo, hi) (N, 3) float64 of the truncated supports, relative to ``centre``."""
-    half = gs.truncation * np.sqrt(np.maximum(np.einsum("nii->ni", gs.covariance()), 0.0))
-    m = gs.mean - np.asarray(centre, np.float64)
-    return m - half, m + half
+    return candidates.support_boxes(gs.mean - np.asarray(centre, np.float64), gs.frame,
+                                    gs.scale, gs.truncation)
 
 
 class CandidateGrid:
@@ -58,35 +59,20 @@ class CandidateGrid:
         cell = max(float(cell), float(ext.max()) / 4096)
         while np.prod(np.ceil(ext / cell)) > max_cells:
             cell *= 1.25
-        res = np.maximum(np.ceil(ext / cell).astype(np.int64), 1)
+        blo, res = candidates.lattice(lo, hi, cell)
         self.cell, self.res, self.lo = cell, res, blo
-        # cells overlapped by each box, then CSR by linear cell index
-        c0 = np.clip(np.floor((lo - blo) / cell).astype(np.int64), 0, res - 1)
-        c1 = np.clip(np.floor((hi - blo) / cell).astype(np.int64), 0, res - 1)
-        n = np.prod(c1 - c0 + 1, axis=1) * (len(gs) > 0)
-        g = np.repeat(np.arange(len(n)), n)
-        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)     # rank within box
-        span = (c1 - c0 + 1)[g]
-        ijk = c0[g] + np.stack([k % span[:, 0], (k // span[:, 0]) % span[:, 1],
-                                k // (span[:, 0] * span[:, 1])], -1)
+        c0, c1 = candidates.cell_ranges(lo[:len(gs)], hi[:len(gs)], blo, cell, res)
+        g, ijk = candidates.pairs(c0, c1)
+        brick_slot, offsets, items, counts = candidates.brick_lists(g, ijk, res, BRICK)
         rb = (res + BRICK - 1) // BRICK                                  # brick grid
-        b = ijk // BRICK
-        blin = b[:, 0] + rb[0] * (b[:, 1] + rb[1] * b[:, 2])
-        occupied, slot = np.unique(blin, return_inverse=True)
-        loc = ijk % BRICK
-        gidx = slot * BRICK ** 3 + loc[:, 0] + BRICK * (loc[:, 1] + BRICK * loc[:, 2])
-        order = np.argsort(gidx, kind="stable")
-        counts = np.bincount(gidx, minlength=len(occupied) * BRICK ** 3)
-        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
-        brick_slot = np.full(int(np.prod(rb)), EMPTY, np.uint32)
-        brick_slot[occupied] = np.arange(len(occupied), dtype=np.uint32)
-        self.entries = int(len(gidx))
+        occupied = np.count_nonzero(brick_slot != EMPTY)
+        self.entries = int(len(items))
         self.ncells = int(np.prod(res))
-        self.bricks, self.occupied = int(np.prod(rb)), int(len(occupied))
+        self.bricks, self.occupied = int(np.prod(rb)), int(occupied)
         self.max_per_cell = int(counts.max()) if len(counts) else 0
         self.offsets = mi.UInt32(offsets)
         self.brick_slot = mi.UInt32(brick_slot)
-        self.items = mi.UInt32(g[order].astype(np.uint32))
+        self.items = mi.UInt32(items)
         self.d_rb = dr.opaque(mi.Vector3i, [int(v) for v in rb])
         self.d_lo = dr.opaque(mi.Point3f, [float(v) for v in blo])
         self.d_res = dr.opaque(mi.Vector3i, [int(v) for v in res])

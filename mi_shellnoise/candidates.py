@@ -1,0 +1,108 @@
+"""Candidate lists on a uniform grid: for each cell, the Gaussians whose truncated support can
+reach it. Built once here, in numpy, and consumed by both renderers: the Dr.Jit candidate grid
+(``mi_shellnoise/mitsuba/grid.py``, stored in bricks, walked by a 3D-DDA) and the realtime
+ray march (``realtime/raymarch.py``, dense lists). Each renderer chooses its own cell size and
+padding; the lists follow from the boxes, the origin and the cell alone.
+
+The bound is each Gaussian's support box: the exact axis-aligned box of its truncated
+ellipsoid {x : |x - mu|_Sigma <= r_c} (docs/MODEL.md s2), half-extent
+r_c sqrt(Sigma_kk) = r_c sqrt(sum_j M_kj^2 s_j^2) per axis (a flat Gaussian, s_3 = 0, has a
+flat box). A Gaussian is listed in every cell its box overlaps, faces included: a superset of
+the cells its ellipsoid touches (conservative; the box touches a cell the ellipsoid may miss
+near the box's corners), never missing one. A renderer evaluates each listed Gaussian in
+closed form, so the lists decide only which Gaussians are evaluated, never what they give.
+
+Cells are numbered ``x + res_x (y + res_y z)``; a cell's list holds its Gaussians in
+ascending index order.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def support_half(frame, scale, truncation: float) -> np.ndarray:
+    """(N, 3) float64 half-sides of the exact axis-aligned boxes of the truncated supports of
+    Gaussians mean + frame diag(scale) u, |u| <= truncation (``frame`` (N, 3, 3) by columns;
+    any frame, not only rotations): truncation sqrt(Sigma_kk)."""
+    frame = np.asarray(frame, np.float64).reshape(-1, 3, 3)
+    scale = np.asarray(scale, np.float64).reshape(-1, 3)
+    return truncation * np.sqrt(np.einsum("nij,nj->ni", frame ** 2, scale ** 2))
+
+
+def support_boxes(mean, frame, scale, truncation: float):
+    """(lo, hi) (N, 3) float64: those boxes around ``mean`` (N, 3)."""
+    half = support_half(frame, scale, truncation)
+    mean = np.asarray(mean, np.float64).reshape(-1, 3)
+    return mean - half, mean + half
+
+
+def lattice(lo, hi, cell: float):
+    """(origin (3,), res (3,) int64) of the grid of cubes of side ``cell`` that covers the
+    boxes: origin at their lowest corner, at least one cell per axis."""
+    origin = np.min(lo, axis=0)
+    res = np.maximum(np.ceil((np.max(hi, axis=0) - origin) / cell).astype(np.int64), 1)
+    return origin, res
+
+
+def cell_ranges(lo, hi, origin, cell: float, res):
+    """(c0, c1) (N, 3) int64: the first and last cell each box overlaps on each axis, clipped to
+    the grid."""
+    res = np.asarray(res, np.int64)
+    c0 = np.clip(np.floor((lo - origin) / cell).astype(np.int64), 0, res - 1)
+    c1 = np.clip(np.floor((hi - origin) / cell).astype(np.int64), 0, res - 1)
+    return c0, c1
+
+
+def entries(c0, c1) -> np.ndarray:
+    """(N,) int64: how many cells each box's range holds (its entries in the lists)."""
+    return np.prod(c1 - c0 + 1, axis=1) if len(c0) else np.zeros(0, np.int64)
+
+
+def pairs(c0, c1):
+    """Every (Gaussian, cell) entry of the lists: (g (E,) int64, ijk (E, 3) int64), Gaussian
+    by Gaussian, x fastest within its range."""
+    n = entries(c0, c1)
+    g = np.repeat(np.arange(len(n)), n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)     # rank within its range
+    span = (c1 - c0 + 1)[g]
+    ijk = c0[g] + np.stack([k % span[:, 0], (k // span[:, 0]) % span[:, 1],
+                            k // (span[:, 0] * span[:, 1])], -1)
+    return g, ijk.reshape(-1, 3)
+
+
+def linear(ijk, res) -> np.ndarray:
+    """Linear cell index x + res_x (y + res_y z)."""
+    return ijk[..., 0] + res[0] * (ijk[..., 1] + res[1] * ijk[..., 2])
+
+
+def dense_lists(g, ijk, res):
+    """CSR lists over every cell: (start (cells + 1,) uint32, items (E,) uint32); cell c lists
+    items[start[c]:start[c + 1]]."""
+    cells = int(np.prod(res))
+    cid = linear(ijk, res)
+    order = np.argsort(cid, kind="stable")
+    start = np.zeros(cells + 1, np.uint32)
+    np.cumsum(np.bincount(cid, minlength=cells), out=start[1:])
+    return start, g[order].astype(np.uint32)
+
+
+def brick_lists(g, ijk, res, brick: int):
+    """Sparse CSR lists in bricks of ``brick``^3 cells (only bricks with entries are stored):
+    (brick_slot (bricks,) uint32: the brick's rank among the occupied ones or ``empty``,
+    offsets (occupied brick^3 + 1,) uint32, items (E,) uint32, counts (occupied brick^3,)
+    int64). Cell ijk of occupied brick slot s lists items[offsets[i]:offsets[i + 1]],
+    i = s brick^3 + linear(ijk mod brick)."""
+    rb = (np.asarray(res, np.int64) + brick - 1) // brick
+    blin = linear(ijk // brick, rb)
+    occupied, slot = np.unique(blin, return_inverse=True)
+    loc = ijk % brick
+    gidx = slot.reshape(-1) * brick ** 3 + loc[:, 0] + brick * (loc[:, 1] + brick * loc[:, 2])
+    order = np.argsort(gidx, kind="stable")
+    counts = np.bincount(gidx, minlength=len(occupied) * brick ** 3)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
+    brick_slot = np.full(int(np.prod(rb)), EMPTY, np.uint32)
+    brick_slot[occupied] = np.arange(len(occupied), dtype=np.uint32)
+    return brick_slot, offsets, g[order].astype(np.uint32), counts
+
+
+EMPTY = 0xFFFFFFFF          # brick_slot of a brick without entries
