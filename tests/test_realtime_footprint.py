@@ -59,6 +59,13 @@ def test_filtered_gaussian_keeps_the_opacity_integral():
     assert F.gauss_scale(0.0, 0.5, RC) == 1.0
 
 
+def test_the_pixel_bench_covers_exactly_the_methods_with_a_footprint():
+    from realtime.renderer import METHOD_KNOBS
+    from validation.pixel import SPLAT_METHODS
+    assert len(set(SPLAT_METHODS)) == len(SPLAT_METHODS)
+    assert set(SPLAT_METHODS) == {m for m, k in METHOD_KNOBS.items() if "footprint" in k}
+
+
 def test_projected_area_of_sheets_and_volumes():
     rng = np.random.default_rng(2)
     for _ in range(20):

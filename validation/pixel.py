@@ -55,14 +55,16 @@ def knobs_of(method: str, variant: str) -> dict:
     return k
 DEFAULT_VARIANTS = ("old", "old x2", "old x4", "box", "gauss", "box msaa", "box x4")
 DEFAULT_CASES = ("fur_bunny:far:64", "grass:far:96", "grass:grazing:96")
-METHODS = ("sorted", "oit", "hybrid", "instancing")
+# the splatting methods (realtime.renderer.METHOD_KNOBS: those with a pixel footprint), sorted
+# first: the order of the tables
+SPLAT_METHODS = ("sorted", "oit", "hybrid", "instancing")
 
 
 def configure(p):
     p.add_argument("--cases", nargs="+", default=list(DEFAULT_CASES),
                    help="SCENE:VIEW:SIZE (example scene name or TOML path; view far, close, "
                         "grazing; square size in px), default " + " ".join(DEFAULT_CASES))
-    p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    p.add_argument("--methods", nargs="+", choices=SPLAT_METHODS, default=list(SPLAT_METHODS))
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(DEFAULT_VARIANTS))
     p.add_argument("--repeat", type=int, default=3, help="timed rounds (after one warm-up)")
     p.add_argument("--ref-spp", type=int, default=4096, dest="ref_spp",

@@ -83,11 +83,8 @@ def main(argv=None) -> int:
         print(json.dumps(headless(a.scene, a.method, a.frames, json.loads(a.headless_json))))
         return 0
     from .app import Viewer  # noqa: F401  (fail early without the viewer's extras)
-    knobs = {"ns": 0}
-    if a.method in ("oit", "hybrid"):
-        knobs["weight"] = 7
-    if a.method == "raymarch":
-        knobs = {}
+    from realtime.renderer import METHOD_KNOBS
+    knobs = {k: x for k, x in {"ns": 0, "weight": 7}.items() if k in METHOD_KNOBS[a.method]}
 
     def run_headless():
         out = subprocess.run([sys.executable, "-m", "mi_shellnoise.viewer.bench", a.scene,

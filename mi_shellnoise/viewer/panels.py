@@ -88,7 +88,7 @@ class Panels:
         im, v = self.imgui, self.v
         if not self.header("View and method", True):
             return
-        from realtime import METHODS
+        from realtime.renderer import METHOD_KNOBS, METHODS
         st = v.frame_stats()
         im.text(f"render {st['render_ms']:.1f} ms   frame {st['frame_ms']:.1f} ms   "
                 f"kernels {st['kernels']}")
@@ -97,11 +97,12 @@ class Panels:
         ch, i = im.combo("method", METHODS.index(v.method), list(METHODS))
         if ch:
             v.set_method(METHODS[i])
-        if v.method != "raymarch":
+        applies = METHOD_KNOBS[v.method]     # the widgets of the knobs this method takes
+        if "ns" in applies:
             ch, ns = im.slider_int("ns (0: analytic)", int(v.knobs["ns"]), 0, 32)
             if ch:
                 v.set_method(v.method, ns=ns)
-        else:
+        if "step" in applies:
             ch, x = im.drag_float("step (0: auto)", float(v.knobs["step"]), 1e-4, 0.0, 1.0, "%.4f")
             if ch:
                 v.set_method(v.method, step=max(0.0, x))
@@ -113,12 +114,12 @@ class Panels:
         ch, lp = im.slider_float("pixel filter (px^2)", float(lp0), 0.0, 2.0)
         if ch:
             v.set_method(v.method, lowpass=lp)
-        if v.method == "instancing":
+        if "radius" in applies:
             ch, x = im.slider_float("instance radius (sigmas)", float(v.knobs["radius"] or 1.0),
                                     0.1, 3.0)
             if ch:
                 v.set_method(v.method, radius=x)
-        if v.method in ("oit", "hybrid"):
+        if "weight" in applies:
             ch, wi = im.combo("weight T(p)", WEIGHTS.index(v.knobs["weight"]),
                               ["constant", "Eq. 7", "Eq. 8", "Eq. 9", "Eq. 10"])
             if ch:
