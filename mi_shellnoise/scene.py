@@ -48,7 +48,7 @@ from .model import meshes, profile as profile_mod
 from .model.fields import FieldError
 from .model.gaussian import GaussianSet
 from .model.kernel import Kernel, euler_xyz_deg
-from .model.shell import CellSizeError, ShellNoise, build
+from .model.shell import CellSizeError, ShellNoise, build, parse_fields
 from . import shot
 from .shot import Light  # noqa: F401  (re-exported: scene.Light)
 
@@ -183,6 +183,19 @@ class Scene:
         except (ValueError, KeyError, TypeError) as e:
             raise SceneError(f"{self.path}: {where}: {e}") from None
 
+    def profile(self) -> np.ndarray:
+        """The distribution profile image of ``shell.profile`` (docs/MODEL.md s7)."""
+        return profile_mod.make(self.shell.get("profile"), self.base_dir)
+
+    def check_fields(self):
+        """Fields and profile parse (expressions, files, shapes) without the mesh: the checks
+        that need no cells; SceneError naming the file."""
+        try:
+            parse_fields(self.fields, None, self.base_dir)
+            self.profile()
+        except (FieldError, profile_mod.ProfileError) as e:
+            raise SceneError(f"{self.path}: {e}") from None
+
     def load_mesh(self):
         m = self.mesh
         key = "mesh.file" if "file" in m else f"mesh (shape {m.get('shape')!r})"
@@ -273,7 +286,7 @@ class Scene:
                                 _unit_kernel(), np.ones((1, 1), np.float32), explicit=gs)
             else:
                 self._check_cell_index(mesh)
-                prof = profile_mod.make(self.shell.get("profile"), self.base_dir)
+                prof = self.profile()
                 t = self.render.get("time") if time is None else time
                 params, kern = self.params(), self.kernel()
                 self.check_resources(mesh, params, len(kern))    # before the cells exist

@@ -158,13 +158,15 @@ def parse_fields(field_specs: dict, mesh=None, base_dir: str = ".") -> dict:
 
 
 def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, profile,
-          base_dir: str = ".", time: float | None = None) -> ShellNoise:
-    """Cells over ``mesh`` and fields baked at them: the procedural definition."""
+          base_dir: str = ".", time: float | None = None, cells=None) -> ShellNoise:
+    """Cells over ``mesh`` and fields baked at them: the procedural definition. ``cells``:
+    those cells instead of new ones (an edit that keeps them: new parameters or fields)."""
     defs = parse_fields(field_specs, mesh, base_dir)
     if defs["scale"].kind == "constant":      # fail before paying for the cells
         check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
     sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs)
-    sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height)
+    sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height) if cells is None \
+        else cells
     sn.bake(time)
     sn.check_cell_size()
     return sn

@@ -25,10 +25,8 @@ import tomlkit
 
 from .. import scene as scene_mod
 from ..camera import Camera
-from ..model import profile as profile_mod
-from ..model.fields import FieldError
 from ..model.kernel import MAX_GAUSSIANS
-from ..model.shell import CellSizeError, check_cell_size, parse_fields
+from ..model.shell import CellSizeError, check_cell_size
 from ..scene import SceneError
 from .saving import DocumentFiles, clean, inline, write_camera
 
@@ -107,11 +105,7 @@ class Document(DocumentFiles):
         sc = scene_mod.from_dict(self.raw(), self.path)
         if sc.mesh is not None:
             kern = sc.kernel()
-            try:      # fields and profile parse (expressions, files, shapes) without the mesh
-                parse_fields(sc.fields, None, sc.base_dir)
-                profile_mod.make(sc.shell.get("profile"), sc.base_dir)
-            except (FieldError, profile_mod.ProfileError) as e:
-                raise SceneError(f"{self.path}: {e}") from None
+            sc.check_fields()
             scale = sc.fields.get("scale", 1.0)
             if isinstance(scale, (int, float)) or (isinstance(scale, list) and all(
                     isinstance(s, (int, float)) for s in scale)):

@@ -24,7 +24,7 @@ import numpy as np
 from .. import scene as scene_mod
 from ..model import profile as profile_mod
 from ..model.fields import FieldError
-from ..model.shell import CellSizeError, parse_fields
+from ..model.shell import CellSizeError, build, check_cell_size
 
 # shell keys whose change rebuilds the cells; every other one (the schema's, less the kernel,
 # which has its own path) regenerates the impulses only
@@ -102,20 +102,14 @@ class Live:
             what = []
             if any(not _eq(old.shell.get(k), new.shell.get(k)) for k in PARAM_KEYS) or \
                     not _eq(old.fields, new.fields):
-                params = new.params()
-                prof = profile_mod.make(new.shell.get("profile"), new.base_dir)
-                defs = parse_fields(new.fields, noise.mesh, new.base_dir)
-                trial = type(noise)(params, noise.kernel, prof, cells=noise.cells,
-                                    mesh=noise.mesh, field_defs=defs)
-                trial.bake(self._time(new))
-                trial.check_cell_size()
-                noise.params, noise.profile, noise.field_defs = params, prof, defs
-                noise.fields, noise.T = trial.fields, trial.T
+                trial = build(noise.mesh, new.params(), noise.kernel, new.fields,
+                              new.profile(), new.base_dir, self._time(new), cells=noise.cells)
+                noise.params, noise.profile = trial.params, trial.profile
+                noise.field_defs, noise.fields, noise.T = trial.field_defs, trial.fields, trial.T
                 r.update_fields()
                 what.append("fields")
             if not _eq(old.shell.get("kernel"), new.shell.get("kernel")):
                 k = new.kernel()
-                from ..model.shell import check_cell_size
                 check_cell_size(noise.params, k, float(np.max(noise.fields["scale"])))
                 r.update_kernel(k)
                 what.append("kernel")
