@@ -16,7 +16,9 @@ footprint.
 No ray is cut short: the march is resumable and dispatched in passes of at most ``BUDGET``
 loop iterations (one iteration: one Gaussian of a sample's list, one compositing, or one empty
 cell skipped) until every ray is done. A ray needs at most ``(n_samples + 1) (max_list + 1)``
-iterations (n_samples: the grid's diagonal / step), which bounds the number of passes; passing
+iterations (n_samples: the grid's diagonal / step), which bounds the number of passes (a cell
+list longer than a pass, e.g. a million kernels in one cell, splits segments across passes:
+then every pass spends its whole budget and the bound is that work over the budget); passing
 that bound raises (a bug, never a silent cut). llvmpipe stops all loops of a shader invocation
 after 65535 iterations in all, without a word: ``BUDGET`` stays under it, and rays a driver
 still cuts are counted (``passes["raymarch"]["rays_cut"]``) and resumed, never lost.
@@ -186,10 +188,14 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None):
                 if seg_cost > per_pass and not split:
                     split = True
                     partial_buffer().bind_to_storage_buffer(12)
-            # a pass completes at least one segment, and (unless split) uses all but the
-            # last segment's share of its budget
-            useful = per_pass if split else per_pass - seg_cost
-            bound = min(n_samples, np.ceil(work / useful) if useful > 0 else n_samples) + 1
+            # unsplit, a pass completes at least one segment and uses all but the last
+            # segment's share of its budget; split (a list longer than a pass: a million
+            # kernels in one cell), a segment spans passes and a pass uses its whole budget
+            if split:
+                bound = np.ceil(work / per_pass) + 1
+            else:
+                useful = per_pass - seg_cost
+                bound = min(n_samples, np.ceil(work / useful) if useful > 0 else n_samples) + 1
             if stats["passes"] > bound:
                 raise RuntimeError(f"raymarch: {left} rays unfinished after {stats['passes']} "
                                    f"passes, more than the bound {int(bound)} ({work:.3g} "

@@ -144,3 +144,31 @@ def test_depth_range_1e_minus3_to_1e4():
     ref = oracle.render(gs, cam, BG)
     assert np.abs(imgs["sorted"][..., :3] - ref).max() < 1e-4
     assert imgs["sorted"][..., 3].max() > 0.5 and ref[..., 0].max() > 0.5
+
+
+def test_raymarch_marches_lists_longer_than_its_budget(monkeypatch):
+    """Thousands of kernels in one cell (the hard cases' million on one pixel, scaled down):
+    the cell's list is longer than a pass's loop budget, so each segment spans passes (split).
+    With the budget cut to 100 iterations (each segment ~20 passes, many more passes than the
+    ray has samples, which the unsplit bound assumed) the march finishes, finite, and equals
+    the unsplit march and the float64 closed form of the same filtered Gaussians."""
+    from realtime import footprint, raymarch
+    from validation import hardcases
+    hc = [h for h in hardcases.cases() if h.name == "million_one_pixel"][0]
+    gs = hardcases._million_one_pixel(2000)
+    r = Renderer(gs, hc.camera, hc.background)
+    full = r.render("raymarch")
+    assert not r.last_stats["passes"]["raymarch"]["split"]
+    monkeypatch.setattr(raymarch, "BUDGET", 100)
+    img = r.render("raymarch")
+    st = r.last_stats["passes"]["raymarch"]
+    assert st["split"] and np.isfinite(img).all()
+    n_samples = float(np.linalg.norm(r.grid.dims * r.grid.c)) / st["step"] + 2
+    assert st["passes"] > n_samples + 1                 # the old bound, passed
+    assert np.abs(img - full).max() < 1e-4
+    # float64: each Gaussian dilated by raymarch's filter (0.3 px^2 at its depth)
+    sg = footprint.filter_sigma(hc.camera, gs.mean, raymarch.r_lowpass(None))
+    dil = GaussianSet(gs.mean, gs.frame, np.sqrt(gs.scale ** 2 + sg[:, None] ** 2), gs.mass,
+                      gs.colour)
+    want = hardcases.closed_form_one_colour(dil, hc.camera, hc.background)
+    assert np.abs(img[..., :3] - want).max() < 0.01, np.abs(img[..., :3] - want).max()
