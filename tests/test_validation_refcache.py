@@ -59,6 +59,26 @@ def test_cache_renders_once_and_reuses(tmp_path):
     assert r4.spp == 32 and len(fake.calls) == 4 and fake.calls[-1][0] == 8
 
 
+def test_an_interrupted_save_leaves_the_entry_as_it_was(tmp_path, monkeypatch):
+    """The halves and the meta of an entry always agree: a run stopped after writing the new
+    halves but before the meta reads back the old entry (its halves, its sample count)."""
+    cache, fake, case = refcache.RefCache(tmp_path), FakeRenderer(), _case()
+    r16 = cache.get(case, fake, 16)
+
+    def stop(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(refcache.files, "write_text", stop)
+    with pytest.raises(KeyboardInterrupt):
+        cache.get(case, fake, 32)                  # renders 16 more, dies writing the meta
+    monkeypatch.undo()
+    back = cache.load(r16.key)
+    assert back.spp == 16 and np.array_equal(back.a, r16.a) and np.array_equal(back.b, r16.b)
+    r32 = cache.get(case, fake, 32)                # the next run completes it
+    assert r32.spp == 32 and not np.array_equal(r32.a, r16.a)
+    left = sorted(f.name for f in (tmp_path / r16.key).iterdir())
+    assert left == ["a-32.exr", "b-32.exr", "meta.json"]    # the old halves are gone
+
+
 def test_cache_key_follows_scene_model_and_renderer(tmp_path, monkeypatch):
     cache, fake = refcache.RefCache(tmp_path), FakeRenderer()
     k = cache.key(_case(), fake)

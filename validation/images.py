@@ -1,29 +1,23 @@
 """Image files of the suite: linear EXR for data, sRGB PNG for viewing, labelled grids.
 
-Reading, the sRGB encoding and false colour are ``mi_shellnoise.imageio``'s (one image stack:
-``imageio.read_exr`` returns (image, header) everywhere); this module adds the suite's grids.
-Written atomically by ``mi_shellnoise.files``; a method's non-finite frame is recorded as is."""
+Reading, writing (atomic), the sRGB encoding and false colour are ``mi_shellnoise.imageio``'s
+(one image stack: ``imageio.read_exr`` returns (image, header) everywhere); this module adds
+the suite's conventions (RGB only, a method's non-finite frame recorded as is) and its grids."""
 from __future__ import annotations
 
 import numpy as np
 
-from mi_shellnoise.files import atomic_path
+from mi_shellnoise import imageio
 
 
 def write_exr(path, img: np.ndarray) -> None:
-    """Linear float32 RGB EXR (ZIP compressed)."""
-    import OpenEXR
-    img = np.ascontiguousarray(np.asarray(img, np.float32))
-    chans = {c: np.ascontiguousarray(img[..., k]) for k, c in enumerate("RGB")}
-    hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with atomic_path(path) as tmp, OpenEXR.File(hdr, chans) as f:
-        f.write(tmp)
+    """Linear float32 RGB EXR (``imageio.write_exr``; a non-finite frame is recorded as is)."""
+    imageio.write_exr(path, np.asarray(img)[..., :3], check=False)
 
 
 def write_png(path, rgb8: np.ndarray) -> None:
-    from PIL import Image
-    with atomic_path(path) as tmp:
-        Image.fromarray(np.asarray(rgb8, np.uint8)).save(tmp, format="PNG")
+    """8-bit RGB PNG (``imageio.write_png``)."""
+    imageio.write_png(path, rgb8, linear=False)
 
 
 def grid(cells, labels, columns: int, scale: int = 1, pad: int = 2) -> np.ndarray:

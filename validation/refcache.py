@@ -16,7 +16,10 @@ Cache key: sha256 of the case's content (every Gaussian's parameters, the camera
 background: what the scene file and the impulse model produce, so a change in either shows),
 of ``MODEL_VERSION`` (the source of the closed forms and the oracle, which define the radiance
 being converged to) and of the reference renderer's own name and version. An entry holds
-``a.exr``, ``b.exr`` (linear float32) and ``meta.json`` (spp, noise, seconds, next seed).
+the halves ``a-<spp>.exr``, ``b-<spp>.exr`` (linear float32) and ``meta.json`` (spp, noise,
+seconds, next seed, the halves' file names), each written atomically and ``meta.json`` last:
+an interrupted save leaves the entry as it was (the meta names the halves of its own sample
+count), and the halves it no longer names are removed after it.
 """
 from __future__ import annotations
 
@@ -116,8 +119,9 @@ class RefCache:
         d = self.root / key
         try:
             meta = json.loads((d / "meta.json").read_text())
-            a, b = (imageio.read_exr(d / f)[0][..., :3] for f in ("a.exr", "b.exr"))
-        except (OSError, ValueError, KeyError):
+            a, b = (imageio.read_exr(d / f)[0][..., :3]
+                    for f in meta.get("halves", ("a.exr", "b.exr")))
+        except (OSError, ValueError, KeyError, TypeError):
             return None
         return Reference(key, a, b, int(meta["spp"]), float(meta["seconds"]),
                          int(meta["next_seed"]), meta["renderer"], True, meta)
@@ -125,12 +129,17 @@ class RefCache:
     def save(self, ref: Reference, extra: dict | None = None) -> None:
         d = self.root / ref.key
         d.mkdir(parents=True, exist_ok=True)
-        images.write_exr(d / "a.exr", ref.a)
-        images.write_exr(d / "b.exr", ref.b)
+        halves = [f"a-{ref.spp}.exr", f"b-{ref.spp}.exr"]
+        images.write_exr(d / halves[0], ref.a)
+        images.write_exr(d / halves[1], ref.b)
         meta = dict(ref.meta, spp=ref.spp, seconds=ref.seconds, next_seed=ref.next_seed,
-                    renderer=ref.renderer, noise_rmse=ref.noise_rmse, **(extra or {}))
+                    renderer=ref.renderer, noise_rmse=ref.noise_rmse, halves=halves,
+                    **(extra or {}))
         ref.meta = meta
-        files.write_text(d / "meta.json", json.dumps(meta, indent=1))
+        files.write_text(d / "meta.json", json.dumps(meta, indent=1))    # the entry's commit
+        for f in d.glob("[ab]*.exr"):
+            if f.name not in halves:
+                f.unlink(missing_ok=True)
 
     def get(self, case, renderer, spp: int) -> Reference:
         """The cached reference with at least ``spp`` samples, rendering only what is missing."""
