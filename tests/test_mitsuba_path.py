@@ -180,6 +180,30 @@ def test_volpath_agreement():
     agree(a, sa, b, sb)
 
 
+@pytest.mark.parametrize("flat", [False, True])
+def test_mixed_tracking_agrees_with_closed_forms(flat):
+    """The default walks (camera segments closed form, later segments analog free flights,
+    shadow rays and last segments roulette transmittance below rr_transmittance) against
+    closed forms on every segment and shadow ray (``tracking = closed``): the same image
+    within noise, in a scene with surfaces, a sky and a sun; a bad value is refused."""
+    gs = blobs(flat=flat, mass=3.0)
+    sc = scene(fur=noise(gs, phase="hg", g=0.3), **GEOMETRY, **SKY, **SUN)
+    # 8 independent renders each: per-pixel noise and the noise of the image mean (the
+    # image mean of 2 x 96 spp still varies by ~0.5 % here, too much for a 1 % bound)
+    a = np.stack([img(sc, path(max_depth=5, rr_transmittance=0.3), 32, 70 + s) for s in range(8)])
+    b = np.stack([img(sc, path(max_depth=5, tracking="closed"), 32, 90 + s) for s in range(8)])
+    assert b.mean() > 1e-2
+    sd = lambda x: np.sqrt(np.mean(x.var(0, ddof=1)) / len(x))            # noqa: E731
+    rmse = np.sqrt(np.mean((a.mean(0) - b.mean(0)) ** 2))
+    assert rmse < 1.6 * np.hypot(sd(a), sd(b)), (rmse, sd(a), sd(b))
+    ma, mb = a.mean((1, 2, 3)), b.mean((1, 2, 3))
+    se = np.hypot(ma.std(ddof=1), mb.std(ddof=1)) / np.sqrt(8)
+    assert abs(ma.mean() - mb.mean()) < 4 * se and abs(ma.mean() / mb.mean() - 1) < 0.02
+    for bad in ({"tracking": "delta"}, {"rr_transmittance": 1.0}):
+        with pytest.raises(Exception, match="shellnoise_path: (tracking|rr_transmittance)"):
+            path(**bad)           # (Mitsuba wraps the plugin's ValueError)
+
+
 # --------------------------------------------------------------------------- scene object
 
 def test_lookdev_parameters_edit_without_rebuild():

@@ -109,7 +109,7 @@ class ShellNoiseLit(ShellNoiseEA):
         sheet = active & dr.gather(mi.Bool, self.sheet, gid, active)
         tc = self._sheet_tau(gid, o, d, sheet)
         tl = self._sheet_tau(gid, x, wl, sheet)
-        W = dr.gather(mi.Matrix3f, self.tracer.rec.W, gid, sheet)
+        W = self.tracer.rec.frame(gid, sheet)
         n = mi.Vector3f(W[2, 0], W[2, 1], W[2, 2])           # sheet normal (row Q_2)
         front = dr.dot(d, n) * dr.dot(wl, n) < 0
         ec = one_minus_exp(tc)

@@ -19,13 +19,23 @@ its surfaces, BSDFs and emitters, with every ``shellnoise`` object in it traced 
    - |string|
    - ``auto`` (the smallest kernel the scene needs, below) or ``path`` (always the general
      loop: for tests that the branches agree). (Default: auto)
+ * - tracking
+   - |string|
+   - ``mixed``: camera segments in closed form, later segments analog free flights, shadow
+     rays and last segments roulette transmittance (below); ``closed``: the closed form on
+     every segment and shadow ray (no Monte Carlo in any transmittance). Both unbiased,
+     tested to agree. (Default: mixed)
+ * - rr_transmittance
+   - |float|
+   - ``mixed``: transmittance below which a shadow walk plays Russian roulette
+     (``Tracer.transmittance``; 0: none). (Default: 0.1)
 
 The noises are the scene's top-level ``shellnoise`` children (``medium.ShellNoiseMedium``: see
 its docstring for why a scene object, with dict and XML examples), found by traversing the
 scene when the kernel is traced; their albedo, phase, density scale and tint are theirs.
 
 **Estimator.** Each path segment (from a vertex to the next surface hit, or to infinity)
-walks every noise once (``Tracer.first_event``): the transmittance T of the segment is the
+walks every noise once (``Tracer.sample_event``): the transmittance T of the segment is the
 closed form (no Monte Carlo variance) and an event is drawn exactly. What the segment
 delivers is added deterministically: the emitter at its end (an area light, or the
 environment on escape) times T, with the MIS weight against the previous vertex's emitter
@@ -36,6 +46,19 @@ from the noise event with probability 1 - T and from the surface otherwise, weig
 (no surface behind), the event is forced (weight 1 - T), as in ``shellnoise_lit``: nothing is
 lost to escape after its light was counted. Several noises are independent media: each
 draws its own first event with probability 1 - T_j (analog), the earliest wins.
+
+**Cheaper walks, still unbiased** (``tracking = mixed``, the default). The estimator above
+needs the whole walk of every segment. Only camera segments keep it (coherent, cheap, and
+the silhouette of the fur against the sky stays noise-free). A later segment is an analog
+free flight (``Tracer.free_flight``: an event in each cell with probability 1 - exp(-tau_k)
+given none before, the exact distribution; the walk stops at its event): T is estimated by
+"no event" (mean T), the path goes on from the event or the surface, and ends on escape.
+A path's last segment needs no event, only T where it delivers light (``w_T``: toward the
+environment or an area light), and shadow rays need only T: both are the closed-form walk
+with Russian roulette once the running T falls below ``rr_transmittance``
+(``Tracer.transmittance``: continue with probability T / t_rr carrying t_rr, else 0; exact
+where T >= t_rr). Measured on the fur bunny's production shot (this 2-core CPU, Dr.Jit
+LLVM): variance per sample within a few % of ``closed``, time per sample about 0.7x.
 
 At a noise event (Gaussian i): throughput times albedo * c_i; one emitter sample
 (``scene.sample_emitter_direction``) whose shadow ray carries surface visibility
@@ -64,6 +87,8 @@ adjoint weight eval(-w, -d) / pdf. The light sample uses eval(-l, -d) and the MI
 pdf(d, l).
 """
 from __future__ import annotations
+
+import math
 
 import drjit as dr
 import mitsuba as mi
@@ -149,6 +174,14 @@ class ShellNoisePath(mi.SamplingIntegrator):
         self.rr_depth = int(props.get("rr_depth", 5))
         self.background = _rgb(props, "background")
         self.kernel = str(props.get("kernel", "auto"))
+        self.tracking = str(props.get("tracking", "mixed"))
+        if self.tracking not in ("mixed", "closed"):
+            raise ValueError(f"shellnoise_path: tracking: expected mixed or closed, got "
+                             f"{self.tracking!r}")
+        self.rr_transmittance = float(props.get("rr_transmittance", 0.1))
+        if not 0.0 <= self.rr_transmittance < 1.0:
+            raise ValueError(f"shellnoise_path: rr_transmittance: expected a number in [0, 1), "
+                             f"got {self.rr_transmittance}")
         if self.kernel not in ("auto", "path"):
             raise ValueError(f"shellnoise_path: kernel: expected auto or path, got {self.kernel!r}")
         self.last_branch = None          # which kernel the last trace used (tests, CLI)
@@ -193,6 +226,12 @@ class ShellNoisePath(mi.SamplingIntegrator):
         if not has_em:                 # nothing lights the scene: emission-absorption only
             max_depth = 1
         rr_depth = self.rr_depth
+        mixed = self.tracking == "mixed" and bool(views)
+        # the last segment of a path only delivers light (no event needed), unless a noise
+        # emits (paper Eq. 5's term needs the event)
+        t_only_ok = not any(v.emission > 0 for v in views)
+        log_rr = math.log(self.rr_transmittance) if mixed and self.rr_transmittance > 0 \
+            else None
         ctx = mi.BSDFContext()
         active = mi.Bool(active)
         key0 = lane_key(sampler, active)
@@ -206,12 +245,18 @@ class ShellNoisePath(mi.SamplingIntegrator):
                 out = dr.select(owner == j, fn(j, v), out)
             return out
 
-        def shadow_T(x, d, dist, skip_gid, skip_owner, ok):
-            """exp(-sum of the noises' closed-form depths) along a shadow ray."""
+        def shadow_T(x, d, dist, skip_gid, skip_owner, ok, key):
+            """Transmittance of the noises along a shadow ray: the product of their closed
+            forms (``closed``), or of their unbiased roulette estimates (``mixed``,
+            ``Tracer.transmittance``: exact where T >= rr_transmittance)."""
             T = mi.Float(1.0)
             for j, v in enumerate(views):
-                T *= dr.exp(-v.tracer.depth(x, d, dist, ok,
-                                            dr.select(skip_owner == j, skip_gid, NO_SKIP)))
+                skip = dr.select(skip_owner == j, skip_gid, NO_SKIP)
+                if log_rr is None:
+                    T *= dr.exp(-v.tracer.depth(x, d, dist, ok, skip))
+                else:
+                    T *= v.tracer.transmittance(x, d, dist, hashing.pcg(key + j * 0x68E31DA4),
+                                                ok, skip, log_rr)
             return T
 
         def slab_rem(z, tau, n, d):
@@ -248,30 +293,8 @@ class ShellNoisePath(mi.SamplingIntegrator):
                 rem = dr.select(in_sheet, slab_rem(s_z, s_tau, s_n, d), 0.0)
             else:
                 rem = mi.Float(0.0)
-            # ---------------------------------------- ... and the noises
-            A_ext = mi.Float(0.0)
-            ev = mi.Bool(False)
-            t_ev = mi.Float(dr.inf)
-            col = mi.Color3f(0.0)
-            gid = mi.UInt32(0)
-            owner = mi.UInt32(0)
-            for j, v in enumerate(views):
-                skip = dr.select(owner_prev == j, gid_prev, NO_SKIP)
-                A, e_j, t_j, c_j, g_j = v.tracer.first_event(
-                    o, d, tmax, hashing.pcg(k + j * 0x68E31DA4), act, skip)
-                if not single:       # analog: noise j fires before tmax w.p. 1 - T_j
-                    e_j &= uniform(k, (1 << 23) + 8 + j) < one_minus_exp(A)
-                take = act & e_j & (t_j < t_ev)
-                ev |= take
-                t_ev = dr.select(take, t_j, t_ev)
-                col = dr.select(take, c_j, col)
-                gid = dr.select(take, g_j, gid)
-                if not single:
-                    owner = dr.select(take, mi.UInt32(j), owner)
-                A_ext += A
-            T_int = dr.exp(-rem)
-            T = T_int * dr.exp(-A_ext)
-            # ---------------------------------------- what the segment delivers
+            # ---------------------------------------- what the segment delivers, times T
+            D = mi.Color3f(0.0)
             if has_em and (has_area or has_env):
                 ref = dr.zeros(mi.Interaction3f)
                 ref.p = prev_p
@@ -288,12 +311,59 @@ class ShellNoisePath(mi.SamplingIntegrator):
                     Le = ds.emitter.eval(si_env, em_on)
                 pdf_em = scene.pdf_emitter_direction(ref, ds, em_on & ~prev_delta)
                 mis = dr.select(prev_delta, 1.0, mis_weight(prev_pdf, pdf_em))
-                L += dr.select(em_on, beta * T * mis * Le, 0.0)
+                D = dr.select(em_on, beta * mis * Le, 0.0)
             if bg_on:
-                L += dr.select(act & ~hit & (depth == 0), beta * T * bg, 0.0)
+                D += dr.select(act & ~hit & (depth == 0), beta * bg, 0.0)
+            # ---------------------------------------- ... and the noises
+            # which walk (depth is the same in every lane: one of them runs): camera
+            # segments the closed form with an exactly drawn event (``sample_event``); later
+            # segments (``mixed``) an analog free flight that stops at its event; a path's
+            # last segment only T, where it delivers light (``transmittance``)
+            last = (depth + 1 >= max_depth) if t_only_ok else mi.Bool(False)
+            w_T = act & last & dr.any(D != 0)
+            w_an = act & ~last & (depth > 0) if mixed else mi.Bool(False)
+            w_ex = act & ~last & ~w_an
+            A_ext = mi.Float(0.0)
+            T_ext = mi.Float(1.0)
+            ev = mi.Bool(False)
+            t_ev = mi.Float(dr.inf)
+            col = mi.Color3f(0.0)
+            gid = mi.UInt32(0)
+            owner = mi.UInt32(0)
+            for j, v in enumerate(views):
+                skip = dr.select(owner_prev == j, gid_prev, NO_SKIP)
+                kj = hashing.pcg(k + j * 0x68E31DA4)
+                A, picks = v.tracer.sample_event(o, d, tmax, kj, w_ex, skip)
+                pick = picks[0]
+                if mixed:
+                    pa = v.tracer.free_flight(o, d, tmax, kj, w_an, skip)
+                    pick = tuple(dr.select(w_an, a_, e_) for a_, e_ in zip(pa, pick))
+                e_j, t_j, c_j, g_j = v.tracer._event_in(pick, o, d, kj, w_ex | w_an, skip)
+                if t_only_ok:
+                    lrr = None if log_rr is None else dr.select(depth == 0, -dr.inf, log_rr)
+                    Tt = v.tracer.transmittance(o, d, tmax, hashing.pcg(kj + 0x1B873593), w_T,
+                                                skip, lrr)
+                else:
+                    Tt = mi.Float(1.0)
+                T_j = dr.select(w_T, Tt, dr.select(w_an, dr.select(e_j, 0.0, 1.0),
+                                                   dr.exp(-A)))
+                if not single:       # analog: noise j fires before tmax w.p. 1 - T_j
+                    e_j &= w_an | (uniform(k, (1 << 23) + 8 + j) < one_minus_exp(A))
+                take = act & e_j & (t_j < t_ev)
+                ev |= take
+                t_ev = dr.select(take, t_j, t_ev)
+                col = dr.select(take, c_j, col)
+                gid = dr.select(take, g_j, gid)
+                if not single:
+                    owner = dr.select(take, mi.UInt32(j), owner)
+                A_ext += A
+                T_ext *= T_j
+            T_int = dr.exp(-rem)
+            T = T_int * T_ext
+            L += T * D
             for j, v in enumerate(views):
                 if v.emission > 0:    # paper Eq. 5's emission (scenes without emitters)
-                    w = one_minus_exp(A_ext) if single else 1.0
+                    w = dr.select(w_an, 1.0, one_minus_exp(A_ext)) if single else 1.0
                     L += dr.select(act & ev & (owner == j), beta * w * v.emission * col, 0.0)
             # ---------------------------------------- which vertex continues
             cont = act & (depth + 1 < max_depth)
@@ -302,8 +372,9 @@ class ShellNoisePath(mi.SamplingIntegrator):
             w_noise = mi.Float(1.0)
             if views:
                 p_int = dr.select(in_sheet, one_minus_exp(rem), 0.0)
-                if single:
-                    p_ext = dr.select(ev, T_int * one_minus_exp(A_ext), 0.0)
+                if single:           # (free flights: ev already drawn analog)
+                    p_ext = dr.select(ev, T_int * dr.select(w_an, 1.0, one_minus_exp(A_ext)),
+                                      0.0)
                 else:
                     p_ext = dr.select(ev, T_int, 0.0)      # ev already drawn analog
                 p_any = p_int + p_ext
@@ -338,8 +409,7 @@ class ShellNoisePath(mi.SamplingIntegrator):
                 if has_sheets:
                     sheet_ev = at_ev & per_noise(owner, lambda j, v: dr.gather(
                         mi.Bool, v.sheet, gid, at_ev), mi.Bool(False))
-                    W = per_noise(owner, lambda j, v: dr.gather(mi.Matrix3f, v.tracer.rec.W,
-                                                                 gid, sheet_ev), mi.Matrix3f(0.0))
+                    W = per_noise(owner, lambda j, v: v.tracer.rec.frame(gid, sheet_ev), mi.Matrix3f(0.0))
                     nrm = dr.normalize(mi.Vector3f(W[2, 0], W[2, 1], W[2, 2]))
                     tc = per_noise(owner, lambda j, v: v._sheet_tau(gid, o, d, sheet_ev),
                                    mi.Float(0.0))
@@ -369,7 +439,8 @@ class ShellNoisePath(mi.SamplingIntegrator):
                     vis = mi.Bool(True)
                     if has_shapes:
                         vis = ~scene.ray_test(mi.Ray3f(x, ds.d, dist), ok)
-                    Tl = shadow_T(x, ds.d, dist, gid_v, dr.select(in_v, owner_v, nv), ok & vis)
+                    Tl = shadow_T(x, ds.d, dist, gid_v, dr.select(in_v, owner_v, nv), ok & vis,
+                                  hashing.pcg(k + 0x2545F491))
                     if has_sheets:    # through the rest of the sheet the vertex is in
                         Tl *= dr.select(in_v, dr.exp(-slab_rem(z_v, tau_v, n_v, ds.d)), 1.0)
                     f = phase_eval(owner_v, -ds.d, -d, axis, h)
@@ -409,7 +480,8 @@ class ShellNoisePath(mi.SamplingIntegrator):
                     Tl = mi.Float(1.0)
                     if views:
                         Tl = shadow_T(sray.o, sray.d, dr.select(far, dr.inf, sray.maxt),
-                                      mi.UInt32(0), mi.UInt32(nv), ok & vis)
+                                      mi.UInt32(0), mi.UInt32(nv), ok & vis,
+                                      hashing.pcg(k + 0x2545F491))
                     f_val, f_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
                     mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, f_pdf))
                     L += dr.select(ok & vis, beta * w_em * f_val * Tl * mis, 0.0)

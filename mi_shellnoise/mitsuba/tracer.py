@@ -173,6 +173,63 @@ class Tracer:
                                       lambda act, *_: act, body, label="depth")
         return A
 
+    def transmittance(self, o, d, tmax, key, active=True, skip=None, log_rr=None):
+        """Unbiased estimate of T = exp(-A(tmax)): the closed-form walk of ``depth``, with
+        Russian roulette once the running estimate falls below ``exp(log_rr)`` (a Float, per
+        lane; None or -inf: no roulette, the closed form itself). Roulette after a cell whose
+        estimate T_run < t_rr: continue with probability q = T_run / t_rr, then carry t_rr
+        (T_run / q), else stop at 0. Each step keeps the expectation and the attenuation
+        still to come is deterministic, so E[estimate] = T exactly; a ray deep in the fur stops
+        after a few cells with probability 1 - T_run / t_rr instead of walking out of it.
+        The estimate is exact where T >= t_rr (at most one roulette step from t_rr)."""
+        g = self.grid
+        t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
+        act = mi.Bool(active) & (t < t_exit)
+        rr = log_rr is not None
+        lrr = mi.Float(log_rr) if rr else None
+
+        def body(act, t, cell, t_next, logT, n):
+            start, end, occ = g.cell_range(cell, act, occupancy=True)
+            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
+            logT = dr.select(act, logT - tau, logT)
+            if rr:
+                low = act & (logT < lrr)
+                survive = uniform(key, n) < dr.exp(logT - lrr)
+                logT = dr.select(low, dr.select(survive, lrr, -dr.inf), logT)
+            act &= (t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n)
+            return act, t_out, cell_n, t_next, logT, n + 1
+        state = dr.while_loop((act, t, cell, t_next, mi.Float(0.0), mi.UInt32(0)),
+                              lambda act, *_: act, body, label="transmittance")
+        return dr.exp(state[4])
+
+    def free_flight(self, o, d, tmax, key, active=True, skip=None):
+        """Analog first event (exact probabilities, no conditioning): the walk visits cells
+        in order and an event falls in cell k, of closed-form depth tau_k, with probability
+        1 - exp(-tau_k) given none before (one uniform per cell), so P(event in k) =
+        exp(-A_k)(1 - exp(-tau_k)) and P(none before tmax) = T, as ``sample_event``'s
+        reservoir gives conditioned on one. It stops at the event cell (no walk beyond).
+        Returns the pick (event, start, end, ta, tb) for ``_event_in``: inside the cell the
+        event is the cell's first given one there (memorylessness of the event process)."""
+        g = self.grid
+        t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
+        act = mi.Bool(active) & (t < t_exit)
+        z, zu = mi.Float(0.0), mi.UInt32(0)
+
+        def body(act, t, cell, t_next, n, fired, s0, s1, ta, tb):
+            start, end, occ = g.cell_range(cell, act, occupancy=True)
+            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
+            fire = act & (tau > 0) & (uniform(key, n) < one_minus_exp(tau))
+            fired |= fire
+            s0, s1 = dr.select(fire, start, s0), dr.select(fire, end, s1)
+            ta, tb = dr.select(fire, t, ta), dr.select(fire, t_out, tb)
+            act &= ~fire & (t_out < t_exit) & g.in_grid(cell_n)
+            return act, t_out, cell_n, t_next_n, n + 1, fired, s0, s1, ta, tb
+        state = dr.while_loop((act, t, cell, t_next, mi.UInt32(0), mi.Bool(False), zu, zu, z, z),
+                              lambda act, *_: act, body, label="free_flight")
+        return tuple(state[5:])
+
     def sample_event(self, o, d, tmax, key, active=True, skip=None, events=1):
         """One walk: total depth A and ``events`` independent reservoir-chosen event cells.
 
@@ -215,7 +272,7 @@ class Tracer:
         chosen, s0, s1, ta, tb = pick
         chosen &= mi.Bool(active)
         t_ev, col, gid = self.sample_in_cell(s0, s1, o, d, ta, tb, key, chosen, skip)
-        sheet = dr.gather(mi.Float, self.rec.sz, gid, chosen) == 0
+        sheet = self.rec.gather(gid, chosen)[2] == 0
         col = self.colour_at(s0, s1, o, d, t_ev, col, chosen & ~sheet, skip)
         return chosen, t_ev, col, gid
 
