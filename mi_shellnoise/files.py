@@ -253,23 +253,23 @@ def load_image(path: str, where: str, max_pixels: int):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
             try:
-                im = Image.open(f)
+                pic = Image.open(f)
             except Image.DecompressionBombError:
                 raise FileError(f"{where}: {path} claims an image of more than {max_pixels} "
                                 "pixels (a decompression bomb?); expected at most that") from None
             except (OSError, ValueError, SyntaxError) as e:
                 raise FileError(f"{where}: cannot read {path} as an image ({_short(e)})") \
                     from None
-        w, h = im.size
+        w, h = pic.size
         if w * h > max_pixels:
-            im.close()
+            pic.close()
             raise FileError(f"{where}: {path} is {w}x{h} pixels, more than the {max_pixels} "
                             "accepted")
         try:
-            im.load()
+            pic.load()
         except (OSError, ValueError, SyntaxError) as e:
             raise FileError(f"{where}: cannot decode {path} ({_short(e)})") from None
-        return im
+        return pic
     finally:
         f.close()
 

@@ -49,7 +49,7 @@ def animation(path: str, frames: list, fps: float, min_size: int = 128) -> None:
     w, h = imgs[0].size
     s = max(1, math.ceil(min_size / max(w, h)))
     if s > 1:
-        imgs = [im.resize((w * s, h * s), Image.NEAREST) for im in imgs]
+        imgs = [p.resize((w * s, h * s), Image.NEAREST) for p in imgs]
     delay = max(20, int(round(1000.0 / float(fps) / 10.0)) * 10)
     with imageio.atomic_path(path) as tmp:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=delay,

@@ -224,17 +224,17 @@ def case_grid(case, out: Path) -> dict:
     n = len(cols)
     fig = plt.figure(figsize=(1.6 * n + 0.6, 4.0))
     gs = fig.add_gridspec(2, n + 1, width_ratios=[1] * n + [0.07], hspace=0.5, wspace=0.08)
-    im = None
+    mappable = None
     for k, (name, img, top, fmap, bottom) in enumerate(cols):
         a0, a1 = fig.add_subplot(gs[0, k]), fig.add_subplot(gs[1, k])
         a0.imshow(imageio.to_srgb8(img), interpolation="nearest")
         a0.set_title(top, fontsize=6.5)
-        im = a1.imshow(fmap, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+        mappable = a1.imshow(fmap, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
         a1.set_title(bottom, fontsize=6.5)
         for a in (a0, a1):
             a.set_xticks([])
             a.set_yticks([])
-    cb = fig.colorbar(im, cax=fig.add_subplot(gs[1, n]))
+    cb = fig.colorbar(mappable, cax=fig.add_subplot(gs[1, n]))
     cb.set_label("FLIP", fontsize=7)
     cb.ax.tick_params(labelsize=6)
     fig.suptitle(f"{case['name']}: reference and each method's lowest-FLIP setting (top), "

@@ -101,8 +101,8 @@ def _load_image(key, file, base_dir):
         if path.endswith(".npy"):
             img = files.load_npy(path, f"{key}.file", MAX_IMAGE_PIXELS * 8).astype(np.float64)
         else:
-            with files.load_image(path, f"{key}.file", MAX_IMAGE_PIXELS) as im:
-                img = np.asarray(im.convert("L"), np.float64) / 255.0
+            with files.load_image(path, f"{key}.file", MAX_IMAGE_PIXELS) as pic:
+                img = np.asarray(pic.convert("L"), np.float64) / 255.0
     except files.FileError as e:
         raise ProfileError(str(e)) from None
     if img.ndim != 2 or min(img.shape) < 1:
