@@ -46,3 +46,26 @@ def test_cli_reference(tmp_path):
     assert img.shape == (12, 16, 3) and h["spp"] == "4" and h["method"] == "ea"
     assert cli.main(argv[:5] + ["8"] + argv[6:] + ["--resume"]) == 0
     assert imageio.read_exr(str(out))[1]["spp"] == "8"
+
+
+def test_a_pass_is_seeded_by_its_index_and_refused_when_not_finite(tmp_path):
+    """Every path that renders passes (run_passes, the farm's tasks, render-sequence frames)
+    goes through reference.pass_image: seed pass_seed(seed, k), non-finite pixels refused."""
+    class Fake:
+        seeds = []
+
+        def render(self, n, seed):
+            self.seeds.append(seed)
+            img = np.full((2, 3, 3), float(n))
+            if seed == reference.pass_seed(5, 2):
+                img[1, 2, 0] = np.nan
+            return img
+    f = Fake()
+    img, dt = reference.pass_image(f, 1, 4, 5)
+    assert f.seeds == [reference.pass_seed(5, 1)] and img.max() == 4 and dt >= 0
+    with pytest.raises(RuntimeError, match="frame 7 pass 2: non-finite"):
+        reference.pass_image(f, 2, 4, 5, "frame 7 ")
+    with pytest.raises(RuntimeError, match="pass 2: non-finite"):
+        reference.run_passes(f, str(tmp_path / "x.exr"), 12, 4, 5, {}, quiet=True)
+    # the passes before it were written, never the bad one
+    assert imageio.read_exr(str(tmp_path / "x.exr"))[1]["spp"] == "8"

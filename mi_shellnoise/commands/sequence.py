@@ -75,7 +75,7 @@ def render_frame(scene_h, i: int, t: float, method: str, variant: str, threads: 
     """Task: frame i, the reference of the scene at time t (its passes one after the other,
     merged as ``reference.run_passes`` merges them)."""
     farm_mod.set_threads(threads)
-    from ..mitsuba.reference import Reference, merge_pass, pass_seed, plan_passes
+    from ..mitsuba.reference import Reference, merge_pass, pass_image, plan_passes
     sc = farm_mod.get(scene_h).with_time(t)
     t0 = time.perf_counter()
     r = Reference(sc, method, variant)
@@ -83,11 +83,8 @@ def render_frame(scene_h, i: int, t: float, method: str, variant: str, threads: 
     mean, done, seconds = None, 0, 0.0
     plan = plan_passes(spp, pass_spp)
     for k, n in plan:
-        t1 = time.perf_counter()
-        img = r.render(n, pass_seed(seed, k))
-        seconds += time.perf_counter() - t1
-        if not np.all(np.isfinite(img)):
-            raise RuntimeError(f"frame {i} pass {k}: non-finite pixels (a bug: please report)")
+        img, dt = pass_image(r, k, n, seed, f"frame {i} ")
+        seconds += dt
         mean = merge_pass(mean, done, img, n)
         done += n
     return {"i": i, "t": t, "image": mean, "spp": done, "passes": len(plan),

@@ -267,6 +267,17 @@ def read_resume(out: str, header: dict):
     return img.astype(np.float32), done, k, seconds
 
 
+def pass_image(renderer, k: int, n: int, seed: int, where: str = ""):
+    """Pass ``k`` of a render: ``n`` spp with the seed ``pass_seed(seed, k)``. Returns (image,
+    seconds); non-finite pixels are a bug (RuntimeError naming ``where`` and the pass)."""
+    t = time.perf_counter()
+    img = renderer.render(n, pass_seed(seed, k))
+    seconds = time.perf_counter() - t
+    if not np.all(np.isfinite(img)):
+        raise RuntimeError(f"{where}pass {k}: non-finite pixels (a bug: please report)")
+    return img, seconds
+
+
 def plan_passes(spp: int, pass_spp: int, done: int = 0, k: int = 0) -> list[tuple[int, int]]:
     """(pass index, spp of the pass) of the passes still to render from ``done`` spp in ``k``
     passes: what ``run_passes`` renders one by one and the farm renders as tasks."""
@@ -292,11 +303,8 @@ def run_passes(renderer, out: str, spp: int, pass_spp: int, seed: int, header: d
     new = 0
     while done < spp and (stop_after is None or new < stop_after):
         n = min(pass_spp, spp - done)
-        t = time.perf_counter()
-        img = renderer.render(n, pass_seed(seed, k))
-        seconds += time.perf_counter() - t
-        if not np.all(np.isfinite(img)):
-            raise RuntimeError(f"pass {k}: non-finite pixels (a bug: please report)")
+        img, dt = pass_image(renderer, k, n, seed)
+        seconds += dt
         mean = merge_pass(mean, done, img, n)
         done, k, new = done + n, k + 1, new + 1
         imageio.write_exr(out, mean, dict(header, spp=done, passes=k, seconds=f"{seconds:.3f}"))

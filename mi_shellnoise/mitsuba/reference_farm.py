@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import farm as farm_mod
 from .. import imageio
-from .reference import merge_pass, pass_seed, plan_passes, read_resume
+from .reference import merge_pass, pass_image, plan_passes, read_resume
 
 
 def sidecar_dir(out: str) -> str:
@@ -84,11 +84,8 @@ def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int
     t0 = time.perf_counter()
     r, built = farm_mod.worker_cache(key, build)
     t1 = time.perf_counter()
-    img = r.render(n, pass_seed(seed, k))
-    t2 = time.perf_counter()
-    if not np.all(np.isfinite(img)):
-        raise RuntimeError(f"pass {k}: non-finite pixels (a bug: please report)")
-    return {"k": k, "n": n, "image": img, "seconds": t2 - t1, "build_s": t1 - t0,
+    img, seconds = pass_image(r, k, n, seed)
+    return {"k": k, "n": n, "image": img, "seconds": seconds, "build_s": t1 - t0,
             "built": built, "worker": farm_mod.worker_id()}
 
 
