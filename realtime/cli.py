@@ -108,9 +108,9 @@ def configure(p):
                    help="opacity shadow map layers per light: 4, 8, 12 or 16 (default 16)")
     p.add_argument("--shadow-size", type=int, dest="shadow_size", default=None,
                    help="shadow map texels per side (default: twice the larger image side, 128 to 1024)")
-    p.add_argument("--env-shadows", type=int, dest="env_shadows", default=0,
-                   help="environment occlusion from N shadowed directions, 0 to 8 (default 0: "
-                        "the environment unshadowed)")
+    p.add_argument("--env-shadows", type=int, dest="env_shadows", default=None,
+                   help="environment occlusion from N shadowed directions, 0 to 8 (default 6 "
+                        "where the scene has an environment; 0: the environment unshadowed)")
     p.add_argument("--no-shadows", action="store_true", dest="no_shadows",
                    help="lit, but without shadow maps")
     p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")

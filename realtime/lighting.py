@@ -26,10 +26,11 @@ A scene with emitters or surfaces (``[[light]]``, ``[environment]``, ``[body]``,
 Approximations, each measured by the validation suite against the lit reference: single
 scattering only (no multiple scattering between Gaussians); lighting constant over each
 Gaussian (evaluated at its mean); shadows quantised to the map's texels and layers; area lights
-as point lights at their centroid (cosine falloff); environment light unshadowed; surfaces
-diffuse (a plastic or conductor BSDF is drawn with its diffuse reflectance). The environment is
-unshadowed by default; ``env_shadows = K`` scales its SH terms by the fraction of K directions'
-light (weighted by the phase or the cosine and the radiance) that their shadow maps let through.
+as point lights at their centroid (cosine falloff); surfaces diffuse (a plastic or conductor
+BSDF is drawn with its diffuse reflectance). The environment's occlusion: ``env_shadows = K``
+(default ``ENV_SHADOWS``, 6; 0 leaves the environment unshadowed) scales its SH terms by the
+fraction of K directions' light (weighted by the phase or the cosine and the radiance) that
+their shadow maps let through; on surfaces each direction stands for its cone (soft shadows).
 """
 from __future__ import annotations
 
@@ -40,6 +41,10 @@ from . import context
 MAX_LIGHTS = 4
 MAX_LIGHT_SHADOWS = 2   # lights with shadow maps (the first ones)
 MAX_ENV_SHADOWS = 8     # environment directions with shadow maps
+# Default environment occlusion directions (a scene with an environment): measured on the lit
+# validation cases against the path tracer, 6 directions take the fur bunny's FLIP from 0.225 to
+# 0.142 and the lit grass's RMSE from 0.064 to 0.032; the largest lighting term, so on by default.
+ENV_SHADOWS = 6
 MAX_SHADOWED = MAX_LIGHT_SHADOWS + MAX_ENV_SHADOWS   # shadow map tiles (lighting.glsl)
 PHASES = {"isotropic": 0, "hg": 1, "fibre": 2, "hair": 3}
 _HAIR_TABLES: dict = {}
@@ -90,7 +95,7 @@ class Lighting:
     ``shadows=False`` turns shadow maps off (every light unshadowed)."""
 
     def __init__(self, scene, layers: int = 16, size: int | None = None, shadows: bool = True,
-                 deep: bool = True, env_shadows: int = 0):
+                 deep: bool = True, env_shadows: int = ENV_SHADOWS):
         if layers not in SHADOW_LAYERS:
             raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
         if size is not None and not (16 <= int(size) <= 4096):

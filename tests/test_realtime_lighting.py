@@ -295,3 +295,18 @@ def test_environment_occlusion_of_a_ball_on_a_floor_against_its_closed_form():
     assert np.sqrt(np.mean(err[away] ** 2)) < 0.016, np.sqrt(np.mean(err[away] ** 2))
     near = floor & (dist < 2 * R)                           # the contact shadow is there
     assert out[8][near].mean() < 0.93 * rho
+
+
+def test_environment_occlusion_is_on_by_default_where_there_is_an_environment():
+    from realtime.lighting import ENV_SHADOWS
+    sky = '[environment]\ntype = "constant"\nradiance = [1, 1, 1]\n'
+    gs = one_gaussian()
+    for text, want in ((SHOT + sky, ENV_SHADOWS), (SHOT + SUN.format(dx=0.1, dy=0.2), 0)):
+        sc = S.loads(text, "shot.toml")
+        r = Renderer(gs, sc.camera, sc.background, shot=sc)
+        assert len(r.lighting.env_directions()[0]) == want
+        r.release()
+    r = Renderer(gs, sc.camera, sc.background)
+    r.set_shot(S.loads(SHOT + sky, "shot.toml"), env_shadows=0)
+    assert len(r.lighting.env_directions()[0]) == 0
+    r.release()

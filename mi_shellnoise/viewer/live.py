@@ -116,7 +116,9 @@ class Live:
             what = "+".join(what) or "view"
         self.renderer.background = tuple(float(x) for x in new.background)
         self.renderer.scene_background = self.renderer.background
-        self.renderer.set_shot(new)          # lights, environment, surfaces: the lit preview
+        # lights, environment, surfaces: the lit preview, its environment unshadowed (K more
+        # shadow passes a frame would halve an interactive frame rate; the CLI renders them)
+        self.renderer.set_shot(new, env_shadows=0)
         return what
 
     def _time(self, sc):
