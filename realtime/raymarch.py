@@ -50,6 +50,9 @@ class CellGrid:
         bound = np.stack([pad, (truncation * s.max(1, initial=0.0)) ** 2 * (1 + 1e-5)], 1)
         self.pad = ctx.buffer(bound.astype(np.float32).tobytes() or b"\0" * 8)
         n_g = len(mean)
+        if n_g > MAX_ENTRIES:     # every Gaussian takes one entry at least: no cell side fits
+            raise ValueError(f"raymarch: {n_g:,} Gaussians exceed its cell lists' budget of "
+                             f"{MAX_ENTRIES:,} entries (use sorted or oit for this many)")
         if n_g == 0:
             mean, half = np.zeros((1, 3)), np.zeros((1, 3))
         box_lo, box_hi = mean - half, mean + half

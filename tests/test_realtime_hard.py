@@ -172,3 +172,18 @@ def test_raymarch_marches_lists_longer_than_its_budget(monkeypatch):
                       gs.colour)
     want = hardcases.closed_form_one_colour(dil, hc.camera, hc.background)
     assert np.abs(img[..., :3] - want).max() < 0.01, np.abs(img[..., :3] - want).max()
+
+
+def test_raymarch_refuses_more_gaussians_than_its_list_budget(monkeypatch):
+    """More Gaussians than list entries (each takes one at least): a clear refusal, not a cell
+    side coarsened forever."""
+    from validation import hardcases
+    from realtime import raymarch
+    hc = [h for h in hardcases.cases() if h.name == "million_one_pixel"][0]
+    gs = hardcases._million_one_pixel(300)
+    r = Renderer(gs, hc.camera, hc.background)
+    monkeypatch.setattr(raymarch, "MAX_ENTRIES", 200)
+    with pytest.raises(ValueError, match="raymarch: 300 Gaussians exceed"):
+        r.render("raymarch")
+    monkeypatch.setattr(raymarch, "MAX_ENTRIES", 1 << 24)
+    assert np.isfinite(r.render("raymarch")).all()
