@@ -70,6 +70,43 @@ def pairs(c0, c1):
     return g, ijk.reshape(-1, 3)
 
 
+def outside_support(mean, frame, scale, truncation: float, g, ijk, origin, cell: float,
+                    pad: float = 0.0, chunk: int = 1 << 20) -> np.ndarray:
+    """(E,) bool: the (Gaussian g, cell ijk) pairs whose cell, grown by ``pad`` on every side,
+    lies entirely outside Gaussian g's truncated support (a box corner the ellipsoid misses):
+    such a pair can be dropped from the lists exactly. A separating plane proves it: with
+    M = S^-1 F^-1 (the support is |z| <= r_c, z = M (x - mean)), c and h the cell's centre and
+    half-side and z_c = M (c - mean), the plane normal to n = M^T z_c (the support's normal
+    where its level set passes through c) has the support on one side up to n.mean + r_c |z_c|
+    and the cell from n.c - h |n|_1 = n.mean + |z_c|^2 - h |n|_1 on: disjoint when
+    |z_c| - h |n|_1 / |z_c| > r_c; likewise the normal at the cell's point nearest the mean.
+    Sheets (s_3 = 0: their support is flat) are never dropped.
+    On the fur bunny's strands this drops few of the box's cells."""
+    scale = np.asarray(scale, np.float64).reshape(-1, 3)
+    vol = scale[:, 2] > 0
+    M = np.zeros((len(scale), 3, 3))
+    M[vol] = np.linalg.inv(np.asarray(frame, np.float64).reshape(-1, 3, 3)[vol]) \
+        / scale[vol][:, :, None]
+    h = 0.5 * cell + pad
+    out = np.zeros(len(g), bool)
+    for a in range(0, len(g), chunk):
+        gi = g[a:a + chunk]
+        c = np.asarray(origin, np.float64) + (ijk[a:a + chunk] + 0.5) * cell
+        Mg, mu = M[gi], np.asarray(mean, np.float64)[gi]
+        z = np.einsum("eij,ej->ei", Mg, c - mu)
+        sep = np.zeros(len(gi), bool)
+        # two candidate normals: at the cell's centre, and at the cell's point nearest the
+        # mean (z_p = M (p - mean)); the plane test for normal M^T z_p is
+        # z_p . z_c - h |M^T z_p|_1 > r_c |z_p|
+        for zp in (z, np.einsum("eij,ej->ei", Mg, np.clip(mu, c - h, c + h) - mu)):
+            zn = np.linalg.norm(zp, axis=1)
+            n1 = np.abs(np.einsum("eji,ej->ei", Mg, zp)).sum(axis=1)      # |M^T z_p|_1
+            sep |= (zn > 0) & (np.einsum("ei,ei->e", zp, z) - h * n1
+                               > truncation * (1 + 1e-6) * zn)
+        out[a:a + chunk] = vol[gi] & sep
+    return out
+
+
 def linear(ijk, res) -> np.ndarray:
     """Linear cell index x + res_x (y + res_y z)."""
     return ijk[..., 0] + res[0] * (ijk[..., 1] + res[1] * ijk[..., 2])

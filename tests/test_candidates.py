@@ -168,3 +168,23 @@ def test_the_mitsuba_grid_is_these_lists(monkeypatch):
             assert s != candidates.EMPTY
             i = int(s) * BRICK ** 3 + candidates.linear(c3 % BRICK, (BRICK, BRICK))
             assert n in items[offsets[i]:offsets[i + 1]]
+
+
+@pytest.mark.parametrize("cell", [0.07, 0.25])
+def test_cells_outside_the_support_are_dropped_only_where_no_support_point_lies(cell):
+    """``outside_support`` (the Dr.Jit grid drops these pairs) never drops a cell that holds a
+    point of the truncated ellipsoid, and does drop box corners (non-orthogonal frames and
+    sheets included; sheets are never dropped)."""
+    gs = random_set(seed=11)
+    lo, hi, origin, res, g, ijk = build(gs, cell)
+    out = candidates.outside_support(gs.mean, gs.frame, gs.scale, gs.truncation, g, ijk,
+                                     origin, cell)
+    assert 0.05 * len(g) < out.sum() < len(g)
+    assert not out[gs.flat[g]].any()
+    pts = support_points(gs, k=1000)
+    cells = np.floor((pts - origin) / cell).astype(np.int64)
+    lin = candidates.linear(ijk, res)
+    for n in range(len(gs)):
+        touched = set(candidates.linear(cells[n], res).tolist())
+        dropped = set(lin[(g == n) & out].tolist())
+        assert not (touched & dropped), (n, touched & dropped)

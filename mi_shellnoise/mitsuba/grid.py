@@ -3,7 +3,8 @@ that walks a ray through it (Amanatides and Woo 1987).
 
 Every Gaussian is listed in every cell that its truncated support's bounding box overlaps
 (half-extent r_c sqrt(Sigma_kk) per axis: the exact box of the ellipsoid; the lists are built
-by ``mi_shellnoise.candidates``, shared with the realtime ray march), so the optical depth
+by ``mi_shellnoise.candidates``, shared with the realtime ray march) except the box's cells
+that the ellipsoid provably misses (``candidates.outside_support``), so the optical depth
 of a ray over a cell segment is exactly the sum of its candidates' closed forms over that
 segment: the grid decides only which Gaussians are evaluated, never what they contribute.
 Storage is sparse, in bricks of 8^3 cells: ``brick_slot`` (one uint32 per brick of the dense
@@ -63,6 +64,12 @@ class CandidateGrid:
         self.cell, self.res, self.lo = cell, res, blo
         c0, c1 = candidates.cell_ranges(lo[:len(gs)], hi[:len(gs)], blo, cell, res)
         g, ijk = candidates.pairs(c0, c1)
+        self.entries_box = int(len(g))
+        if len(gs):          # box cells the ellipsoid provably misses: dropped, exactly
+            out = candidates.outside_support(gs.mean - np.asarray(centre, np.float64),
+                                             gs.frame, gs.scale, gs.truncation, g, ijk, blo,
+                                             cell, eps)
+            g, ijk = g[~out], ijk[~out]
         brick_slot, offsets, items, counts = candidates.brick_lists(g, ijk, res, BRICK)
         rb = (res + BRICK - 1) // BRICK                                  # brick grid
         occupied = np.count_nonzero(brick_slot != EMPTY)
@@ -85,7 +92,8 @@ class CandidateGrid:
     def stats(self) -> dict:
         return {"cells": self.ncells, "res": self.res.tolist(), "cell": self.cell,
                 "bricks": self.bricks, "occupied_bricks": self.occupied,
-                "entries": self.entries, "max_per_cell": self.max_per_cell,
+                "entries": self.entries, "entries_box": self.entries_box,
+                "max_per_cell": self.max_per_cell,
                 "bytes": self.nbytes}
 
     # ------------------------------------------------------------------ traced helpers
