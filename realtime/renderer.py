@@ -114,6 +114,7 @@ class Renderer:
         r = rad * self.truncation
         self.bounds = (np.min(mean - r[:, None], 0), np.max(mean + r[:, None], 0))
         self.grid = None
+        self._fp_key = None
 
     def set_noise(self, noise):
         """Generate a ShellNoise's impulses and Gaussians on the GPU (compute shaders)."""
@@ -149,6 +150,7 @@ class Renderer:
         self.n_gaussians = g.n_gaussians
         self.bounds = g.bounds
         self.grid = None
+        self._fp_key = None             # the Gaussians changed in place: footprints again
 
     def _set_buffer(self, name, data):
         old = self.buffers.pop(name, None)
@@ -244,8 +246,8 @@ class Renderer:
             prog["fp_ready"].value = False
             return
         buf = gauss or self.gauss_buffer
-        key = (self._frame, id(buf), tuple(sorted((k, tuple(v) if isinstance(v, (tuple, list)) else v)
-                                                   for k, v in vals.items())))
+        key = (self._frame, id(buf),
+               tuple((k, tuple(v) if isinstance(v, (tuple, list)) else v) for k, v in vals.items()))
         if self._fp_key != key:
             size = 16 * max(self.n_gaussians, 1)
             out = self.buffers.get("footprints")

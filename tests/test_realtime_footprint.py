@@ -398,3 +398,27 @@ def test_glsl_moment_filter_matches_the_twin():
     assert np.median(rel(got[:, 2], t)) < 1e-4           # t ill-conditioned where H saturates:
     assert rel(H(got[:, 2]), y32).max() < 0.01           # what it keeps (the opacity integral)
     assert rel(got[:, 3], F.kappa(got[:, 2], RC)).max() < 3e-3
+
+
+@pytest.mark.parametrize("footprint", ["box", "gauss"])
+def test_footprint_pre_pass_equals_solving_it_per_corner(footprint):
+    """The per-frame pre-pass (footprint.comp) gives the images of solving kernel_footprint in
+    every quad corner and pixel (fp_ready off), for two-Gaussian kernels (their overlap term)
+    in sorted, oit and hybrid, natively and supersampled."""
+    gs = probe_set(seed=9)
+    gs = GaussianSet(gs.mean, gs.frame, gs.scale, gs.mass, gs.colour,
+                     impulse=np.repeat(np.arange(len(gs) // 2), 2))
+    r = Renderer(gs, CAM, BG)
+    assert r.group == 2
+    got = {(m, n): r.render(m, footprint=footprint, supersample=n, measured=False)
+           for m in ("sorted", "oit", "hybrid") for n in (1, 2)}
+    assert r.buffers["footprints"].size == 16 * len(gs)
+
+    def off(prog, gauss=None):
+        if "fp_ready" in prog:
+            prog["fp_ready"].value = False
+    r.footprint_pass = off
+    for (m, n), img in got.items():
+        want = r.render(m, footprint=footprint, supersample=n, measured=False)
+        assert np.isfinite(img).all() and np.abs(img - want).max() < 1e-5, (m, n)
+        assert np.abs(want[..., 3]).max() > 0.05

@@ -9,8 +9,12 @@ Variants (``--variants``; ``xN`` = ``supersample`` N, box-downsampled):
     old        the previous default: pixel-centre ray, optical depth filtered by 0.3 px^2
                (instancing: its 1-sigma shapes)
     old x2/x4  the same supersampled 2x2 / 4x4 (what brute force buys)
-    box        the pixel footprint (default): the box, each kernel's opacity integral kept
-    gauss      the same with the box's Gaussian approximation
+    box        the pixel footprint (``footprint="box"``, the code default): each kernel's
+               box-filtered opacity integral and spread kept (the moment-matched Gaussian
+               filter), the box's own shape below 0.7 px
+    gauss      the moment-matched Gaussian filter alone (``footprint="gauss"``)
+               (every footprint variant names its footprint: a measured default, e.g.
+               sorted's, must not change what a column means)
     box x2/x4/x8   the footprint supersampled (x8: the error left once pixel integration is
                taken out)
     box msaa   sorted only: the footprint on 4x MSAA samples with sub-pixel coverage masks
@@ -53,7 +57,7 @@ def knobs_of(method: str, variant: str) -> dict:
     if method == "instancing" and variant.startswith("old"):
         k.update(OLD_INSTANCING)
     return k
-DEFAULT_VARIANTS = ("old", "old x2", "old x4", "box", "gauss", "box msaa", "box x4")
+DEFAULT_VARIANTS = ("old", "old x2", "old x4", "box", "gauss", "box x2", "box msaa", "box x4")
 DEFAULT_CASES = ("fur_bunny:far:64", "grass:far:96", "grass:grazing:96")
 # the splatting methods (realtime.renderer.METHOD_KNOBS: those with a pixel footprint), sorted
 # first: the order of the tables
