@@ -310,3 +310,20 @@ def test_environment_occlusion_is_on_by_default_where_there_is_an_environment():
     r.set_shot(S.loads(SHOT + sky, "shot.toml"), env_shadows=0)
     assert len(r.lighting.env_directions()[0]) == 0
     r.release()
+
+
+def test_a_lone_sheet_does_not_occlude_its_own_environment():
+    """One opaque sheet facing the camera under a constant sky: nothing else is there, so the
+    environment occlusion (each direction's map holds the sheet itself at its mean) must leave
+    its light as the unshadowed SH term gives it; without taking the sheet's own slab out of the
+    maps it loses e^-(tau / 2 |mu|) of every direction."""
+    sky = '[environment]\ntype = "constant"\nradiance = [1, 1, 1]\n'
+    sc = S.loads(SHOT + sky + "[material]\nalbedo = [0.8, 0.8, 0.8]\n", "shot.toml")
+    gs = GaussianSet([[0.0, 0.0, 0.0]], np.eye(3)[None], [[0.2, 0.2, 0.0]], [0.5], [[1.0, 1.0, 1.0]])
+    img = {}
+    for k in (0, 8):
+        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
+        img[k] = r.render("sorted")[12:20, 12:20, :3].mean()
+        r.release()
+    assert img[0] > 0.05
+    assert abs(img[8] / img[0] - 1.0) < 0.05, (img[8], img[0])

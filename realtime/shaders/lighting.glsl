@@ -166,12 +166,14 @@ float shadow(int l, vec3 x) {
 vec3 lookup_point(vec3 x, vec3 n, float offset, vec3 wl) {
     return x + n * offset * min(1.0 / max(abs(dot(n, wl)), 0.1), 10.0);
 }
-float env_visible(vec3 x, vec3 n, float offset, float w[8]) {
+// ``own[k]``: the factor that takes the receiver's own opacity out of direction k's map (a
+// sheet's half optical depth at its mean: its slab is accounted for apart; 1 for a volume).
+float env_visible(vec3 x, vec3 n, float offset, float w[8], float own[8]) {
     float num = 0.0, den = 0.0;
     for (int k = 0; k < n_env; ++k) {
         int l = n_shadowed + k;
         vec3 y = lookup_point(x, n, offset, env_dir[k]);
-        num += w[k] * noise_T(l, y) * surface_V(l, y);
+        num += w[k] * min(noise_T(l, y) * own[k], 1.0) * surface_V(l, y);
         den += w[k];
     }
     return den > 0.0 ? num / den : 1.0;

@@ -6,7 +6,7 @@
 // evaluated once per Gaussian at its mean mu_i (v_i: camera ray to mu_i). V_l: opacity shadow
 // map x surface shadow map; a sheet's own attenuation is replaced by the exact thin-slab
 // factor of the reference (front- or back-lit). A: the environment's SH radiance through the
-// phase (Funk-Hecke), unshadowed.
+// phase (Funk-Hecke), times the fraction of env_shadows directions the maps let through.
 #include "common.glsl"
 #include "lighting.glsl"
 layout(local_size_x = 64) in;
@@ -77,14 +77,17 @@ void main() {
             amb = sh_eval(v, vec3(1.0, 0.0, 0.0))
                   * texture(hair_albedo, vec2(0.5 * clamp(dot(-v, axis), -1.0, 1.0) + 0.5, 0.5)).rgb;
         if (n_env > 0) {                   // occlusion of the environment (env_shadows)
-            float w[8];
+            float w[8], own[8];
             for (int k = 0; k < 8; ++k) {
                 vec3 wk = env_dir[min(k, 7)];
+                // a sheet's map holds its own slab at its mean (half of it, on average): undone,
+                // as for the lights above
+                own[k] = sheet && k < n_env ? exp(min(0.5 * centre_tau(g, wk), 80.0)) : 1.0;
                 float p = phase_kind == 3 ? dot(hair_phase(-v, wk, axis), vec3(0.2126, 0.7152, 0.0722))
                                           : phase_eval(-wk, -v, axis);
                 w[k] = k < n_env ? p * env_lum[k] : 0.0;
             }
-            amb *= env_visible(mu, vec3(0.0), 0.0, w);
+            amb *= env_visible(mu, vec3(0.0), 0.0, w, own);
         }
         Ls += amb;
     }
