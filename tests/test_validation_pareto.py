@@ -47,3 +47,31 @@ def test_front_is_monotone_and_fastest_reaching():
     assert ms[i] == ms[ok].min()
     assert i in f
     assert pareto.fastest_reaching(ms, err, -1.0) is None
+
+
+def test_front_labels_neither_overlap_nor_leave_the_axes():
+    """Ten long labels along a nearly flat front (the crowded bottom of a real plot): each is
+    readable, inside the axes (the previous placer put 3 of these outside)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from validation import figures
+    fig, ax = plt.subplots(figsize=(6.2, 5))
+    x = np.geomspace(10, 60, 10)
+    y = 0.03 * (1 + 0.02 * np.arange(10))
+    ax.scatter(x, y)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_ylim(0.02, 0.5)
+    figures.place_labels(ax, [(a, b, f"{i} sorted ns=8 footprint=box", True)
+                              for i, (a, b) in enumerate(zip(x, y))])
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(r) for t in ax.texts]
+    frame = ax.get_window_extent(r)
+    plt.close(fig)
+    assert len(boxes) == 10
+    assert not any(boxes[i].overlaps(boxes[j]) for i in range(10) for j in range(i))
+    assert all(frame.x0 - 1 <= b.x0 and b.x1 <= frame.x1 + 1 and frame.y0 - 1 <= b.y0
+               and b.y1 <= frame.y1 + 1 for b in boxes)

@@ -149,28 +149,21 @@ def pareto_plot(scene: str, cases: list, out: Path, defaults: dict | None = None
 
 
 def place_labels(ax, labels, fontsize=6.5):
-    """Annotate points, each label at the first of a few offsets where its box (estimated in
-    display pixels) overlaps no label placed before; front labels first."""
+    """Annotate points; adjustText moves the labels off each other and off the points (a
+    leader line where a label had to move far), front labels in black, others in grey."""
+    from adjustText import adjust_text
+    lo, hi = ax.get_ylim()                       # room below the front (log axis) for its labels
+    ax.set_ylim(lo / 1.8, hi)
     ax.figure.canvas.draw()                      # final limits, so data -> pixels is known
-    tr = ax.transData
-    scale = ax.figure.dpi / 72.0
-    placed = []
+    texts, xs, ys = [], [], []
     for x, y, text, front in sorted(labels, key=lambda t: not t[3]):
-        px, py = tr.transform((x, y))
-        w, h = (0.58 * fontsize * len(text) + 2) * scale, (fontsize + 2) * scale
-        for dx, dy in ((4, 3), (4, -10), (-6 - w / scale, 3), (-6 - w / scale, -10), (4, 12),
-                       (4, -19), (-6 - w / scale, 12), (-6 - w / scale, -19)):
-            box = (px + dx * scale, py + dy * scale, px + dx * scale + w, py + dy * scale + h)
-            if not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3]
-                       for b in placed):
-                break
-        else:
-            dx, dy = 4, 3
-            box = (px + dx * scale, py + dy * scale, px + dx * scale + w, py + dy * scale + h)
-        placed.append(box)
-        ax.annotate(text, (x, y), xytext=(dx, dy), textcoords="offset points",
-                    fontsize=fontsize if front else fontsize - 0.5,
-                    color="k" if front else "0.35", zorder=4)
+        texts.append(ax.text(x, y, text, fontsize=fontsize if front else fontsize - 0.5,
+                             color="k" if front else "0.35", zorder=4))
+        xs.append(x)
+        ys.append(y)
+    if texts:
+        adjust_text(texts, x=xs, y=ys, ax=ax, expand=(1.1, 1.3), ensure_inside_axes=True,
+                    arrowprops=dict(arrowstyle="-", color="0.6", lw=0.5), min_arrow_len=8)
 
 
 def _hover(svg: str, titles: dict) -> str:
