@@ -6,6 +6,7 @@ independent keys; the checks are z-scores against the model's own optical depths
 import math
 
 import numpy as np
+import pytest
 
 import mi_shellnoise.mitsuba  # noqa: F401  (libLLVM before the LLVM backend starts)
 import drjit as dr
@@ -44,12 +45,12 @@ def lanes(o, d):
     return mi.Point3f(*O.T), mi.Vector3f(*D.T), key
 
 
-def test_roulette_transmittance_is_unbiased_and_exact_above_threshold():
+@pytest.mark.parametrize("t_rr", [0.3, 0.75])     # 0.75: shellnoise_path's default
+def test_roulette_transmittance_is_unbiased_and_exact_above_threshold(t_rr):
     gs = cluster()
     tr = build_tracer(gs)
     o, d = rays()
     T = np.exp(-np.array([optical_depth(gs, o[i], d[i], 0.0, np.inf).sum() for i in range(M)]))
-    t_rr = 0.3
     assert T.min() < 0.01 and T.max() > 0.9 and np.sum(T < t_rr) > M // 4   # a fair spread
     O, D, key = lanes(o, d)
     est = np.array(tr.transmittance(O, D, mi.Float(np.inf), key, True, None,

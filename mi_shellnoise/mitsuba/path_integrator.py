@@ -28,7 +28,8 @@ its surfaces, BSDFs and emitters, with every ``shellnoise`` object in it traced 
  * - rr_transmittance
    - |float|
    - ``mixed``: transmittance below which a shadow walk plays Russian roulette
-     (``Tracer.transmittance``; 0: none). (Default: 0.1)
+     (``Tracer.transmittance``; 0: none). (Default: 0.75: on the fur bunny's production
+     shot the most efficient of 0.1, 0.25, 0.5, 0.75, README "The production shot")
 
 The noises are the scene's top-level ``shellnoise`` children (``medium.ShellNoiseMedium``: see
 its docstring for why a scene object, with dict and XML examples), found by traversing the
@@ -58,7 +59,8 @@ environment or an area light), and shadow rays need only T: both are the closed-
 with Russian roulette once the running T falls below ``rr_transmittance``
 (``Tracer.transmittance``: continue with probability T / t_rr carrying t_rr, else 0; exact
 where T >= t_rr). Measured on the fur bunny's production shot (this 2-core CPU, Dr.Jit
-LLVM): variance per sample within a few % of ``closed``, time per sample about 0.7x.
+LLVM): variance per sample within a few % of ``closed``, time per sample about 0.7x (at
+``rr_transmittance`` 0.1; 0.75, the default, is 0.85x the time of 0.1 at 1.05x its variance).
 
 At a noise event (Gaussian i): throughput times albedo * c_i; one emitter sample
 (``scene.sample_emitter_direction``) whose shadow ray carries surface visibility
@@ -178,7 +180,9 @@ class ShellNoisePath(mi.SamplingIntegrator):
         if self.tracking not in ("mixed", "closed"):
             raise ValueError(f"shellnoise_path: tracking: expected mixed or closed, got "
                              f"{self.tracking!r}")
-        self.rr_transmittance = float(props.get("rr_transmittance", 0.1))
+        # 0.75: stopping walks early costs a few % variance per sample but saves more time
+        # (1 / (time x variance) measured 1.11 to 1.15x that of 0.1 on the production shot)
+        self.rr_transmittance = float(props.get("rr_transmittance", 0.75))
         if not 0.0 <= self.rr_transmittance < 1.0:
             raise ValueError(f"shellnoise_path: rr_transmittance: expected a number in [0, 1), "
                              f"got {self.rr_transmittance}")
