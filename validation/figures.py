@@ -152,9 +152,10 @@ def place_labels(ax, labels, fontsize=6.5):
     """Annotate points; adjustText moves the labels off each other and off the points (a
     leader line where a label had to move far), front labels in black, others in grey."""
     from adjustText import adjust_text
-    lo, hi = ax.get_ylim()                       # room below the front (log axis) for its labels
-    ax.set_ylim(lo / 1.8, hi)
+    lo, hi = ax.get_ylim()                       # room below the front (log axis) for its labels,
+    ax.set_ylim(lo / 3.0, hi * 1.4)          # and above the top points for the budget lines
     ax.figure.canvas.draw()                      # final limits, so data -> pixels is known
+    fixed = list(ax.texts)                       # the budget lines' labels: kept clear
     texts, xs, ys = [], [], []
     for x, y, text, front in sorted(labels, key=lambda t: not t[3]):
         texts.append(ax.text(x, y, text, fontsize=fontsize if front else fontsize - 0.5,
@@ -162,7 +163,8 @@ def place_labels(ax, labels, fontsize=6.5):
         xs.append(x)
         ys.append(y)
     if texts:
-        adjust_text(texts, x=xs, y=ys, ax=ax, expand=(1.1, 1.3), ensure_inside_axes=True,
+        adjust_text(texts, x=xs, y=ys, objects=fixed or None, ax=ax, expand=(1.15, 1.5),
+                    force_text=(0.4, 0.8), ensure_inside_axes=True, time_lim=3.0,
                     arrowprops=dict(arrowstyle="-", color="0.6", lw=0.5), min_arrow_len=8)
 
 
