@@ -440,14 +440,14 @@ def c_realtime_huge(t):
 @pytest.mark.parametrize("opt, value", [("--lowpass", "-1"), ("--lowpass", "nan"),
                                         ("--lowpass", "1e30"), ("--ns", "1000000")])
 def test_realtime_knob_ranges(tmp_path, opt, value):
-    _refused(tmp_path, lambda t: (["realtime", plane(t), "-o", t / "o.exr", "--method", "oit",
-                                   opt, value], [opt]))
+    assert not (f := refusal_faults(tmp_path, lambda t: (
+        ["realtime", plane(t), "-o", t / "o.exr", "--method", "oit", opt, value], [opt]))), f
 
 
 @pytest.mark.parametrize("opt, value", [("--t-stop", "nan"), ("--step", "-1"), ("--step", "1e-9")])
 def test_raymarch_knob_ranges(tmp_path, opt, value):
-    _refused(tmp_path, lambda t: (["realtime", plane(t), "-o", t / "o.exr", "--method",
-                                   "raymarch", opt, value], [opt]))
+    assert not (f := refusal_faults(tmp_path, lambda t: (
+        ["realtime", plane(t), "-o", t / "o.exr", "--method", "raymarch", opt, value], [opt]))), f
 
 
 def c_suite_entry_without_file(t):
@@ -471,26 +471,33 @@ def c_allow_path_not_a_folder(t):
 CORPUS = {k[2:]: v for k, v in sorted(globals().items()) if k.startswith("c_")}
 
 
-def _refused(tmp_path, build):
+def refusal_faults(tmp_path, build) -> list[str]:
+    """Run the command ``build(folder)`` makes; what is wrong with its refusal (empty: refused
+    cleanly): exit 2, one line naming each of ``names``, no traceback, every file as it was,
+    within the CPU and memory bounds."""
     work = tmp_path / "w"
     work.mkdir()
     argv, names = build(work)
     before = snapshot(tmp_path)
     rc, lines, cpu, peak = run_cli(argv)
-    assert rc == 2, (rc, lines)
-    assert len(lines) == 1, lines
-    for n in names:
-        assert n in lines[0], (n, lines[0])
-    assert "Traceback" not in lines[0] and "internal error" not in lines[0]
-    assert snapshot(tmp_path) == before, "a file was changed, created or left behind"
-    assert cpu < MAX_CPU_S, f"{cpu:.2f} s of CPU"
-    assert peak < MAX_PEAK_BYTES, f"{peak / 2**20:.0f} MiB traced"
-    return lines[0]
+    if rc != 2 or len(lines) != 1:
+        return [f"exit {rc}, {len(lines)} lines: {lines}"]
+    line = lines[0]
+    faults = [f"{n!r} not named in {line!r}" for n in names if str(n) not in line]
+    if "Traceback" in line or "internal error" in line:
+        faults.append(f"not a user error: {line!r}")
+    if snapshot(tmp_path) != before:
+        faults.append("a file was changed, created or left behind")
+    if not cpu < MAX_CPU_S:
+        faults.append(f"{cpu:.2f} s of CPU")
+    if not peak < MAX_PEAK_BYTES:
+        faults.append(f"{peak / 2**20:.0f} MiB traced")
+    return faults
 
 
 @pytest.mark.parametrize("case", sorted(CORPUS))
 def test_refused_cleanly(tmp_path, case):
-    _refused(tmp_path, CORPUS[case])
+    assert not (f := refusal_faults(tmp_path, CORPUS[case])), f
 
 
 # --------------------------------------------------------------------------- what does work

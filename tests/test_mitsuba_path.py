@@ -80,10 +80,16 @@ def pair(sc, integ, spp, seed):
     return 0.5 * (a + b), 0.5 * np.sqrt(np.mean((a - b) ** 2))
 
 
-def agree(a, sa, b, sb, k=1.6):
+def mismatch(a, sa, b, sb, k=1.6) -> str:
+    """Why two renders (means a, b with RMS noise sa, sb) disagree, or "" where they agree:
+    RMSE within k x their combined noise and image means within 1 %."""
     rmse = np.sqrt(np.mean((a - b) ** 2))
-    assert rmse < k * np.hypot(sa, sb), (rmse, sa, sb)
-    assert abs(a.mean() / b.mean() - 1) < 0.01, (a.mean(), b.mean())
+    why = []
+    if not rmse < k * np.hypot(sa, sb):
+        why.append(f"RMSE {rmse:.4g} over {k} x noise {np.hypot(sa, sb):.4g}")
+    if not abs(a.mean() / b.mean() - 1) < 0.01:
+        why.append(f"means {a.mean():.5g} vs {b.mean():.5g}")
+    return "; ".join(why)
 
 
 def path(**kw):
@@ -128,7 +134,7 @@ def test_general_loop_agrees_with_lit(flat, depth):
     lit.set_gaussians(gs)
     b, sb = pair(scene(**SUN), lit, 64, 20)
     assert b.mean() > 1e-3
-    agree(a, sa, b, sb)
+    assert not (why := mismatch(a, sa, b, sb)), why
 
 
 # --------------------------------------------------------------------------- correctness
@@ -139,7 +145,7 @@ def test_surfaces_only_equal_mitsuba_path():
     for depth in (2, 4):
         a, sa = pair(sc, path(max_depth=depth), 256, 30)
         b, sb = pair(sc, mi.load_dict({"type": "path", "max_depth": depth}), 256, 40)
-        agree(a, sa, b, sb)
+        assert not (why := mismatch(a, sa, b, sb)), why
 
 
 @pytest.mark.parametrize("flat", [False, True])
@@ -177,7 +183,7 @@ def test_volpath_agreement():
     a, sa = pair(vp, mi.load_dict({"type": "volpath", "max_depth": -1}), 128, 50)
     b, sb = pair(scene(cam, fur=noise(gs, phase={"type": "hg", "g": 0.4}), **shot), path(),
                  128, 60)
-    agree(a, sa, b, sb)
+    assert not (why := mismatch(a, sa, b, sb)), why
 
 
 @pytest.mark.parametrize("flat", [False, True])
@@ -314,7 +320,8 @@ def test_user_scene_equals_scene_file_render(tmp_path):
     b = [np.array(mi.render(user, spp=48, seed=s), np.float64)[..., :3] for s in (80, 81)]
     sa = 0.5 * np.sqrt(np.mean((a[0] - a[1]) ** 2))
     sb = 0.5 * np.sqrt(np.mean((b[0] - b[1]) ** 2))
-    agree(0.5 * (a[0] + a[1]), sa, 0.5 * (b[0] + b[1]), sb, k=1.8)
+    why = mismatch(0.5 * (a[0] + a[1]), sa, 0.5 * (b[0] + b[1]), sb, k=1.8)
+    assert not why, why
 
 
 def test_methods_refuse_what_they_cannot_honour(tmp_path):
@@ -375,4 +382,5 @@ def test_production_showcase_cli_and_user_scene(tmp_path):
     b = [np.array(mi.render(user, spp=16, seed=s), np.float64)[..., :3] for s in (3, 4)]
     sa = 0.5 * np.sqrt(np.mean((a[0] - a[1]) ** 2))
     sb = 0.5 * np.sqrt(np.mean((b[0] - b[1]) ** 2))
-    agree(0.5 * (a[0] + a[1]), sa, 0.5 * (b[0] + b[1]), sb, k=1.8)
+    why = mismatch(0.5 * (a[0] + a[1]), sa, 0.5 * (b[0] + b[1]), sb, k=1.8)
+    assert not why, why

@@ -146,13 +146,20 @@ def test_noise_shadows_the_wall(deep):
 
 
 def test_grazing_and_degenerate_lights_stay_finite():
+    """A sun at a 1e-6 grazing cosine, an environment of 1e-30, hg g = 0.99, a sheet and a
+    Gaussian 1e-7 thick: every method finite, coverage in [0, 1], the wall at its closed form."""
     text = SHOT + FLOOR.format(z=-0.5, rho=0.7) + SUN.format(dx=1e6, dy=0.0) + \
         '[environment]\ntype = "constant"\nradiance = [1e-30, 0, 0]\n' + \
         "[material]\nalbedo = [1, 1, 1]\nphase = { type = \"hg\", g = 0.99 }\n"
     flat = GaussianSet([[0, 0, 0], [0.01, 0, 0]], np.tile(np.eye(3), (2, 1, 1)),
                        [[0.05, 0.05, 0.0], [1e-7, 0.05, 0.05]], [1e-2, 1.0], [[1, 1, 1]] * 2)
+    # the wall away from the sheets: rho / pi x the sun's irradiance at its grazing cosine 1e-6
+    wall = 0.7 / np.pi * 2.0 / np.hypot(1e6, 1.0)
     for m in ("sorted", "oit", "hybrid", "instancing", "raymarch"):
-        render(text, flat, m)
+        img, r = render(text, flat, m)
+        assert np.isfinite(img).all() and 0.0 <= img[..., 3].min() and img[..., 3].max() <= 1.0, m
+        assert np.allclose(img[0, 0, :3], wall, rtol=1e-3), (m, img[0, 0], wall)
+        r.release()
 
 
 def test_viewer_lit_preview_follows_the_light_edit(tmp_path):
