@@ -120,22 +120,14 @@ def test_box_table_keeps_the_opacity_integral(table):
 
 moderngl = pytest.importorskip("moderngl")
 from realtime import context  # noqa: E402
+from glsl_probe import probe as run_probe  # noqa: E402
 
 
 def test_glsl_footprint_functions_match_the_twin():
     ctx = context.create()
     x = np.concatenate([np.geomspace(1e-6, 1e4, 600), [0.0, 0.999, 1.0, 1.001]])
     y = np.concatenate([np.geomspace(1e-6, 9.0, 600), [0.0, 1.0, 2.0, 4.4]])
-    cs = context.compute(ctx, "depth_probe.comp")
-    n = len(x)
-    inp = ctx.buffer(np.stack([x, y, 0 * x, 0 * x], 1).astype(np.float32).tobytes())
-    out = ctx.buffer(reserve=16 * n)
-    ctx.buffer(np.zeros(20, np.float32).tobytes()).bind_to_storage_buffer(0)
-    inp.bind_to_storage_buffer(1)
-    out.bind_to_storage_buffer(2)
-    context.set_uniforms(cs, {"mode": 2, "n_items": n, "rc": RC, "lowpass": 0.0})
-    cs.run(n)
-    got = np.frombuffer(out.read(), np.float32).reshape(n, 4).astype(np.float64)
+    got = run_probe(ctx, 2, np.stack([x, y, 0 * x, 0 * x], 1), rc=RC)
     assert np.isfinite(got).all()
     x32, y32 = x.astype(np.float32).astype(np.float64), y.astype(np.float32).astype(np.float64)
     rel = lambda a, b: np.abs(a - b) / np.maximum(np.abs(b), 1e-30)
@@ -157,15 +149,7 @@ def test_glsl_box_table_matches_the_twin(table):
                      np.zeros(n)], 1)
     r = Renderer(GaussianSet(np.zeros((1, 3)), [np.eye(3)], [[0.1] * 3], [0.01], [[1, 1, 1]]),
                  CAM)
-    cs = context.compute(ctx, "depth_probe.comp")
-    r.bind_box_table(cs)
-    inp = ctx.buffer(args.astype(np.float32).tobytes())
-    out = ctx.buffer(reserve=16 * n)
-    inp.bind_to_storage_buffer(1)
-    out.bind_to_storage_buffer(2)
-    context.set_uniforms(cs, {"mode": 3, "n_items": n, "rc": RC, "lowpass": 1 / 12})
-    cs.run(n)
-    got = np.frombuffer(out.read(), np.float32).reshape(n, 4)[:, 0].astype(np.float64)
+    got = run_probe(ctx, 3, args, rc=RC, lowpass=1 / 12, setup=r.bind_box_table)[:, 0]
     want = F.box_scale(args[:, 0], args[:, 1], args[:, 2], table)
     assert np.isfinite(got).all() and np.max(np.abs(got / want - 1)) < 0.02
 
@@ -378,15 +362,7 @@ def test_glsl_moment_filter_matches_the_twin():
     x = np.concatenate([np.geomspace(1e-6, 1e4, n - 4), [0.0, 3.999, 4.0, 4.001]])
     tau0 = 10 ** rng.uniform(-4, 4, n)
     y = 10 ** rng.uniform(-6, 0, n) * F.ein_rc(tau0, RC) / F.kappa(tau0, RC)
-    cs = context.compute(ctx, "depth_probe.comp")
-    inp = ctx.buffer(np.stack([x, y, tau0, 0 * x], 1).astype(np.float32).tobytes())
-    out = ctx.buffer(reserve=16 * n)
-    ctx.buffer(np.zeros(20, np.float32).tobytes()).bind_to_storage_buffer(0)
-    inp.bind_to_storage_buffer(1)
-    out.bind_to_storage_buffer(2)
-    context.set_uniforms(cs, {"mode": 4, "n_items": n, "rc": RC, "lowpass": 0.0})
-    cs.run(n)
-    got = np.frombuffer(out.read(), np.float32).reshape(n, 4).astype(np.float64)
+    got = run_probe(ctx, 4, np.stack([x, y, tau0, 0 * x], 1), rc=RC)
     assert np.isfinite(got).all()
     f32 = lambda v: v.astype(np.float32).astype(np.float64)
     x32, y32, t32 = f32(x), f32(y), f32(tau0)

@@ -10,6 +10,7 @@ from mi_shellnoise.model.kernel import euler_xyz_deg
 
 moderngl = pytest.importorskip("moderngl")
 from realtime import context, gaussians  # noqa: E402
+from glsl_probe import probe  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -18,19 +19,7 @@ def ctx():
 
 
 def _probe(ctx, mode, args, records=None, rc=3.0):
-    cs = context.compute(ctx, "depth_probe.comp")
-    n = len(args) if mode == 0 else len(args) // 2
-    gbuf = ctx.buffer(np.zeros(20, np.float32).tobytes() if records is None else records.tobytes())
-    inp = ctx.buffer(np.ascontiguousarray(args, np.float32).tobytes())
-    out = ctx.buffer(reserve=16 * n)
-    gbuf.bind_to_storage_buffer(0)
-    inp.bind_to_storage_buffer(1)
-    out.bind_to_storage_buffer(2)
-    # lowpass 0: no pixel filter (the viewport must still be set: the filter divides by it)
-    context.set_uniforms(cs, {"mode": mode, "n_items": n, "rc": float(rc), "lowpass": 0.0,
-                              "viewport": (64.0, 64.0), "cam_tan": 0.5, "cam_f": (0.0, 0.0, -1.0)})
-    cs.run(n)
-    return np.frombuffer(out.read(), np.float32).reshape(n, 4).astype(np.float64)
+    return probe(ctx, mode, args, records, rc, n=len(args) if mode == 0 else len(args) // 2)
 
 
 def test_erf_and_erfc_tail(ctx):
