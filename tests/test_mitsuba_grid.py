@@ -65,3 +65,33 @@ def test_walk_depth_matches_the_model_across_empty_space():
     ref = np.array([optical_depth(gs, o[i], d[i], 0.0, np.inf).sum() for i in range(m)])
     assert ref.max() > 0.5 and np.sum(ref > 1e-3) > m // 4
     assert np.allclose(A, ref, rtol=2e-4, atol=1e-5)
+
+
+def test_branched_erf_gives_the_same_depths_bit_for_bit(monkeypatch):
+    """``optical_depth_sparse`` (the erf only where some lane's segment meets a support) is
+    the closed form itself: depths of the nested and the queue walk equal, to the last bit,
+    those computed with the unbranched ``optical_depth``, sheets and volumes mixed."""
+    from mi_shellnoise.mitsuba import gaussian
+    gs = two_clusters(4)
+    gs.scale[::3, 2] = 0.0                            # a third of them sheets
+    tr = build_tracer(gs)
+    rng = np.random.default_rng(5)
+    m = 600
+    o = np.where(rng.random((m, 1)) < 0.5, -3.0, 3.0) + rng.normal(0, 0.4, (m, 3))
+    d = rng.normal(size=(m, 3))
+    d[:30, 1:] = 0.0                                  # axis-aligned rays too
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    O, D = mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32))
+    tmax = mi.Float(rng.uniform(0.1, 8.0, m).astype(np.float32))
+    key, skip = mi.UInt32(np.arange(m, dtype=np.uint32)), dr.full(mi.UInt32, 0xFFFFFFFF, m)
+
+    def walks():
+        return (np.array(tr.depth(O, D, tmax)),
+                np.array(tr.transmittance_queue(O, D, tmax, key, skip, lanes=64)))
+    sparse = walks()
+    monkeypatch.setattr(gaussian.RayGaussian, "optical_depth_sparse",
+                        lambda rg, t0, t1, active=True: rg.optical_depth(t0, t1))
+    dense = walks()
+    assert sparse[0].max() > 1.0 and np.count_nonzero(sparse[0]) > m // 4
+    for a, b in zip(sparse, dense):
+        assert np.array_equal(a, b)

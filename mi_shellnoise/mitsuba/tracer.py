@@ -88,8 +88,9 @@ class Tracer:
     def segment_depth(self, start, end, o, d, t0, t1, active=True, skip=None):
         """Sum of the candidates' optical depths over [t0, t1] (closed form, exact)."""
         def body(i, acc):
-            rg, _ = self._ray_gaussian(i, o, d, i < end, skip)
-            return i + 1, acc + rg.optical_depth(t0, t1)
+            act = i < end
+            rg, _ = self._ray_gaussian(i, o, d, act, skip)
+            return i + 1, acc + rg.optical_depth_sparse(t0, t1, act)
         _, acc = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0)),
                                lambda i, acc: i < end, body, label="segment_depth")
         return dr.minimum(acc, TAU_MAX)
@@ -258,7 +259,7 @@ class Tracer:
                  end, tau, logT, n, k, sk, lrr):
             has = live & (i < end)
             rg, _ = self._ray_gaussian(i, oo, dd, has, sk)
-            tau = dr.select(has, tau + rg.optical_depth(t, t_out), tau)
+            tau = dr.select(has, tau + rg.optical_depth_sparse(t, t_out, has), tau)
             i = dr.select(has, i + 1, i)
             fin = live & ~has                        # this cell's list is done
             logT = past_cell(logT, dr.minimum(tau, TAU_MAX), lrr if rr else None, k, n, fin)
