@@ -68,10 +68,11 @@ def test_walk_depth_matches_the_model_across_empty_space():
 
 
 def test_branched_erf_gives_the_same_depths_bit_for_bit(monkeypatch):
-    """``optical_depth_sparse`` (the erf only where some lane's segment meets a support) is
-    the closed form itself: depths of the nested and the queue walk equal, to the last bit,
-    those computed with the unbranched ``optical_depth``, sheets and volumes mixed."""
-    from mi_shellnoise.mitsuba import gaussian
+    """``gaussian.segment_depth`` (the line form and the erf only where some lane's segment
+    meets a support) is the closed form itself: depths of the nested and the queue walk
+    equal, to the last bit, those of the unbranched ``along_ray(...).optical_depth``, sheets
+    and volumes mixed."""
+    from mi_shellnoise.mitsuba import gaussian, tracer
     gs = two_clusters(4)
     gs.scale[::3, 2] = 0.0                            # a third of them sheets
     tr = build_tracer(gs)
@@ -89,8 +90,9 @@ def test_branched_erf_gives_the_same_depths_bit_for_bit(monkeypatch):
         return (np.array(tr.depth(O, D, tmax)),
                 np.array(tr.transmittance_queue(O, D, tmax, key, skip, lanes=64)))
     sparse = walks()
-    monkeypatch.setattr(gaussian.RayGaussian, "optical_depth_sparse",
-                        lambda rg, t0, t1, active=True: rg.optical_depth(t0, t1))
+    monkeypatch.setattr(tracer, "segment_depth",
+                        lambda W, mean, sz, pref, o, d, t0, t1, rc, active: gaussian.along_ray(
+                            W, mean, sz, pref, o, d, rc).optical_depth(t0, t1))
     dense = walks()
     assert sparse[0].max() > 1.0 and np.count_nonzero(sparse[0]) > m // 4
     for a, b in zip(sparse, dense):

@@ -170,6 +170,26 @@ def _depth(line, ua, ub):
 
 def along_ray(W, mean, sz, pref, o, d, truncation=3.0) -> RayGaussian:
     """The closed form of docs/MODEL.md s3 for rays o + t d (|d| = 1, o relative to the centre)."""
+    return _line_form(pref, *_whitened(W, mean, sz, o, d), truncation)
+
+
+def segment_depth(W, mean, sz, pref, o, d, t0, t1, truncation=3.0, active=True):
+    """``along_ray(...).optical_depth(t0, t1)``, bit for bit, with everything after the
+    Mahalanobis distance in a real branch (``dr.if_stmt``): a packet whose active lanes all
+    pass their Gaussian's truncated support by skips the line form and the erf (most
+    candidates of a cell do: 83 % contribute nothing on the fur bunny)."""
+    szd2, inv, e2, sod, sz = _whitened(W, mean, sz, o, d)
+
+    def tail(pref, szd2, inv, e2, sod, sz, t0, t1):
+        return _line_form(pref, szd2, inv, e2, sod, sz, truncation).optical_depth_sparse(t0, t1)
+    return dr.if_stmt((pref, szd2, inv, e2, sod, sz, t0, t1),
+                      mi.Bool(active) & (e2 < truncation * truncation), tail,
+                      lambda pref, *_: dr.zeros(mi.Float, dr.width(pref)), label="segment_depth")
+
+
+def _whitened(W, mean, sz, o, d):
+    """(sz |d'|)^2, its reciprocal (0 for a ray in a sheet's plane), the squared Mahalanobis
+    distance of the ray's line, sz^2 (o'.d') and sz: the first half of ``along_ray``."""
     v = o - mean
     a, b, c = W @ v                 # whitened origin: (qo_x/sx, qo_y/sy, qo_z)
     da, db, dc = W @ d              # whitened direction
@@ -180,6 +200,12 @@ def along_ray(W, mean, sz, pref, o, d, truncation=3.0) -> RayGaussian:
     ok = szd2 > 0
     inv = dr.select(ok, dr.rcp(szd2), 0.0)
     e2 = dr.select(ok, cs2 * inv, dr.select(cs2 > 0, dr.inf, 0.0))           # Mahalanobis^2
+    return szd2, inv, e2, sod, sz
+
+
+def _line_form(pref, szd2, inv, e2, sod, sz, truncation):
+    """The second half of ``along_ray``: centre, width, support and line mass."""
+    ok = szd2 > 0
     rc2 = truncation * truncation
     hit = e2 < rc2
     szd = dr.sqrt(szd2)

@@ -32,7 +32,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .gaussian import INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, along_ray, neg_log_one_minus, one_minus_exp
+from .gaussian import (INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, along_ray,
+                       neg_log_one_minus, one_minus_exp, segment_depth)
 from . import hashing
 from .grid import CandidateGrid
 
@@ -85,12 +86,19 @@ class Tracer:
             pref = dr.select(gid == skip, 0.0, pref)
         return along_ray(W, mean, sz, pref, o, d, self.rc), colour
 
+    def _segment(self, i, o, d, t0, t1, active, skip=None):
+        """Optical depth over [t0, t1] of list entry i (``gaussian.segment_depth``)."""
+        gid = dr.gather(mi.UInt32, self.grid.items, i, active)
+        W, mean, sz, pref, _ = self.rec.gather(gid, active)
+        if skip is not None:
+            pref = dr.select(gid == skip, 0.0, pref)
+        return segment_depth(W, mean, sz, pref, o, d, t0, t1, self.rc, active)
+
     def segment_depth(self, start, end, o, d, t0, t1, active=True, skip=None):
         """Sum of the candidates' optical depths over [t0, t1] (closed form, exact)."""
         def body(i, acc):
             act = i < end
-            rg, _ = self._ray_gaussian(i, o, d, act, skip)
-            return i + 1, acc + rg.optical_depth_sparse(t0, t1, act)
+            return i + 1, acc + self._segment(i, o, d, t0, t1, act, skip)
         _, acc = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0)),
                                lambda i, acc: i < end, body, label="segment_depth")
         return dr.minimum(acc, TAU_MAX)
@@ -258,8 +266,7 @@ class Tracer:
         def body(ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
                  end, tau, logT, n, k, sk, lrr):
             has = live & (i < end)
-            rg, _ = self._ray_gaussian(i, oo, dd, has, sk)
-            tau = dr.select(has, tau + rg.optical_depth_sparse(t, t_out, has), tau)
+            tau = dr.select(has, tau + self._segment(i, oo, dd, t, t_out, has, sk), tau)
             i = dr.select(has, i + 1, i)
             fin = live & ~has                        # this cell's list is done
             logT = past_cell(logT, dr.minimum(tau, TAU_MAX), lrr if rr else None, k, n, fin)
