@@ -97,3 +97,32 @@ def test_branched_erf_gives_the_same_depths_bit_for_bit(monkeypatch):
     assert sparse[0].max() > 1.0 and np.count_nonzero(sparse[0]) > m // 4
     for a, b in zip(sparse, dense):
         assert np.array_equal(a, b)
+
+
+def test_records_are_gathered_as_packets(capfd):
+    """The 16-float rows sit on a 64-byte aligned base, so a candidate's record is one packet
+    gather (Dr.Jit falls back to a gather per float from numpy's default alignment), and the
+    fields come out where ``records_numpy`` put them."""
+    from mi_shellnoise.mitsuba.gaussian import GaussianRecords, packet_array, records_numpy
+    gs = two_clusters(6)
+    rec = GaussianRecords(gs)
+    for n in range(1, 9):                             # whatever numpy's allocator returns
+        assert np.from_dlpack(packet_array(np.zeros((n, 16), np.float32))).ctypes.data % 64 == 0
+    rec.pref = np.array(rec.pref) * 2.0               # (the look-dev rewrite keeps it)
+    assert np.from_dlpack(rec.geom).ctypes.data % 64 == 0
+    idx = mi.UInt32([5, 0, 59, 17])
+    r = records_numpy(gs, rec.centre)
+    i = np.array(idx)
+    capfd.readouterr()
+    dr.set_log_level(dr.LogLevel.Trace)
+    try:
+        W, mean, sz, pref, colour = rec.gather(idx)
+        dr.eval(W, mean, sz, pref)
+    finally:
+        dr.set_log_level(dr.LogLevel.Warn)
+    log = capfd.readouterr()
+    assert "packet_gather" in log.out + log.err
+    assert np.array_equal(np.array(mean).T, r["mean"][i])
+    assert np.array_equal(np.array(sz), r["sz"][i])
+    assert np.allclose(np.array(pref), 2.0 * r["pref"][i], rtol=1e-6)
+    assert np.array_equal(np.array(W).transpose(2, 0, 1).reshape(-1, 9), r["W"][i])

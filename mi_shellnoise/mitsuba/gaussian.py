@@ -66,7 +66,7 @@ class GaussianRecords:
         rows = np.zeros((len(gs), ROW), np.float32)
         rows[:, 0:9], rows[:, 9:12] = r["W"], r["mean"]
         rows[:, 12], rows[:, 13] = r["sz"], r["pref"]
-        self.geom = mi.Float(rows.ravel())
+        self.geom = packet_array(rows)
         self.colour = mi.Float(r["colour"].ravel())
         self.axis = mi.Float(long_axis(gs).astype(np.float32).ravel()) if with_axis else None
 
@@ -91,7 +91,7 @@ class GaussianRecords:
         """Rewrite every record's prefactor (look-dev density scale; geometry kept)."""
         rows = self._rows()
         rows[:, 13] = np.array(value, np.float32)
-        self.geom = mi.Float(rows.ravel())
+        self.geom = packet_array(rows)
 
     def frame(self, idx, active=True):
         """W of the Gaussians ``idx`` (row 2: a sheet's normal axis)."""
@@ -105,6 +105,19 @@ class GaussianRecords:
         W = mi.Matrix3f(g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
         return (W, mi.Point3f(g[9], g[10], g[11]), mi.Float(g[12]), mi.Float(g[13]),
                 dr.gather(mi.Color3f, self.colour, idx, active))
+
+
+def packet_array(rows: np.ndarray):
+    """A device array of float32 rows of ``ROW`` floats, from host memory aligned to a row
+    (64 bytes). Dr.Jit gathers a row as one packet (a vector load per lane and a transpose)
+    only from an aligned base; from numpy's default 16- or 32-byte alignment it falls back to
+    a gather per float, 14 per candidate (measured on the LLVM backend)."""
+    flat = np.ascontiguousarray(rows, np.float32).ravel()
+    buf = np.empty(flat.size + ROW, np.float32)
+    off = (-buf.ctypes.data % (4 * ROW)) // 4
+    aligned = buf[off:off + flat.size]
+    aligned[:] = flat
+    return mi.Float(aligned)
 
 
 def long_axis(gs: GaussianSet) -> np.ndarray:
