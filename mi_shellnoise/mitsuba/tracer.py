@@ -231,7 +231,9 @@ class Tracer:
         those of ``transmittance`` (same cells, same candidates in the same order, same
         uniforms), so the estimates are the same. Measured on the fur bunny (``shellnoise
         bench walk``'s rays, random directions): 0.64 to 0.69x the time of the nested walk
-        without roulette, 0.73 to 0.75x with ``rr_transmittance`` 0.75.
+        without roulette, 0.73 to 0.75x with ``rr_transmittance`` 0.75. (Persistent lanes with
+        a nested loop, a cell's list summed per step, were 1.07x slower on the production
+        shot than this flat loop.)
         """
         g = self.grid
         m = dr.width(o)
@@ -246,10 +248,11 @@ class Tracer:
         M = dr.opaque(mi.UInt32, m)       # not a literal: one kernel for every batch size
         zero_u, zero_f = mi.UInt32(0), mi.Float(0.0)
 
-        def fetch(need, state):
-            """Lanes in ``need`` take the next ray: its walk set up at its first cell."""
-            idx = dr.scatter_inc(counter, mi.UInt32(0), need)
-            ok = need & (idx < M)
+        def fetch(*state):
+            """The lane takes the next ray: its walk set up at its first cell (traced in the
+            branch of the lanes that need one)."""
+            idx = dr.scatter_inc(counter, mi.UInt32(0))
+            ok = idx < M
             oo = dr.gather(mi.Point3f, o, idx, ok)
             dd = dr.gather(mi.Vector3f, d, idx, ok)
             t, t_exit, cell, t_next, t_step, step = g.dda_start(
@@ -257,11 +260,10 @@ class Tracer:
             live = ok & (t < t_exit)
             start, end, occ = g.cell_range(cell, live, occupancy=True)
             t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
-            new = (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step,
-                   start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
-                   dr.gather(mi.UInt32, skip, idx, ok),
-                   dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f)
-            return tuple(dr.select(need, a, b) for a, b in zip(new, state))
+            return (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step,
+                    start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
+                    dr.gather(mi.UInt32, skip, idx, ok),
+                    dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f)
 
         def body(ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
                  end, tau, logT, n, k, sk, lrr):
@@ -274,16 +276,21 @@ class Tracer:
             tau = dr.select(fin, 0.0, tau)
             live &= ~fin | ((t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n))
             mv = fin & live                           # ... on to the next cell
-            s2, e2, occ2 = g.cell_range(cell_n, mv, occupancy=True)
-            to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit)
-            t, t_out = dr.select(mv, t_out, t), dr.select(mv, to2, t_out)
-            i, end = dr.select(mv, s2, i), dr.select(mv, e2, end)
-            cell_n, t_next = dr.select(mv, cn2, cell_n), dr.select(mv, tn2, t_next)
+
+            def move(t, t_out, i, end, cell_n, t_next):
+                s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
+                to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit)
+                return t_out, to2, s2, e2, cn2, tn2
+            # stepping on and fetching a ray are real branches (``dr.if_stmt``), taken only
+            # when some lane of the packet needs them (0.92x the time of computing both for
+            # every lane at every step and selecting)
+            t, t_out, i, end, cell_n, t_next = dr.if_stmt(
+                (t, t_out, i, end, cell_n, t_next), mv, move, lambda *s: s, label="queue_move")
             done = ok & ~live                         # the ray is through: next one
             dr.scatter(out, dr.exp(logT), idx, done & (idx < M))
             state = (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
                      end, tau, logT, n, k, sk, lrr)
-            return fetch(done, state)
+            return dr.if_stmt(state, done, fetch, lambda *s: s, label="queue_fetch")
         # every lane starts without a ray (idx = M): its first iteration fetches one
         z3f, z3i = mi.Vector3f(0.0), mi.Vector3i(0)
         init = (dr.full(mi.Bool, True, lanes), dr.zeros(mi.UInt32, lanes) + M,
