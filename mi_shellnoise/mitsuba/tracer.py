@@ -187,7 +187,7 @@ class Tracer:
 
         def body(act, t, cell, t_next, A):
             start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
             A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act, skip),
                            TAU_MAX)
             cell = cell_n
@@ -213,7 +213,7 @@ class Tracer:
 
         def body(act, t, cell, t_next, logT, n):
             start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             logT = past_cell(logT, tau, lrr, key, n, act)
             act &= (t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n)
@@ -259,7 +259,7 @@ class Tracer:
                 oo, dd, dr.gather(mi.Float, tmax, idx, ok))
             live = ok & (t < t_exit)
             start, end, occ = g.cell_range(cell, live, occupancy=True)
-            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, live)
             return (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step,
                     start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
                     dr.gather(mi.UInt32, skip, idx, ok),
@@ -279,7 +279,7 @@ class Tracer:
 
             def move(t, t_out, i, end, cell_n, t_next):
                 s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
-                to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit)
+                to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit, True)
                 return t_out, to2, s2, e2, cn2, tn2
             # stepping on and fetching a ray are real branches (``dr.if_stmt``), taken only
             # when some lane of the packet needs them (0.92x the time of computing both for
@@ -315,7 +315,7 @@ class Tracer:
 
         def body(act, t, cell, t_next, n, fired, s0, s1, ta, tb):
             start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             fire = act & (tau > 0) & (uniform(key, n) < one_minus_exp(tau))
             fired |= fire
@@ -340,7 +340,7 @@ class Tracer:
 
         def body(act, t, cell, t_next, A, Wsum, n, picks):
             start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit)
+            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w
