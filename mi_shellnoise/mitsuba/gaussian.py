@@ -97,14 +97,19 @@ class GaussianRecords:
         """W of the Gaussians ``idx`` (row 2: a sheet's normal axis)."""
         return self.gather(idx, active)[0]
 
-    def gather(self, idx, active=True):
+    def colour_of(self, idx, active=True):
+        """The colours of the Gaussians ``idx``."""
+        return dr.gather(mi.Color3f, self.colour, mi.UInt32(idx), active)
+
+    def gather(self, idx, active=True, colour=True):
         """(W, mean, sz, pref, colour) of the Gaussians ``idx`` (mi.UInt32): one packet load
-        of the 16-float row, the colour apart (unused, it is never loaded)."""
+        of the 16-float row, the colour apart (unused, it is never loaded; ``colour=False``:
+        None)."""
         idx = mi.UInt32(idx)
         g = dr.gather(mi.ArrayXf, self.geom, idx, active, shape=(ROW, dr.width(idx)))
         W = mi.Matrix3f(g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
         return (W, mi.Point3f(g[9], g[10], g[11]), mi.Float(g[12]), mi.Float(g[13]),
-                dr.gather(mi.Color3f, self.colour, idx, active))
+                self.colour_of(idx, active) if colour else None)
 
 
 def packet_array(rows: np.ndarray):

@@ -32,8 +32,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .gaussian import (INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, along_ray,
-                       neg_log_one_minus, one_minus_exp, segment_depth)
+from .gaussian import (INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, _line_form, _whitened,
+                       along_ray, neg_log_one_minus, one_minus_exp, segment_depth)
 from . import hashing
 from .grid import CandidateGrid
 
@@ -115,27 +115,42 @@ class Tracer:
         One loop over the cell's candidates; returns (t*, colour of the Gaussian at t*, its
         record index).
         """
+        rc2 = self.rc * self.rc
+
         def body(i, S, Wsum, t_min, col, gid):
             act = i < end
-            rg, c = self._ray_gaussian(i, o, d, act, skip)
-            tau = rg.optical_depth(ta, tb)
-            p = one_minus_exp(tau)
-            w = dr.exp(-S) * p
-            Wsum += w
-            n = 3 * (i - start) + (1 << 20)      # counters apart from sample_event's
-            first = act & (w > 0) & (uniform(key, n) * Wsum < w)
-            fires = first | (act & (uniform(key, n + 1) < p))
-            # time of this candidate's first event given that it fires in [ta, tb]
-            y = dr.minimum(neg_log_one_minus(uniform(key, n + 2) * p), tau)
-            ua = rg.u(ta)
-            v = dr.clip(dr.erf(ua) + 2.0 * y / dr.maximum(rg.line, 1e-30), -1.0, 1.0)
-            ti = dr.select(rg.sigma > 0, rg.t_c + rg.sigma * SQRT2 * dr.erfinv(v), rg.t_c)
-            ti = dr.clip(ti, ta, tb)
-            take = first | (fires & (ti < t_min))
-            t_min = dr.select(take, ti, t_min)
-            col = dr.select(take, c, col)
-            gid = dr.select(take, dr.gather(mi.UInt32, self.grid.items, i, act), gid)
-            return i + 1, dr.minimum(S + tau, TAU_MAX), Wsum, t_min, col, gid
+            g_i = dr.gather(mi.UInt32, self.grid.items, i, act)
+            W, mean, sz, pref, _ = self.rec.gather(g_i, act, colour=False)
+            if skip is not None:     # a ray leaving a sheet it scattered on ignores that sheet
+                pref = dr.select(g_i == skip, 0.0, pref)
+            wh = _whitened(W, mean, sz, o, d)
+
+            def meets(i, S, Wsum, t_min, col, gid, g_i, pref, *wh):
+                """A candidate whose support the line meets (the others leave the state as
+                it is: tau = 0, it cannot fire; a real branch, ``dr.if_stmt``)."""
+                rg = _line_form(pref, *wh, self.rc)
+                tau = rg.optical_depth(ta, tb)
+                p = one_minus_exp(tau)
+                w = dr.exp(-S) * p
+                Wsum += w
+                n = 3 * (i - start) + (1 << 20)      # counters apart from sample_event's
+                first = (w > 0) & (uniform(key, n) * Wsum < w)
+                fires = first | (uniform(key, n + 1) < p)
+                # time of this candidate's first event given that it fires in [ta, tb]
+                y = dr.minimum(neg_log_one_minus(uniform(key, n + 2) * p), tau)
+                ua = rg.u(ta)
+                v = dr.clip(dr.erf(ua) + 2.0 * y / dr.maximum(rg.line, 1e-30), -1.0, 1.0)
+                ti = dr.select(rg.sigma > 0, rg.t_c + rg.sigma * SQRT2 * dr.erfinv(v), rg.t_c)
+                ti = dr.clip(ti, ta, tb)
+                take = first | (fires & (ti < t_min))
+                t_min = dr.select(take, ti, t_min)
+                col = dr.select(take, self.rec.colour_of(g_i), col)
+                gid = dr.select(take, g_i, gid)
+                return i, dr.minimum(S + tau, TAU_MAX), Wsum, t_min, col, gid
+            _, S, Wsum, t_min, col, gid = dr.if_stmt(
+                (i, S, Wsum, t_min, col, gid, g_i, pref, *wh), act & (wh[2] < rc2),
+                meets, lambda *s: s[:6], label="sample_in_cell_meets")
+            return i + 1, S, Wsum, t_min, col, gid
         state = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0),
                                mi.Float(0.0), mi.Float(dr.inf), mi.Color3f(0.0), mi.UInt32(0)),
                               lambda i, *_: i < end, body, label="sample_in_cell")
