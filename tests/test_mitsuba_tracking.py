@@ -127,3 +127,31 @@ def test_queue_transmittance_is_the_nested_walk(lanes_):
     empty = tr.transmittance_queue(mi.Point3f(), mi.Vector3f(), mi.Float(), mi.UInt32(),
                                    mi.UInt32())
     assert dr.width(empty) == 0
+
+
+def test_segment_event_is_sample_event_and_free_flight_in_one_walk():
+    """``Tracer.segment_event`` walks closed-form lanes (``sample_event``) and analog ones
+    (``free_flight``) in one loop: each lane's pick, and A of the closed-form lanes, are the
+    two walks' to the last bit (analog lanes: A = 0), also with skips and finite tmax."""
+    gs = cluster()
+    tr = build_tracer(gs)
+    o, d = rays()
+    O, D, key = lanes(o, d)
+    n = M * R
+    rng = np.random.default_rng(7)
+    tmax = mi.Float(rng.choice([np.inf, 1.5, 3.0], n).astype(np.float32))
+    skip = mi.UInt32(rng.choice([0xFFFFFFFF, 3, 7], n).astype(np.uint32))
+    kind = rng.integers(0, 3, n)                      # 0 closed, 1 analog, 2 neither
+    closed, analog = mi.Bool(kind == 0), mi.Bool(kind == 1)
+    A, pick = tr.segment_event(O, D, tmax, key, closed, analog, skip)
+    A0, picks = tr.sample_event(O, D, tmax, key, closed, skip)
+    ff = tr.free_flight(O, D, tmax, key, analog, skip)
+    A = np.array(A)
+    assert np.array_equal(A[kind == 0], np.array(A0)[kind == 0]) and not A[kind != 0].any()
+    for got, c, f in zip(pick, picks[0], ff):
+        got, c, f = np.array(got), np.array(c), np.array(f)
+        assert np.array_equal(got[kind == 0], c[kind == 0])
+        assert np.array_equal(got[kind == 1], f[kind == 1])
+    chosen = np.array(pick[0])
+    assert not chosen[kind == 2].any()
+    assert 0.1 < chosen[kind == 0].mean() < 0.99 and 0.1 < chosen[kind == 1].mean() < 0.99

@@ -418,11 +418,11 @@ class ShellNoisePath(mi.SamplingIntegrator):
             for j, v in enumerate(views):
                 skip = dr.select(owner_prev == j, gid_prev, NO_SKIP)
                 kj = hashing.pcg(k + j * 0x68E31DA4)
-                A, picks = v.tracer.sample_event(o, d, tmax, kj, w_ex, skip)
-                pick = picks[0]
-                if mixed:
-                    pa = v.tracer.free_flight(o, d, tmax, kj, w_an, skip)
-                    pick = tuple(dr.select(w_an, a_, e_) for a_, e_ in zip(pa, pick))
+                if mixed:            # (one walk: both kinds of segment in a packet)
+                    A, pick = v.tracer.segment_event(o, d, tmax, kj, w_ex, w_an, skip)
+                else:
+                    A, picks = v.tracer.sample_event(o, d, tmax, kj, w_ex, skip)
+                    pick = picks[0]
                 e_j, t_j, c_j, g_j = v.tracer._event_in(pick, o, d, kj, w_ex | w_an, skip)
                 # (a last segment's T: ``shadow`` below, for every noise at once)
                 T_j = dr.select(w_T, 1.0, dr.select(w_an, dr.select(e_j, 0.0, 1.0),

@@ -342,6 +342,38 @@ class Tracer:
                               lambda act, *_: act, body, label="free_flight")
         return tuple(state[5:])
 
+    def segment_event(self, o, d, tmax, key, closed, analog, skip=None):
+        """``sample_event`` (lanes ``closed``) and ``free_flight`` (lanes ``analog``) in one
+        walk: both visit the same cells and sum the same depths, and both draw the cell's
+        decision from uniform n of the lane's key, so one loop does either per lane, bit for
+        bit what the two give (a path tracer's packet holds both kinds of segments; two
+        loops would each run with part of its lanes). Returns (A: 0 on analog lanes, pick)."""
+        g = self.grid
+        active = mi.Bool(closed) | analog
+        t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
+        act = active & (t < t_exit)
+        z, zu = mi.Float(0.0), mi.UInt32(0)
+
+        def body(act, t, cell, t_next, A, Wsum, n, chosen, s0, s1, ta, tb):
+            start, end, occ = g.cell_range(cell, act, occupancy=True)
+            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
+            tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
+            u = uniform(key, n)
+            w = dr.exp(-A) * one_minus_exp(tau)
+            Wsum = dr.select(analog, Wsum, Wsum + w)
+            take = dr.select(analog, (tau > 0) & (u < one_minus_exp(tau)),
+                             (w > 0) & (u * Wsum < w)) & act
+            chosen |= take
+            s0, s1 = dr.select(take, start, s0), dr.select(take, end, s1)
+            ta, tb = dr.select(take, t, ta), dr.select(take, t_out, tb)
+            A = dr.select(analog, A, dr.minimum(A + tau, TAU_MAX))
+            act &= (t_out < t_exit) & g.in_grid(cell_n) & dr.select(analog, ~take,
+                                                                     A < A_STOP)
+            return act, t_out, cell_n, t_next_n, A, Wsum, n + 1, chosen, s0, s1, ta, tb
+        state = dr.while_loop((act, t, cell, t_next, z, z, zu, mi.Bool(False), zu, zu, z, z),
+                              lambda act, *_: act, body, label="segment_event")
+        return state[4], tuple(state[7:])
+
     def sample_event(self, o, d, tmax, key, active=True, skip=None, events=1):
         """One walk: total depth A and ``events`` independent reservoir-chosen event cells.
 
