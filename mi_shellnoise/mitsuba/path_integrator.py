@@ -169,10 +169,11 @@ class ShadowQueue:
     def __init__(self, n, depths, all_slots):
         self.n, self.depths, self.all_slots = n, depths, all_slots
         m = n * depths
-        # 3-vectors as flat arrays of 3 m floats (scatter targets are 1D; gathered as AoS)
-        self.o, self.d, self.C = (dr.zeros(mi.Float, 3 * m) for _ in range(3))
-        self.dist, self.lrr = dr.zeros(mi.Float, m), dr.zeros(mi.Float, m)
-        self.gid, self.owner, self.key = (dr.zeros(mi.UInt32, m) for _ in range(3))
+        # 3-vectors as flat arrays of 3 m floats (scatter targets are 1D; gathered as AoS);
+        # only ``on`` is cleared: a slot's other fields are read only where it is on
+        self.o, self.d, self.C = (dr.empty(mi.Float, 3 * m) for _ in range(3))
+        self.dist, self.lrr = dr.empty(mi.Float, m), dr.empty(mi.Float, m)
+        self.gid, self.owner, self.key = (dr.empty(mi.UInt32, m) for _ in range(3))
         self.on = dr.zeros(mi.Bool, m)
         self.lane = dr.arange(mi.UInt32, n)
         self.n_opaque = dr.opaque(mi.UInt32, n)    # not a literal: one kernel for every n
@@ -636,16 +637,18 @@ class ShellNoisePath(mi.SamplingIntegrator):
         dist, key = dr.gather(mi.Float, queue.dist, idx), dr.gather(mi.UInt32, queue.key, idx)
         gid, owner = dr.gather(mi.UInt32, queue.gid, idx), dr.gather(mi.UInt32, queue.owner, idx)
         lrr = dr.gather(mi.Float, queue.lrr, idx) if roulette else None
+        dr.eval(o, d, dist, key, gid, owner, lrr)         # one kernel, not one per field
         T = mi.Float(1.0)
         for j, v in enumerate(views):
             skip = dr.select(owner == j, gid, NO_SKIP)
             T *= v.tracer.transmittance_queue(o, d, dist, noise_key(key, j), skip, lrr)
         # back to the slots, then each path's depths summed in order (not scatter_reduce:
         # atomics would add them in a varying order, renders not repeatable to the last bit)
-        res = dr.zeros(mi.Float, 3 * queue.n * queue.depths)
+        res = dr.empty(mi.Float, 3 * queue.n * queue.depths)
         dr.scatter(res, dr.gather(mi.Color3f, queue.C, idx) * T, idx)
         for k in range(queue.depths):
-            out += dr.gather(mi.Color3f, res, k * queue.n_opaque + queue.lane)
+            slot = k * queue.n_opaque + queue.lane
+            out += dr.gather(mi.Color3f, res, slot, dr.gather(mi.Bool, queue.on, slot))
         return out
 
     def aov_names(self):
