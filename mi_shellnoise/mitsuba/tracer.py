@@ -280,27 +280,31 @@ class Tracer:
                     dr.gather(mi.UInt32, skip, idx, ok),
                     dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f)
 
+        def move(t, t_out, i, end, cell_n, t_next, t_step, step, t_exit):
+            """On to the next cell (traced in the branch of the lanes that step)."""
+            s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
+            to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit, True)
+            return t_out, to2, s2, e2, cn2, tn2, t_step, step, t_exit
+
         def body(ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
                  end, tau, logT, n, k, sk, lrr):
-            has = live & (i < end)
-            tau = dr.select(has, tau + self._segment(i, oo, dd, t, t_out, has, sk), tau)
-            i = dr.select(has, i + 1, i)
-            fin = live & ~has                        # this cell's list is done
+            # a lane at the end of its cell's list closes the cell and steps on, then (in the
+            # same step) takes a candidate of its cell: a step per candidate or empty cell
+            fin = live & (i >= end)
             logT = past_cell(logT, dr.minimum(tau, TAU_MAX), lrr if rr else None, k, n, fin)
             n = dr.select(fin, n + 1, n)
             tau = dr.select(fin, 0.0, tau)
             live &= ~fin | ((t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n))
-            mv = fin & live                           # ... on to the next cell
-
-            def move(t, t_out, i, end, cell_n, t_next):
-                s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
-                to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit, True)
-                return t_out, to2, s2, e2, cn2, tn2
+            mv = fin & live
             # stepping on and fetching a ray are real branches (``dr.if_stmt``), taken only
             # when some lane of the packet needs them (0.92x the time of computing both for
             # every lane at every step and selecting)
-            t, t_out, i, end, cell_n, t_next = dr.if_stmt(
-                (t, t_out, i, end, cell_n, t_next), mv, move, lambda *s: s, label="queue_move")
+            t, t_out, i, end, cell_n, t_next, *_ = dr.if_stmt(
+                (t, t_out, i, end, cell_n, t_next, t_step, step, t_exit), mv, move,
+                lambda *s: s, label="queue_move")
+            has = live & (i < end)
+            tau = dr.select(has, tau + self._segment(i, oo, dd, t, t_out, has, sk), tau)
+            i = dr.select(has, i + 1, i)
             done = ok & ~live                         # the ray is through: next one
             dr.scatter(out, dr.exp(logT), idx, done & (idx < M))
             state = (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
