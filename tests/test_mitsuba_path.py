@@ -233,6 +233,28 @@ def test_deferred_shadows_equal_inline(case):
     assert np.array_equal(b, img(sc, path(**kw), 8, 21))      # repeatable to the last bit
 
 
+def test_packet_order_is_a_permutation_that_keeps_the_image(monkeypatch):
+    """The paths run in Morton pixel order (``ShellNoisePath._packet_order``: a pixel's
+    samples together, 16 paths of a packet a 2D block of pixels); the image is the one of
+    Mitsuba's row order to the last bit, since a path's numbers depend on its key alone."""
+    from mi_shellnoise.mitsuba import path_integrator as P
+    sc = scene(fur=noise(blobs(mass=3.0), phase="hg", g=0.3), **GEOMETRY, **SKY, **SUN)
+    spp = 2
+    w, h = (int(v) for v in sc.sensors()[0].film().crop_size())
+    order = np.array(P.ShellNoisePath._packet_order(sc, w * h * spp))
+    assert np.array_equal(np.sort(order), np.arange(w * h * spp))
+    pix = order // spp
+    assert np.array_equal(pix[0::2], pix[1::2])              # a pixel's samples together
+    x, y = pix % w, pix // w
+    blk = slice(0, 16)                                       # the first packet: a 4x2 block
+    assert np.ptp(x[blk]) == 3 and np.ptp(y[blk]) == 1
+    assert P.ShellNoisePath._packet_order(sc, w * h * spp + 1) is None
+    a = img(sc, path(max_depth=4), spp, 5)
+    monkeypatch.setattr(P, "PACKET_ORDER", False)
+    b = img(sc, path(max_depth=4), spp, 5)
+    assert a.mean() > 1e-2 and np.array_equal(a, b)
+
+
 @pytest.mark.parametrize("integrator", ["shellnoise_path", "shellnoise_lit", "shellnoise_ea"])
 def test_a_new_seed_reuses_the_compiled_kernels(integrator):
     """A progressive render's passes differ only in their seed: no kernel of the renderer may

@@ -155,6 +155,7 @@ def scene_noises(scene):
 QUEUE_DEPTHS = 8              # slots per path when max_depth is unbounded (deeper: in the loop)
 QUEUE_DEPTHS_MAX = 64         # a finite max_depth up to this gets a slot at every depth
 QUEUE_BYTES = 1 << 30         # above this the walks stay in the loop
+PACKET_ORDER = True           # paths in Morton pixel order (``ShellNoisePath._packet_order``)
 
 
 class ShadowQueue:
@@ -305,6 +306,14 @@ class ShellNoisePath(mi.SamplingIntegrator):
         ctx = mi.BSDFContext()
         active = mi.Bool(active)
         key0 = lane_key(sampler, active)
+        active_in = active
+        order = self._packet_order(scene, dr.width(ray.o)) if views and PACKET_ORDER else None
+        if order is not None:      # the paths in packet order (see ``_packet_order``)
+            ro, rd = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+            dr.eval(ro, rd, key0, active)
+            ray = mi.Ray3f(dr.gather(mi.Point3f, ro, order), dr.gather(mi.Vector3f, rd, order))
+            key0 = dr.gather(mi.UInt32, key0, order)
+            active = dr.gather(mi.Bool, active, order)
         queue = self._queue(dr.width(ray.o), max_depth) if views and has_em else None
 
         def per_noise(owner, fn, init):
@@ -608,7 +617,45 @@ class ShellNoisePath(mi.SamplingIntegrator):
             dr.eval(L, queue.on, queue.o, queue.d, queue.dist, queue.gid, queue.owner,
                     queue.key, queue.C, queue.lrr)
             L += self._deferred(queue, views, log_rr is not None)
-        return dr.select(active, L, 0.0), active, []
+        L = dr.select(active, L, 0.0)
+        if order is not None:      # back to the wavefront's order
+            out = dr.empty(mi.Float, 3 * dr.width(order))
+            dr.scatter(out, L, order)
+            L = dr.gather(mi.Color3f, out, dr.arange(mi.UInt32, dr.width(order)))
+        return L, active_in, []
+
+    _orders = {}
+
+    @classmethod
+    def _packet_order(cls, scene, n):
+        """A permutation of the wavefront's n paths (device UInt32: path i of the loop is
+        wavefront lane order[i]) that puts the samples of 2D blocks of pixels together
+        (Morton order of the pixels, a pixel's samples in a row), or None. Mitsuba lays out
+        the wavefront pixel by pixel along rows, so a SIMD packet of 16 paths at 2 spp is 8
+        pixels of a row; in Morton order it is a 4x2 block, whose rays walk nearer cells.
+        Any permutation gives the same image (a path's numbers depend on its key alone);
+        only the speed depends on it."""
+        sensors = scene.sensors()
+        if not sensors:
+            return None
+        w, h = (int(v) for v in sensors[0].film().crop_size())
+        if w * h == 0 or n % (w * h):
+            return None
+        spp = n // (w * h)
+        key = (mi.variant(), w, h, spp)
+        if key not in cls._orders:
+            import numpy as np
+            pix = np.arange(w * h, dtype=np.int64)
+            x, y = pix % w, pix // w
+            m = np.zeros(w * h, np.int64)
+            for b in range(16):
+                m |= ((x >> b) & 1) << (2 * b) | ((y >> b) & 1) << (2 * b + 1)
+            first = np.argsort(m, kind="stable") * spp            # a pixel's first sample
+            perm = (first[:, None] + np.arange(spp)).ravel().astype(np.uint32)
+            if len(cls._orders) > 8:
+                cls._orders.clear()
+            cls._orders[key] = mi.UInt32(perm)
+        return cls._orders[key]
 
     # ------------------------------------------------------------------ deferred walks
     def _queue(self, n, max_depth):
