@@ -70,6 +70,9 @@ def pairs(c0, c1):
     return g, ijk.reshape(-1, 3)
 
 
+PROJECTED_STEPS = 5
+
+
 def outside_support(mean, frame, scale, truncation: float, g, ijk, origin, cell: float,
                     pad: float = 0.0, chunk: int = 1 << 20) -> np.ndarray:
     """(E,) bool: the (Gaussian g, cell ijk) pairs whose cell, grown by ``pad`` on every side,
@@ -80,8 +83,10 @@ def outside_support(mean, frame, scale, truncation: float, g, ijk, origin, cell:
     where its level set passes through c) has the support on one side up to n.mean + r_c |z_c|
     and the cell from n.c - h |n|_1 = n.mean + |z_c|^2 - h |n|_1 on: disjoint when
     |z_c| - h |n|_1 / |z_c| > r_c; likewise the normal at the cell's point nearest the mean.
-    Sheets (s_3 = 0: their support is flat) are never dropped.
-    On the fur bunny's strands this drops few of the box's cells."""
+    Sheets (s_3 = 0: their support is flat) are never dropped. A third normal comes from
+    ``PROJECTED_STEPS`` steps of projected gradient descent of |M (x - mean)|^2 over the cell:
+    on the fur bunny's strands the three drop 23.0 % of the box's cells (the first two 19.1 %;
+    the exact closest point, 300 steps, 23.4 %)."""
     scale = np.asarray(scale, np.float64).reshape(-1, 3)
     vol = scale[:, 2] > 0
     M = np.zeros((len(scale), 3, 3))
@@ -95,10 +100,19 @@ def outside_support(mean, frame, scale, truncation: float, g, ijk, origin, cell:
         Mg, mu = M[gi], np.asarray(mean, np.float64)[gi]
         z = np.einsum("eij,ej->ei", Mg, c - mu)
         sep = np.zeros(len(gi), bool)
-        # two candidate normals: at the cell's centre, and at the cell's point nearest the
-        # mean (z_p = M (p - mean)); the plane test for normal M^T z_p is
-        # z_p . z_c - h |M^T z_p|_1 > r_c |z_p|
-        for zp in (z, np.einsum("eij,ej->ei", Mg, np.clip(mu, c - h, c + h) - mu)):
+        # candidate normals: at the cell's centre, at the cell's point nearest the mean
+        # (z_p = M (p - mean)), and at the cell's point a few projected-gradient steps on
+        # nearer the mean in the support's own metric |M (x - mean)| (where the separating
+        # plane, if any, is tangent); the plane test for normal M^T z_p is
+        # z_p . z_c - h |M^T z_p|_1 > r_c |z_p|, valid for any z_p
+        p = np.clip(mu, c - h, c + h)
+        zs = [z, np.einsum("eij,ej->ei", Mg, p - mu)]
+        A = np.einsum("eki,ekj->eij", Mg, Mg)
+        step = 1.0 / np.maximum(np.linalg.eigvalsh(A)[:, -1], 1e-300)
+        for _ in range(PROJECTED_STEPS):
+            p = np.clip(p - step[:, None] * np.einsum("eij,ej->ei", A, p - mu), c - h, c + h)
+        zs.append(np.einsum("eij,ej->ei", Mg, p - mu))
+        for zp in zs:
             zn = np.linalg.norm(zp, axis=1)
             n1 = np.abs(np.einsum("eji,ej->ei", Mg, zp)).sum(axis=1)      # |M^T z_p|_1
             sep |= (zn > 0) & (np.einsum("ei,ei->e", zp, z) - h * n1

@@ -188,3 +188,27 @@ def test_cells_outside_the_support_are_dropped_only_where_no_support_point_lies(
         touched = set(candidates.linear(cells[n], res).tolist())
         dropped = set(lin[(g == n) & out].tolist())
         assert not (touched & dropped), (n, touched & dropped)
+
+
+def test_projected_gradient_normal_drops_more_cells(monkeypatch):
+    """The third separating normal (a few projected-gradient steps towards the cell's point
+    nearest the mean in the support's metric) drops cells the two fixed normals keep, and
+    only cells whose nearest point is outside the support (checked with 300 steps)."""
+    gs = random_set(seed=12)
+    lo, hi, origin, res, g, ijk = build(gs, 0.07)
+    args = (gs.mean, gs.frame, gs.scale, gs.truncation, g, ijk, origin, 0.07)
+    out = candidates.outside_support(*args)
+    monkeypatch.setattr(candidates, "PROJECTED_STEPS", 0)
+    out0 = candidates.outside_support(*args)
+    assert not (out0 & ~out).any() and out.sum() > out0.sum()
+    new = out & ~out0                                 # the third normal's drops
+    g, ijk = g[new], ijk[new]
+    M = np.linalg.inv(gs.frame[g]) / gs.scale[g][:, :, None]
+    A = np.einsum("eki,ekj->eij", M, M)
+    c, h, mu = origin + (ijk + 0.5) * 0.07, 0.035, gs.mean[g]
+    p = np.clip(mu, c - h, c + h)
+    for _ in range(300):
+        p = np.clip(p - np.einsum("eij,ej->ei", A, p - mu) / np.linalg.eigvalsh(A)[:, -1:],
+                    c - h, c + h)
+    q = np.einsum("ei,eij,ej->e", p - mu, A, p - mu)
+    assert (q > gs.truncation ** 2).all()
