@@ -126,3 +126,26 @@ def test_records_are_gathered_as_packets(capfd):
     assert np.array_equal(np.array(sz), r["sz"][i])
     assert np.allclose(np.array(pref), 2.0 * r["pref"][i], rtol=1e-6)
     assert np.array_equal(np.array(W).transpose(2, 0, 1).reshape(-1, 9), r["W"][i])
+
+
+def test_spatial_order_is_a_permutation_with_the_same_walks():
+    """``spatial_order`` (Morton order of the means) permutes the set: the same Gaussians,
+    consecutive ones nearer each other, and walks through it give the same optical depths
+    (to float rounding: a cell's candidates are summed in another order)."""
+    from mi_shellnoise.mitsuba.grid import spatial_order
+    gs = two_clusters(8)
+    rng = np.random.default_rng(2)
+    gs = gs.subset(rng.permutation(len(gs)))          # a scrambled order
+    so = spatial_order(gs)
+    key = lambda s: np.lexsort(s.mean.T)
+    assert np.array_equal(gs.mean[key(gs)], so.mean[key(so)])
+    assert np.array_equal(gs.mass[key(gs)], so.mass[key(so)])
+    step = lambda s: np.linalg.norm(np.diff(s.mean, axis=0), axis=1).mean()
+    assert step(so) < 0.5 * step(gs)
+    o = rng.uniform(-4, 4, (300, 3))
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    O, D = mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32))
+    a = np.array(build_tracer(gs).depth(O, D, mi.Float(np.inf)))
+    b = np.array(build_tracer(so).depth(O, D, mi.Float(np.inf)))
+    assert a.max() > 0.1 and np.allclose(a, b, rtol=1e-5, atol=1e-7)

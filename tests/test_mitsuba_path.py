@@ -156,7 +156,7 @@ def test_white_furnace(flat, phase):
     """(b) albedo 1, white kernels, a white diffuse ball, constant environment of radiance 1:
     nothing absorbs, so every pixel is 1: Student t per pixel from 16 independent renders
     (15 degrees of freedom; the per-sample distribution is skewed, so the bound is 6), and
-    the image mean within 1 %."""
+    the image mean within 1 % (or 4 standard errors)."""
     gs = blobs(flat=flat, colour=1.0, mass=4.0)
     n = noise(gs, albedo=mi.ScalarColor3f(1, 1, 1), **phase)
     sc = scene(CAM.__class__(origin=(0, 0, 2.5), resolution=(10, 10), fov_y_deg=30), fur=n,
@@ -167,7 +167,11 @@ def test_white_furnace(flat, phase):
     ims = np.stack([img(sc, p, 8, s) for s in range(16)])
     m, se = ims.mean(0), ims.std(0, ddof=1) / 4
     t = (m - 1) / np.maximum(se, 1e-4)
-    assert abs(m.mean() - 1) < 0.01 and np.abs(t).max() < 6.0, (m.mean(), np.abs(t).max())
+    # the image mean: within 1 %, or within 4 of its standard errors (16 renders) where
+    # those exceed it (with sheets the standard error is 0.4 %: 1 % alone is 2.6 of them)
+    se_mean = ims.mean((1, 2, 3)).std(ddof=1) / 4
+    assert abs(m.mean() - 1) < max(0.01, 4 * se_mean) and np.abs(t).max() < 6.0, \
+        (m.mean(), se_mean, np.abs(t).max())
     assert ims.std() > 0.005                    # the noise scatters: not a trivial image
 
 

@@ -39,7 +39,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .data import build_tracer, load_gaussians
-from .grid import DEFAULT_CELL_FACTOR
+from .grid import DEFAULT_CELL_FACTOR, spatial_order
 from .tracer import EVENTS
 
 
@@ -69,7 +69,8 @@ class ShellNoiseEA(mi.SamplingIntegrator):
         """Use these world Gaussians (a ``model.gaussian.GaussianSet``)."""
         self.empty = len(gs) == 0      # e.g. density 0 everywhere: the image is the background
         self.tracer = None if self.empty else \
-            build_tracer(gs, self.cell_factor if cell_factor is None else cell_factor)
+            build_tracer(spatial_order(gs), self.cell_factor if cell_factor is None else
+                         cell_factor)
         return self
 
     def background_radiance(self, scene, ray, active):

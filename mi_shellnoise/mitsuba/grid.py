@@ -38,6 +38,24 @@ def support_boxes(gs: GaussianSet, centre):
                                     gs.scale, gs.truncation)
 
 
+def spatial_order(gs: GaussianSet) -> GaussianSet:
+    """``gs`` in Morton (Z-curve) order of the means, 10 bits per axis: the records that one
+    cell lists sit near each other in memory, so a walk's gathers touch fewer cache lines
+    (the fur bunny's production shot: 0.95x the time of the shell's generation order, which
+    is coherent only within an impulse cell). The order is a permutation of the set: a
+    Gaussian's index is then its rank in that order (every tracer index is internal)."""
+    n = len(gs)
+    if n < 2:
+        return gs
+    lo, hi = gs.mean.min(0), gs.mean.max(0)
+    q = ((gs.mean - lo) / np.maximum(hi - lo, 1e-300) * 1023.0).astype(np.int64)
+    key = np.zeros(n, np.int64)
+    for b in range(10):
+        for a in range(3):
+            key |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    return gs.subset(np.argsort(key, kind="stable"))
+
+
 class CandidateGrid:
     """Dense uniform grid with CSR candidate lists (host build in numpy, device arrays)."""
 

@@ -57,7 +57,7 @@ import numpy as np
 from . import hashing
 from .ea_integrator import ShellNoiseEA, _rgb
 from .gaussian import GaussianRecords, along_ray, one_minus_exp
-from .grid import CandidateGrid
+from .grid import CandidateGrid, spatial_order
 from .phase import Phase
 from .tracer import Tracer, lane_key, uniform
 
@@ -76,6 +76,7 @@ class ShellNoiseLit(ShellNoiseEA):
         if len(gs) == 0:
             return super().set_gaussians(gs, cell_factor)
         self.empty = False
+        gs = spatial_order(gs)
         cf = self.cell_factor if cell_factor is None else cell_factor
         rec = GaussianRecords(gs, (0.0, 0.0, 0.0), with_axis=self.phase.needs_axis)
         self.tracer = Tracer(rec, CandidateGrid(gs, (0.0, 0.0, 0.0), cell_factor=cf))

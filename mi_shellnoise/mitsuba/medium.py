@@ -108,7 +108,7 @@ from . import FlatKernelError
 from .data import load_gaussians
 from .ea_integrator import _rgb
 from .gaussian import GaussianRecords
-from .grid import DEFAULT_CELL_FACTOR, CandidateGrid
+from .grid import DEFAULT_CELL_FACTOR, CandidateGrid, spatial_order
 from .phase import Phase
 from .tracer import Tracer
 
@@ -214,6 +214,7 @@ class ShellNoiseMedium(mi.Medium):
         """Use these world Gaussians (a ``model.gaussian.GaussianSet``; ``to_world`` applies)."""
         if self.to_world is not None and not np.allclose(self.to_world, np.eye(4)):
             gs = gs.transformed(self.to_world)
+        gs = spatial_order(gs)
         self.gaussians = gs
         self.count = len(gs)
         self.empty = len(gs) == 0
