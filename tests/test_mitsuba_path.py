@@ -175,11 +175,14 @@ def test_white_furnace(flat, phase):
     assert ims.std() > 0.005                    # the noise scatters: not a trivial image
 
 
-def test_volpath_agreement():
-    """(a) a volumetric noise in a scene with surfaces, a sky and a sun: shellnoise_path
-    against Mitsuba's volpath on the same noise (the shellnoise medium in a null box)."""
+@pytest.mark.parametrize("lights", ["sky and sun", "lamps"])
+def test_volpath_agreement(lights):
+    """(a) a volumetric noise in a scene with surfaces, a sky and a sun (or point, spot and
+    area lamps: a noise vertex's visibility ray must stop at the lamp, or an area lamp
+    shadows itself): shellnoise_path against Mitsuba's volpath on the same noise (the
+    shellnoise medium in a null box)."""
     gs = blobs(n=12, mass=1.5)
-    shot = dict(GEOMETRY, **SKY, **SUN)
+    shot = dict(GEOMETRY, **(dict(SKY, **SUN) if lights == "sky and sun" else LIGHTS))
     shot.pop("metal")
     cam = Camera(origin=(0, 0.3, 2.5), resolution=(10, 10), fov_y_deg=35)
     m = noise(gs, phase={"type": "hg", "g": 0.4})

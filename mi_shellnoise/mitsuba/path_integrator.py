@@ -521,27 +521,10 @@ class ShellNoisePath(mi.SamplingIntegrator):
                     n_v = dr.select(at_int, s_n, nrm)
                 else:
                     in_v = mi.Bool(False)
-                if has_em:
-                    it = dr.zeros(mi.Interaction3f)
-                    it.p = x
-                    ue = mi.Point2f(uniform(k, 1 << 21), uniform(k, (1 << 21) + 1))
-                    ok = at_nz & dr.any(beta_v > 0)
-                    ds, w_em = scene.sample_emitter_direction(it, ue, False, ok)
-                    ok &= ds.pdf > 0
-                    far = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
-                    dist = dr.select(far, dr.inf, ds.dist * (1 - 1e-4))
-                    vis = mi.Bool(True)
-                    if has_shapes:
-                        vis = ~scene.ray_test(mi.Ray3f(x, ds.d, dist), ok)
-                    Tl = mi.Float(1.0)
-                    if has_sheets:    # through the rest of the sheet the vertex is in
-                        Tl = dr.select(in_v, dr.exp(-slab_rem(z_v, tau_v, n_v, ds.d)), 1.0)
-                    f = phase_eval(owner_v, -ds.d, -d, axis, h)
-                    pdf_ph = phase_pdf(owner_v, d, ds.d, axis, h)
-                    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf_ph))
-                    L += shadow(x, ds.d, dist, gid_v, dr.select(in_v, owner_v, nv), ok & vis,
-                                hashing.pcg(k + 0x2545F491), beta_v * w_em * Tl * f * mis,
-                                log_rr, depth)
+                if has_em:            # its light sample: below, one for both vertex kinds
+                    nee_n = (at_nz & dr.any(beta_v > 0), beta_v, owner_v, gid_v, axis, h,
+                             in_v, z_v if has_sheets else None, tau_v if has_sheets else None,
+                             n_v if has_sheets else None)
                 wo, ph_w, ph_pdf = phase_sample(views[0].phase, d, k, axis, h)
                 ph_w = mi.Color3f(ph_w)
                 for j in range(1, nv):
@@ -564,23 +547,8 @@ class ShellNoisePath(mi.SamplingIntegrator):
             # ---------------------------------------- surface vertex
             if has_shapes:
                 bsdf = si.bsdf(r)
-                if has_em:
-                    ue = mi.Point2f(uniform(k, (1 << 21) + 2), uniform(k, (1 << 21) + 3))
-                    ok = at_srf & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                    ds, w_em = scene.sample_emitter_direction(si, ue, False, ok)
-                    ok &= ds.pdf > 0
-                    sray = si.spawn_ray_to(ds.p)
-                    far = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
-                    vis = ~scene.ray_test(sray, ok)
-                    f_val, f_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
-                    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, f_pdf))
-                    C = beta * w_em * f_val * mis
-                    if views:
-                        L += shadow(sray.o, sray.d, dr.select(far, dr.inf, sray.maxt),
-                                    mi.UInt32(0), mi.UInt32(nv), ok & vis,
-                                    hashing.pcg(k + 0x2545F491), C, log_rr, depth)
-                    else:
-                        L += dr.select(ok & vis, C, 0.0)
+                ok_s = at_srf & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                beta_s = beta                          # (its light sample's throughput)
                 bs, bw = bsdf.sample(ctx, si, uniform(k, (1 << 22) + 2),
                                      mi.Point2f(uniform(k, (1 << 22) + 3),
                                                 uniform(k, (1 << 22) + 4)), at_srf)
@@ -595,6 +563,61 @@ class ShellNoisePath(mi.SamplingIntegrator):
                 new_p = dr.select(at_srf, si.p, dr.select(at_int | at_ev, x, prev_p))
             else:
                 new_p = dr.select(at_int | at_ev, x, prev_p)
+            # ---------------------------------------- the vertex's light sample
+            # one emitter sample and one visibility ray per lane, from a noise vertex or a
+            # surface one (each lane is at most one of them: their numbers are those of
+            # the lane's kind, so the two kinds share the code and the ray tests)
+            if has_em and (views or has_shapes):
+                ok_n = nee_n[0] if views else mi.Bool(False)
+                ok_srf = ok_s if has_shapes else mi.Bool(False)
+                srf = ok_srf if has_shapes else mi.Bool(False)
+                n_ue = dr.select(srf, mi.UInt32((1 << 21) + 2), mi.UInt32(1 << 21))
+                ue = mi.Point2f(uniform(k, n_ue), uniform(k, n_ue + 1))
+                ref = dr.zeros(mi.Interaction3f)      # a noise vertex's: only its point
+                ref.p = x
+                if has_shapes:                        # a surface's: its interaction
+                    ref.p = dr.select(srf, si.p, x)
+                    ref.n = dr.select(srf, si.n, ref.n)
+                    ref.t = dr.select(srf, si.t, ref.t)
+                    ref.time = dr.select(srf, si.time, ref.time)
+                ok = ok_n | ok_srf
+                ds, w_em = scene.sample_emitter_direction(ref, ue, False, ok)
+                ok &= ds.pdf > 0
+                far = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
+                # (Ray3f(o, d, x) would set the time, not maxt: a noise vertex's ray to a
+                # lamp tested visibility past the lamp, so an area lamp shadowed itself)
+                sray = mi.Ray3f(mi.Ray3f(x, ds.d), dr.select(far, dr.inf, ds.dist * (1 - 1e-4)))
+                if has_shapes:
+                    sr_s = si.spawn_ray_to(ds.p)
+                    sray = mi.Ray3f(mi.Ray3f(dr.select(srf, sr_s.o, sray.o),
+                                             dr.select(srf, sr_s.d, sray.d)),
+                                    dr.select(srf, sr_s.maxt, sray.maxt))
+                    vis = ~scene.ray_test(sray, ok)
+                else:
+                    vis = mi.Bool(True)
+                C = mi.Color3f(0.0)
+                gid_l, owner_l = mi.UInt32(0), mi.UInt32(nv)
+                if views:
+                    _, beta_v, owner_v, gid_v, axis, h, in_v, z_v, tau_v, n_v = nee_n
+                    Tl = mi.Float(1.0)
+                    if has_sheets:    # through the rest of the sheet the vertex is in
+                        Tl = dr.select(in_v, dr.exp(-slab_rem(z_v, tau_v, n_v, ds.d)), 1.0)
+                    f = phase_eval(owner_v, -ds.d, -d, axis, h)
+                    pdf_ph = phase_pdf(owner_v, d, ds.d, axis, h)
+                    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf_ph))
+                    C = dr.select(ok_n, beta_v * w_em * Tl * f * mis, C)
+                    gid_l = dr.select(ok_n, gid_v, gid_l)
+                    owner_l = dr.select(ok_n, dr.select(in_v, owner_v, nv), owner_l)
+                if has_shapes:
+                    f_val, f_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok_srf)
+                    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, f_pdf))
+                    C = dr.select(srf, beta_s * w_em * f_val * mis, C)
+                if views:
+                    dist = dr.select(srf & far, dr.inf, sray.maxt)
+                    L += shadow(sray.o, sray.d, dist, gid_l, owner_l, ok & vis,
+                                hashing.pcg(k + 0x2545F491), C, log_rr, depth)
+                else:
+                    L += dr.select(ok & vis, C, 0.0)
             # ---------------------------------------- stopping (Russian roulette as in path)
             act = at_int | at_ev | at_srf
             b_max = dr.max(beta)
