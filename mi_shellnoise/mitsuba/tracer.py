@@ -364,10 +364,23 @@ class Tracer:
         t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
         z, zu = mi.Float(0.0), mi.UInt32(0)
 
-        def move(t, t_out, start, end, cell_n, t_next):
+        def move(t, t_out, start, end, cell_n, t_next, n):
+            """On to the next cell with candidates: an empty cell on the way would only count
+            (its depth is 0: no event, no pick, A unchanged), so it is passed here, counted
+            in n, unless the walk ends in it."""
             s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
             to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit, True)
-            return t_out, to2, s2, e2, cn2, tn2
+
+            def empty(t, s2, e2, to2, cn2, tn2, n):
+                return (s2 == e2) & (to2 < t_exit) & g.in_grid(cn2)
+
+            def skip(t, s2, e2, to2, cn2, tn2, n):
+                s3, e3, occ3 = g.cell_range(cn2, True, occupancy=True)
+                to3, cn3, tn3 = g.advance(occ3, cn2, tn2, t_step, step, t_exit, True)
+                return to2, s3, e3, to3, cn3, tn3, n + 1
+            t, s2, e2, to2, cn2, tn2, n = dr.while_loop(
+                (t_out, s2, e2, to2, cn2, tn2, n), empty, skip, label="segment_event_skip")
+            return t, to2, s2, e2, cn2, tn2, n
 
         def body(act, t, t_out, cell_n, t_next, start, i, end, tau, A, Wsum, n, chosen, s0,
                  s1, ta, tb):
@@ -387,8 +400,8 @@ class Tracer:
             act &= ~fin | ((t_out < t_exit) & g.in_grid(cell_n)
                            & dr.select(analog, ~take, A < A_STOP))
             mv = fin & act
-            t, t_out, start, end, cell_n, t_next = dr.if_stmt(
-                (t, t_out, start, end, cell_n, t_next), mv, move, lambda *s: s,
+            t, t_out, start, end, cell_n, t_next, n = dr.if_stmt(
+                (t, t_out, start, end, cell_n, t_next, n), mv, move, lambda *s: s,
                 label="segment_event_move")
             i = dr.select(mv, start, i)
             has = act & (i < end)
