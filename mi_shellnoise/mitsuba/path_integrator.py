@@ -342,7 +342,9 @@ class ShellNoisePath(mi.SamplingIntegrator):
             """C times the noises' transmittance along a shadow ray (or a last segment):
             computed here, or recorded in ``queue`` for the deferred walk after the loop
             (``_deferred``; then 0 here). Deferring is exact: nothing on the path depends on
-            this transmittance, it only scales a light contribution."""
+            this transmittance, it only scales a light contribution; one of zero (a
+            light below a surface's horizon) is not walked."""
+            ok = ok & dr.any(C != 0)
             if queue is not None:
                 queue.put(depth, x, d, dist, skip_gid, skip_owner, ok, key, C, lrr)
                 if queue.all_slots:
