@@ -18,8 +18,10 @@ ratio. Figures: setup seconds (building the noise's device data / parsing the cu
 building its BVH), seconds per spp (median of ``--repeat`` renders of ``--timing-spp`` spp
 after a warm-up that compiles), the marginal seconds per spp (each round also renders 4x
 ``--timing-spp``: (t(4k) - t(k)) / 3k, what one more sample costs) and the rest of a render's
-time, paid once per render call (spent outside the kernels: tracing the integrator in
-Python, kernel lookup, the film), peak memory,
+time, t(k) - k x marginal (mostly inside the kernels: a render of 4k spp puts 4x the samples
+of a pixel in each SIMD packet, whose walks are coherent, so its samples cost less), the
+seconds of a render call spent outside the kernels (Dr.Jit's kernel history, one more
+render), peak memory,
 the bytes of the data each renders from (device
 records + candidate grid versus the curves' control points; the procedural definition is
 printed beside), and the error at equal time: the relative RMSE (RMSE / mean) against the
@@ -175,6 +177,17 @@ def worker(args):
             ts[n].append(t1 / k)
             tm[n].append((t4 - t1) / (3 * k))
             fx[n].append(t1 - k * tm[n][-1])
+    # one more render each, with Dr.Jit's kernel history on (not in the timings above): the
+    # part of a render call spent outside the kernels (tracing in Python, launches)
+    import drjit as dr
+    for n in names:
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.kernel_history()
+            t = time.perf_counter()
+            r[n](k, 3000)
+            wall = time.perf_counter() - t
+            kern = sum(h.get("execution_time", 0.0) for h in dr.kernel_history()) / 1000.0
+        out[n]["outside_kernels_s"] = max(wall - kern, 0.0)
     ratios = [a / b for a, b in zip(ts["ours"], ts["curves"])]
     mratios = [a / b for a, b in zip(tm["ours"], tm["curves"])]
     for n in names:
@@ -280,21 +293,24 @@ def run(args):
 
 
 def _print_table(rows, args):
-    print(f"\n| res | renderer | setup s | s/spp | marginal s/spp | per render s | peak RSS | "
-          f"render data | rel. RMSE at equal time (spp) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"\n| res | renderer | setup s | s/spp | marginal s/spp | per render s | outside "
+          f"kernels s | peak RSS | render data | rel. RMSE at equal time (spp) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for res, pair, ours, cur in rows:
         for name, r in (("ours (procedural)", ours), ("curves + hair (path)", cur)):
             print(f"| {res}x{res} | {name} | {r['setup_s']:.1f} | {r['s_per_spp']:.3f} | "
                   f"{r['marginal_s_per_spp']:.3f} | {r['per_render_s']:.3f} | "
+                  f"{r.get('outside_kernels_s', float('nan')):.3f} | "
                   f"{r['peak_rss_bytes'] / 2**20:.0f} MB | {r['data_bytes'] / 2**20:.1f} MB | "
                   f"{r['eq_rel_rmse']:.3f} ({r['eq_spp']}) |")
     print(f"setup: ours builds the noise's device data, curves parse the file and build the "
           f"BVH; s/spp: median of {args.repeat} renders of {args.timing_spp} spp, the two "
           f"renderers in turn in one process; marginal s/spp: (t({4 * args.timing_spp} spp) - "
           f"t({args.timing_spp} spp)) / {3 * args.timing_spp} in the same rounds, what one more "
-          f"sample costs; per render: the rest of a render's time (tracing the integrator in "
-          f"Python, film); equal time: the curve baseline's time for "
+          f"sample costs; per render: t({args.timing_spp} spp) - {args.timing_spp} x marginal "
+          f"(more samples of a pixel share a SIMD packet at {4 * args.timing_spp} spp: their "
+          f"walks are coherent); outside kernels: of one more {args.timing_spp}-spp render "
+          f"(Dr.Jit's kernel history); equal time: the curve baseline's time for "
           f"{args.budget_spp} spp; error: relative RMSE against {args.converged_spp} spp of "
           f"each renderer itself, less that reference's own noise (measured / sqrt(1 + spp / "
           f"{args.converged_spp})); peak RSS: each renderer alone in its own process")
