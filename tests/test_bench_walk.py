@@ -12,6 +12,7 @@ import mitsuba as mi
 
 mi.set_variant("llvm_ad_rgb")
 
+from mi_shellnoise import morton  # noqa: E402
 from mi_shellnoise.commands import bench_walk  # noqa: E402
 from mi_shellnoise.mitsuba.data import build_tracer  # noqa: E402
 from mi_shellnoise.model.gaussian import GaussianSet  # noqa: E402
@@ -74,7 +75,7 @@ def test_utilization_follows_its_definition():
 def test_morton_order_is_spatial_and_the_command_prints_every_set(capsys):
     rng = np.random.default_rng(0)
     p = rng.uniform(0, 1, (4096, 3))
-    o = p[np.argsort(bench_walk.morton(p), kind="stable")]
+    o = p[np.argsort(morton.codes(p), kind="stable")]
     # consecutive points of the Z-order are much closer than random neighbours
     assert np.median(np.linalg.norm(np.diff(o, axis=0), axis=1)) < 0.2 * np.median(
         np.linalg.norm(np.diff(p, axis=0), axis=1))

@@ -1,6 +1,6 @@
 """The path tracer's cheaper unbiased walks against the float64 closed form: the roulette
 transmittance (``Tracer.transmittance``) has the exact mean and is the closed form itself
-where T >= t_rr; the analog free flight (``Tracer.free_flight``) puts its first event before
+where T >= t_rr; the analog free flight (``Tracer.segment_event``'s analog lanes) puts its first event before
 any distance t with probability exactly 1 - exp(-A(t)). Each ray is traced R times with
 independent keys; the checks are z-scores against the model's own optical depths."""
 import math
@@ -80,6 +80,8 @@ def test_roulette_transmittance_is_unbiased_and_exact_above_threshold(t_rr):
 
 
 def test_free_flight_event_probabilities_are_the_closed_form():
+    """``Tracer.segment_event``'s analog lanes put the first event in [0, t] with probability
+    1 - exp(-A(t)) of the float64 model (whole rays and their halves)."""
     gs = cluster()
     tr = build_tracer(gs)
     o, d = rays()
@@ -88,7 +90,7 @@ def test_free_flight_event_probabilities_are_the_closed_form():
     A = np.array([optical_depth(gs, o[i], d[i], 0.0, np.inf).sum() for i in range(M)])
     Ah = np.array([optical_depth(gs, o[i], d[i], 0.0, t_half[i]).sum() for i in range(M)])
     O, D, key = lanes(o, d)
-    pick = tr.free_flight(O, D, mi.Float(np.inf), key)
+    _, pick = tr.segment_event(O, D, mi.Float(np.inf), key, False, mi.Bool(True))
     ev, t_ev, col, gid = tr._event_in(pick, O, D, key, True)
     ev = np.array(ev).reshape(M, R)
     t_ev = np.array(t_ev).reshape(M, R)
@@ -102,6 +104,14 @@ def test_free_flight_event_probabilities_are_the_closed_form():
     assert (1 - np.exp(-A)).min() < 0.1 and (1 - np.exp(-A)).max() > 0.99
 
 
+def finite_and_skipping(n, seed):
+    """Per-ray tmax (infinite or finite) and skipped Gaussian (none, 3 or 7)."""
+    rng = np.random.default_rng(seed)
+    tmax = mi.Float(rng.choice([np.inf, 1.5, 3.0], n).astype(np.float32))
+    skip = mi.UInt32(rng.choice([0xFFFFFFFF, 3, 7], n).astype(np.uint32))
+    return rng, tmax, skip
+
+
 @pytest.mark.parametrize("lanes_", [16, 200, None])
 def test_queue_transmittance_is_the_nested_walk(lanes_):
     """``Tracer.transmittance_queue`` (persistent lanes pulling rays from a counter, one flat
@@ -113,9 +123,7 @@ def test_queue_transmittance_is_the_nested_walk(lanes_):
     o, d = rays()
     O, D, key = lanes(o, d)
     n = M * R
-    rng = np.random.default_rng(4)
-    tmax = mi.Float(rng.choice([np.inf, 1.5, 3.0], n).astype(np.float32))
-    skip = mi.UInt32(rng.choice([0xFFFFFFFF, 3, 7], n).astype(np.uint32))
+    rng, tmax, skip = finite_and_skipping(n, 4)
     lrr = mi.Float(rng.choice([-np.inf, math.log(0.3), math.log(0.75)], n).astype(np.float32))
     a = np.array(tr.transmittance(O, D, tmax, key, True, skip, lrr))
     b = np.array(tr.transmittance_queue(O, D, tmax, key, skip, lrr, lanes=lanes_))
@@ -130,22 +138,21 @@ def test_queue_transmittance_is_the_nested_walk(lanes_):
 
 
 def test_segment_event_is_sample_event_and_free_flight_in_one_walk():
-    """``Tracer.segment_event`` walks closed-form lanes (``sample_event``) and analog ones
-    (``free_flight``) in one loop: each lane's pick, and A of the closed-form lanes, are the
-    two walks' to the last bit (analog lanes: A = 0), also with skips and finite tmax."""
+    """``Tracer.segment_event`` walks closed-form lanes and analog ones in one loop: the
+    closed-form lanes' pick and A are ``sample_event``'s to the last bit, the analog lanes'
+    pick that of a batch of analog lanes alone (analog lanes: A = 0), also with skips and
+    finite tmax."""
     gs = cluster()
     tr = build_tracer(gs)
     o, d = rays()
     O, D, key = lanes(o, d)
     n = M * R
-    rng = np.random.default_rng(7)
-    tmax = mi.Float(rng.choice([np.inf, 1.5, 3.0], n).astype(np.float32))
-    skip = mi.UInt32(rng.choice([0xFFFFFFFF, 3, 7], n).astype(np.uint32))
+    rng, tmax, skip = finite_and_skipping(n, 7)
     kind = rng.integers(0, 3, n)                      # 0 closed, 1 analog, 2 neither
     closed, analog = mi.Bool(kind == 0), mi.Bool(kind == 1)
     A, pick = tr.segment_event(O, D, tmax, key, closed, analog, skip)
     A0, picks = tr.sample_event(O, D, tmax, key, closed, skip)
-    ff = tr.free_flight(O, D, tmax, key, analog, skip)
+    _, ff = tr.segment_event(O, D, tmax, key, False, analog, skip)
     A = np.array(A)
     assert np.array_equal(A[kind == 0], np.array(A0)[kind == 0]) and not A[kind != 0].any()
     for got, c, f in zip(pick, picks[0], ff):

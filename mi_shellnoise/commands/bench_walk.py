@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from .. import morton
+
 WIDTHS = (16, 8, 4)
 MAX_STEPS = 2048                 # steps per ray recorded for the utilization (more: counted)
 
@@ -39,17 +41,6 @@ def configure(p):
     p.add_argument("--seed", type=int, default=1)
 
 
-def morton(p: np.ndarray, bits: int = 10) -> np.ndarray:
-    """Morton (Z-order) codes of points (N, 3) quantized to 2^bits per axis of their box."""
-    lo = p.min(0)
-    q = ((p - lo) / max(float(np.ptp(p, 0).max()), 1e-30) * ((1 << bits) - 1)).astype(np.uint64)
-    out = np.zeros(len(p), np.uint64)
-    for b in range(bits):
-        for k in range(3):
-            out |= ((q[:, k] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + k)
-    return out
-
-
 def rays(gs, shift, n, direction, seed):
     """{name: (origins, directions)} (float32 numpy, the tracer's frame): origins at random
     Gaussians' means; ``random`` and ``parallel`` directions, each unsorted and sorted."""
@@ -58,7 +49,7 @@ def rays(gs, shift, n, direction, seed):
     d = rng.normal(size=(n, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     par = np.tile(np.asarray(direction, np.float64) / np.linalg.norm(direction), (n, 1))
-    perm = np.argsort(morton(o.astype(np.float64)), kind="stable")
+    perm = np.argsort(morton.codes(o), kind="stable")
     out = {}
     for name, dd in (("random", d), ("parallel", par)):
         out[name] = (o, dd.astype(np.float32))
@@ -82,8 +73,7 @@ def profile(tracer, o, d):
     act = t < t_exit
 
     def body(act, t, cell, t_next, A, k, nc, nh):
-        start, end, occ = g.cell_range(cell, act, occupancy=True)
-        t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
+        start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
         length = dr.select(act, end - start, 0)
         for P, buf in bufs.items():          # the packet's longest list at this step
             dr.scatter_reduce(dr.ReduceOp.Max, buf, length, (lane // P) * MAX_STEPS + k,
@@ -120,8 +110,7 @@ def dda_only(tracer, o, d):
     t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, mi.Float(dr.inf))
 
     def body(act, t, cell, t_next, n):
-        start, end, occ = g.cell_range(cell, act, occupancy=True)
-        t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit)
+        start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
         n += dr.select(act, end - start, 0)
         act &= (t_out < t_exit) & g.in_grid(cell_n)
         return act, t_out, cell_n, t_next, n

@@ -154,18 +154,16 @@ class RayGaussian:
         """tau(t0, t1), t0 <= t1; erf tails are safe here: truncation keeps |u| <= r_c/sqrt2."""
         return _depth(self.line, self.u(t0), self.u(t1))
 
-    def optical_depth_sparse(self, t0, t1, active=True):
-        """``optical_depth`` with its two erf in a real branch, run only where some active
-        lane's [t0, t1] meets the support (u0 < u1): the same value, bit for bit (equal
-        clamped arguments give 0 either way; inactive lanes get 0). Most candidates of a cell
-        miss a ray's segment of it (83 % on the fur bunny), so a packet often skips the
-        erf: 0.90x the time of the production shot."""
+    def optical_depth_sparse(self, t0, t1):
+        """``optical_depth`` with its two erf in a real branch, run only where some lane's
+        [t0, t1] meets the support (u0 < u1): the same value, bit for bit (equal clamped
+        arguments give 0 either way). Most candidates of a cell miss a ray's segment of it
+        (83 % on the fur bunny), so a packet often skips the erf: 0.90x the time of the
+        production shot."""
         ua, ub = self.u(t0), self.u(t1)
-        return dr.if_stmt((self.line, ua, ub), mi.Bool(active) & (self.line > 0) & (ua < ub),
-                          _depth,
+        return dr.if_stmt((self.line, ua, ub), (self.line > 0) & (ua < ub), _depth,
                           lambda line, ua, ub: dr.zeros(mi.Float, dr.width(line)),
                           label="optical_depth")
-
 
     def extinction(self, t):
         """g(o + t d) of a volumetric Gaussian (a sheet: 0, it is a jump of optical_depth)."""

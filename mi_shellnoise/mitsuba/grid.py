@@ -22,7 +22,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .. import candidates
+from .. import candidates, morton
 from ..model.gaussian import GaussianSet
 
 # cell side / median support-box side: measured best of 0.35..1.5 on a 3k-Gaussian slab and
@@ -44,16 +44,11 @@ def spatial_order(gs: GaussianSet) -> GaussianSet:
     (the fur bunny's production shot: 0.95x the time of the shell's generation order, which
     is coherent only within an impulse cell). The order is a permutation of the set: a
     Gaussian's index is then its rank in that order (every tracer index is internal)."""
-    n = len(gs)
-    if n < 2:
+    if len(gs) < 2:
         return gs
-    lo, hi = gs.mean.min(0), gs.mean.max(0)
+    lo, hi = gs.mean.min(0), gs.mean.max(0)          # (each axis over its own extent)
     q = ((gs.mean - lo) / np.maximum(hi - lo, 1e-300) * 1023.0).astype(np.int64)
-    key = np.zeros(n, np.int64)
-    for b in range(10):
-        for a in range(3):
-            key |= ((q[:, a] >> b) & 1) << (3 * b + a)
-    return gs.subset(np.argsort(key, kind="stable"))
+    return gs.subset(np.argsort(morton.interleave(q, 10), kind="stable"))
 
 
 class CandidateGrid:
@@ -186,17 +181,13 @@ class CandidateGrid:
             return dr.select(occ, start, 0), dr.select(occ, end, 0), occ
         return dr.select(occ, start, 0), dr.select(occ, end, 0)
 
-    def advance(self, occupied, cell, t_next, t_step, step, t_exit, active=None):
+    def advance(self, occupied, cell, t_next, t_step, step, t_exit, active=True):
         """One step of the walk with empty-space skipping: (segment end, cell, t_next). In an
-        occupied brick the next cell (``dda_advance``); in an empty one the brick's exit.
-        With ``active`` (the walking lanes), the brick exit is a real branch (``dr.if_stmt``),
-        taken only by packets where some active lane is in an empty brick (0.97x the time of
-        the production shot, where most steps are in occupied bricks)."""
+        occupied brick the next cell (``dda_advance``); in an empty one the brick's exit, in a
+        real branch (``dr.if_stmt``) taken only by packets where some ``active`` lane is in
+        an empty brick (0.97x the time of the production shot, where most steps are in
+        occupied bricks)."""
         c1, n1 = self.dda_advance(cell, t_next, t_step, step)
-        if active is None:
-            c2, n2, t_far = self.brick_exit(cell, t_next, t_step, step)
-            t_out = dr.minimum(dr.select(occupied, dr.min(t_next), t_far), t_exit)
-            return t_out, dr.select(occupied, c1, c2), dr.select(occupied, n1, n2)
         c, n, t_out = dr.if_stmt(
             (cell, t_next, t_step, step, c1, n1), mi.Bool(active) & ~occupied,
             lambda cell, t_next, t_step, step, c1, n1: self.brick_exit(cell, t_next, t_step,
@@ -204,6 +195,13 @@ class CandidateGrid:
             lambda cell, t_next, t_step, step, c1, n1: (c1, n1, dr.min(t_next)),
             label="brick_exit")
         return dr.minimum(t_out, t_exit), c, n
+
+    def enter(self, cell, t_next, t_step, step, t_exit, active=True):
+        """A walk entering ``cell``: (start, end) of its list, the end of its segment, and
+        the walk's next cell and t_next (``cell_range``, then ``advance``)."""
+        start, end, occ = self.cell_range(cell, active, occupancy=True)
+        t_out, cell_n, t_next = self.advance(occ, cell, t_next, t_step, step, t_exit, active)
+        return start, end, t_out, cell_n, t_next
 
     def in_grid(self, cell):
         return dr.all((cell >= 0) & (cell < self.d_res))

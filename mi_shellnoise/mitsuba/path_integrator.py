@@ -41,7 +41,7 @@ its docstring for why a scene object, with dict and XML examples), found by trav
 scene when the kernel is traced; their albedo, phase, density scale and tint are theirs.
 
 **Estimator.** Each path segment (from a vertex to the next surface hit, or to infinity)
-walks every noise once (``Tracer.sample_event``): the transmittance T of the segment is the
+walks every noise once (``Tracer.segment_event``): the transmittance T of the segment is the
 closed form (no Monte Carlo variance) and an event is drawn exactly. What the segment
 delivers is added deterministically: the emitter at its end (an area light, or the
 environment on escape) times T, with the MIS weight against the previous vertex's emitter
@@ -58,10 +58,10 @@ needs the whole walk of every segment. Only camera segments keep it (coherent, c
 the silhouette of the fur against the sky stays noise-free), except those that end on a
 surface that does not emit: they use T only to choose the next vertex, which the free flight
 below chooses with the same probabilities (the same image variance, measured; 0.95x the time
-of an 8-spp render of the production shot). A later segment is an analog
-free flight (``Tracer.free_flight``: an event in each cell with probability 1 - exp(-tau_k)
-given none before, the exact distribution; the walk stops at its event): T is estimated by
-"no event" (mean T), the path goes on from the event or the surface, and ends on escape.
+of an 8-spp render of the production shot). A later segment is an analog free flight
+(``Tracer.segment_event``'s analog lanes: an event in each cell with probability
+1 - exp(-tau_k) given none before, the exact distribution; the walk stops at its event): T is
+estimated by "no event" (mean T), the path goes on from the event or the surface, and ends on escape.
 A path's last segment needs no event, only T where it delivers light (``w_T``: toward the
 environment or an area light), and shadow rays need only T: both are the closed-form walk
 with Russian roulette once the running T falls below ``rr_transmittance``
@@ -408,10 +408,10 @@ class ShellNoisePath(mi.SamplingIntegrator):
             if bg_on:
                 D += dr.select(act & ~hit & (depth == 0), beta * bg, 0.0)
             # ---------------------------------------- ... and the noises
-            # which walk (depth is the same in every lane: one of them runs): camera
-            # segments the closed form with an exactly drawn event (``sample_event``); later
-            # segments (``mixed``) an analog free flight that stops at its event; a path's
-            # last segment only T, where it delivers light (``transmittance``)
+            # which walk (one ``segment_event`` walk does both kinds, per lane): camera
+            # segments the closed form with an exactly drawn event; later segments
+            # (``mixed``) an analog free flight that stops at its event; a path's last
+            # segment only T, where it delivers light (deferred ``transmittance``)
             last = (depth + 1 >= max_depth) if t_only_ok else mi.Bool(False)
             w_T = act & last & dr.any(D != 0)
             # a camera segment that ends on a surface that does not emit needs no T either:
@@ -430,11 +430,7 @@ class ShellNoisePath(mi.SamplingIntegrator):
             for j, v in enumerate(views):
                 skip = dr.select(owner_prev == j, gid_prev, NO_SKIP)
                 kj = hashing.pcg(k + j * 0x68E31DA4)
-                if mixed:            # (one walk: both kinds of segment in a packet)
-                    A, pick = v.tracer.segment_event(o, d, tmax, kj, w_ex, w_an, skip)
-                else:
-                    A, picks = v.tracer.sample_event(o, d, tmax, kj, w_ex, skip)
-                    pick = picks[0]
+                A, pick = v.tracer.segment_event(o, d, tmax, kj, w_ex, w_an, skip)
                 e_j, t_j, c_j, g_j = v.tracer._event_in(pick, o, d, kj, w_ex | w_an, skip)
                 # (a last segment's T: ``shadow`` below, for every noise at once)
                 T_j = dr.select(w_T, 1.0, dr.select(w_an, dr.select(e_j, 0.0, 1.0),
@@ -670,12 +666,10 @@ class ShellNoisePath(mi.SamplingIntegrator):
         key = (mi.variant(), w, h, spp)
         if key not in cls._orders:
             import numpy as np
+            from .. import morton
             pix = np.arange(w * h, dtype=np.int64)
-            x, y = pix % w, pix // w
-            m = np.zeros(w * h, np.int64)
-            for b in range(16):
-                m |= ((x >> b) & 1) << (2 * b) | ((y >> b) & 1) << (2 * b + 1)
-            first = np.argsort(m, kind="stable") * spp            # a pixel's first sample
+            code = morton.interleave(np.stack([pix % w, pix // w], 1), 16)
+            first = np.argsort(code, kind="stable") * spp         # a pixel's first sample
             perm = (first[:, None] + np.arange(spp)).ravel().astype(np.uint32)
             if len(cls._orders) > 8:
                 cls._orders.clear()

@@ -201,8 +201,7 @@ class Tracer:
         act = mi.Bool(active) & (t < t_exit)
 
         def body(act, t, cell, t_next, A):
-            start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
+            start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
             A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act, skip),
                            TAU_MAX)
             cell = cell_n
@@ -227,8 +226,7 @@ class Tracer:
         lrr = None if log_rr is None else mi.Float(log_rr)
 
         def body(act, t, cell, t_next, logT, n):
-            start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
+            start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             logT = past_cell(logT, tau, lrr, key, n, act)
             act &= (t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n)
@@ -273,8 +271,7 @@ class Tracer:
             t, t_exit, cell, t_next, t_step, step = g.dda_start(
                 oo, dd, dr.gather(mi.Float, tmax, idx, ok))
             live = ok & (t < t_exit)
-            start, end, occ = g.cell_range(cell, live, occupancy=True)
-            t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, live)
+            start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, live)
             return (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step,
                     start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
                     dr.gather(mi.UInt32, skip, idx, ok),
@@ -282,8 +279,7 @@ class Tracer:
 
         def move(t, t_out, i, end, cell_n, t_next, t_step, step, t_exit):
             """On to the next cell (traced in the branch of the lanes that step)."""
-            s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
-            to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit, True)
+            s2, e2, to2, cn2, tn2 = g.enter(cell_n, t_next, t_step, step, t_exit, True)
             return t_out, to2, s2, e2, cn2, tn2, t_step, step, t_exit
 
         def body(ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
@@ -319,39 +315,19 @@ class Tracer:
         dr.while_loop(init, lambda ok, *_: ok, body, label="transmittance_queue")
         return out
 
-    def free_flight(self, o, d, tmax, key, active=True, skip=None):
-        """Analog first event (exact probabilities, no conditioning): the walk visits cells
-        in order and an event falls in cell k, of closed-form depth tau_k, with probability
-        1 - exp(-tau_k) given none before (one uniform per cell), so P(event in k) =
-        exp(-A_k)(1 - exp(-tau_k)) and P(none before tmax) = T, as ``sample_event``'s
-        reservoir gives conditioned on one. It stops at the event cell (no walk beyond).
-        Returns the pick (event, start, end, ta, tb) for ``_event_in``: inside the cell the
-        event is the cell's first given one there (memorylessness of the event process)."""
-        g = self.grid
-        t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
-        act = mi.Bool(active) & (t < t_exit)
-        z, zu = mi.Float(0.0), mi.UInt32(0)
-
-        def body(act, t, cell, t_next, n, fired, s0, s1, ta, tb):
-            start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
-            tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
-            fire = act & (tau > 0) & (uniform(key, n) < one_minus_exp(tau))
-            fired |= fire
-            s0, s1 = dr.select(fire, start, s0), dr.select(fire, end, s1)
-            ta, tb = dr.select(fire, t, ta), dr.select(fire, t_out, tb)
-            act &= ~fire & (t_out < t_exit) & g.in_grid(cell_n)
-            return act, t_out, cell_n, t_next_n, n + 1, fired, s0, s1, ta, tb
-        state = dr.while_loop((act, t, cell, t_next, mi.UInt32(0), mi.Bool(False), zu, zu, z, z),
-                              lambda act, *_: act, body, label="free_flight")
-        return tuple(state[5:])
-
     def segment_event(self, o, d, tmax, key, closed, analog, skip=None):
-        """``sample_event`` (lanes ``closed``) and ``free_flight`` (lanes ``analog``) in one
-        walk: both visit the same cells and sum the same depths, and both draw the cell's
-        decision from uniform n of the lane's key, so one loop does either per lane, bit for
-        bit what the two give (a path tracer's packet holds both kinds of segments; two
-        loops would each run with part of its lanes). Returns (A: 0 on analog lanes, pick).
+        """The event cell of a segment, per lane: ``sample_event``'s on lanes ``closed`` (the
+        closed form, an event forced), the analog free flight's on lanes ``analog``. Both
+        visit the same cells, sum the same depths and draw the cell's decision from uniform n
+        of the lane's key, so one loop does either per lane (a path tracer's packet holds
+        both kinds of segments; two loops would each run with part of its lanes). Returns
+        (A: 0 on analog lanes, pick (event, start, end, ta, tb) for ``_event_in``).
+
+        The analog free flight (exact probabilities, no conditioning): an event falls in cell
+        k, of closed-form depth tau_k, with probability 1 - exp(-tau_k) given none before,
+        so P(event in k) = exp(-A_k)(1 - exp(-tau_k)) and P(none before tmax) = T, as the
+        reservoir gives conditioned on one; it stops at the event cell, inside which the
+        event is the cell's first given one there (memorylessness of the event process).
 
         One flat loop: a lane whose cell list ends closes the cell (its decision) and steps
         on, then takes a candidate of its new cell, in the same step (0.98x the time of the
@@ -360,23 +336,20 @@ class Tracer:
         active = mi.Bool(closed) | analog
         t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
         act = active & (t < t_exit)
-        start, end, occ = g.cell_range(cell, act, occupancy=True)
-        t_out, cell_n, t_next = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
+        start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
         z, zu = mi.Float(0.0), mi.UInt32(0)
 
         def move(t, t_out, start, end, cell_n, t_next, n):
             """On to the next cell with candidates: an empty cell on the way would only count
             (its depth is 0: no event, no pick, A unchanged), so it is passed here, counted
             in n, unless the walk ends in it."""
-            s2, e2, occ2 = g.cell_range(cell_n, True, occupancy=True)
-            to2, cn2, tn2 = g.advance(occ2, cell_n, t_next, t_step, step, t_exit, True)
+            s2, e2, to2, cn2, tn2 = g.enter(cell_n, t_next, t_step, step, t_exit, True)
 
             def empty(t, s2, e2, to2, cn2, tn2, n):
                 return (s2 == e2) & (to2 < t_exit) & g.in_grid(cn2)
 
             def skip(t, s2, e2, to2, cn2, tn2, n):
-                s3, e3, occ3 = g.cell_range(cn2, True, occupancy=True)
-                to3, cn3, tn3 = g.advance(occ3, cn2, tn2, t_step, step, t_exit, True)
+                s3, e3, to3, cn3, tn3 = g.enter(cn2, tn2, t_step, step, t_exit, True)
                 return to2, s3, e3, to3, cn3, tn3, n + 1
             t, s2, e2, to2, cn2, tn2, n = dr.while_loop(
                 (t_out, s2, e2, to2, cn2, tn2, n), empty, skip, label="segment_event_skip")
@@ -426,8 +399,7 @@ class Tracer:
         zu = mi.UInt32(0)
 
         def body(act, t, cell, t_next, A, Wsum, n, picks):
-            start, end, occ = g.cell_range(cell, act, occupancy=True)
-            t_out, cell_n, t_next_n = g.advance(occ, cell, t_next, t_step, step, t_exit, act)
+            start, end, t_out, cell_n, t_next_n = g.enter(cell, t_next, t_step, step, t_exit, act)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w
