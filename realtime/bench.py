@@ -5,9 +5,11 @@ For each scene (default: the fur bunny and the grass) and kernel count (default 
 times f^2 (each kernel keeps its optical depth, the coverage of the surface stays the same;
 f = sqrt(native count / target)). Each frame is timed at each resolution (default 512x512 and
 1280x720) for every method: wall time around ``ctx.finish()`` (llvmpipe's timer queries
-omit work), median of ``--repeat`` frames after one warm-up frame, in one run on one device.
-Prints ratios against ``instancing`` and the scaling exponent b of time ~ kernels^b (least
-squares in log-log over the counts).
+omit work), median of ``--repeat`` frames after one warm-up frame (never a first frame), in
+one run on one device, and the frame's counted work (``Renderer.count_work``: fragments
+rasterized, Gaussian evaluations: figures that do not depend on the device). Prints ratios
+against ``instancing`` and the scaling exponent b of time ~ kernels^b (least squares in
+log-log over the counts).
 
 ``run_methods(renderer, ...)`` is the timing primitive the validation suite calls.
 """
@@ -29,30 +31,37 @@ DEFAULT_SCENES = ("fur_bunny", "grass")
 
 
 def run_methods(renderer, methods=METHODS, repeat: int = 3, warmup: int = 1, knobs=None,
-                max_frame_s: float = 30.0) -> dict:
-    """Time methods on a Renderer: {method: {"median_ms", "runs_ms", "stats", "image"}}.
+                max_frame_s: float = 30.0, work: bool = False) -> dict:
+    """Time methods on a Renderer: {method: {"median_ms", "runs_ms", "warmup_ms", "stats",
+    "image"}} (and "work": ``Renderer.count_work``'s counts when ``work``).
 
     Wall milliseconds per frame (render() including readback), median of ``repeat`` frames
-    after ``warmup`` frames; a method whose warm-up frame exceeds ``max_frame_s`` is timed
-    once. ``knobs``: {method: {knob: value}}.
+    after ``warmup`` frames (at least one: a first frame, with its shader compilation and
+    first-use costs, is never timed); a method whose last warm-up frame exceeded
+    ``max_frame_s`` is timed on one frame after it. ``knobs``: {method: {knob: value}}.
     """
     out = {}
     for m in methods:
         k = (knobs or {}).get(m, {})
-        runs = []
-        img = None
-        for i in range(warmup + repeat):
-            t0 = time.perf_counter()
-            img = renderer.render(m, **k)
-            dt = (time.perf_counter() - t0) * 1e3
-            if i >= warmup:
-                runs.append(dt)
-            elif dt > max_frame_s * 1e3:
-                runs.append(dt)
-                break
-        out[m] = {"median_ms": statistics.median(runs), "runs_ms": runs,
+        warm = []
+        for _ in range(max(1, int(warmup))):
+            warm.append(_frame_ms(renderer, m, k)[1])
+        n = 1 if warm[-1] > max_frame_s * 1e3 else max(1, int(repeat))
+        runs, img = [], None
+        for _ in range(n):
+            img, dt = _frame_ms(renderer, m, k)
+            runs.append(dt)
+        out[m] = {"median_ms": statistics.median(runs), "runs_ms": runs, "warmup_ms": warm,
                   "stats": renderer.last_stats, "image": img}
+        if work:
+            out[m]["work"] = renderer.count_work(m, **k)
     return out
+
+
+def _frame_ms(renderer, method, knobs):
+    t0 = time.perf_counter()
+    img = renderer.render(method, **knobs)
+    return img, (time.perf_counter() - t0) * 1e3
 
 
 def scaled_scene(scene, f: float):
@@ -85,7 +94,8 @@ def configure(p):
     p.add_argument("--ns", type=int, default=0,
                    help="samples per kernel ray for the splatting methods (0: analytic)")
     p.add_argument("--max-frame-s", type=float, default=30.0, dest="max_frame_s",
-                   help="a method slower than this per frame is timed once")
+                   help="a method whose warm-up frame is slower than this is timed on one "
+                   "frame after it (never on the warm-up frame)")
     p.add_argument("--json", help="also write the figures to this JSON file")
 
 
@@ -104,8 +114,10 @@ def run(args) -> int:
     res = [tuple(int(v) for v in r.lower().split("x")) for r in args.resolutions]
     print(f"device: {context.device_name(ctx)}; CPU: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}")
-    print(f"wall ms per frame (render + readback), median of {args.repeat} after 1 warm-up; "
-          f"ratio = method / instancing; kernel rays: {'ns = %d' % args.ns if args.ns else 'analytic'}")
+    print(f"wall ms per frame (render + readback), median of {args.repeat} after 1 warm-up "
+          f"frame (never timed); ratio = method / instancing; fragments rasterized and "
+          f"Gaussian evaluations counted (the device-independent work); kernel rays: "
+          f"{'ns = %d' % args.ns if args.ns else 'analytic'}")
     rows = []
     for name in args.scenes:
         base = scene_mod.load(_scene_path(name))
@@ -128,7 +140,7 @@ def run(args) -> int:
                 knobs = {m: {"ns": args.ns} for m in args.methods
                          if "ns" in METHOD_KNOBS[m] and args.ns}
                 res_m = run_methods(r, args.methods, args.repeat, 1, knobs=knobs,
-                                    max_frame_s=args.max_frame_s)
+                                    max_frame_s=args.max_frame_s, work=True)
                 base_ms = res_m.get("instancing", {}).get("median_ms")
                 print(f"{name} {r.n_kernels:>8d} kernels  {W}x{H}  (f={f:.3f}, cells {len(noise)}, "
                       f"numpy cells {build_s:.1f} s, GPU impulses {r.generate_ms:.1f} ms)")
@@ -136,12 +148,15 @@ def run(args) -> int:
                     st = v["stats"]
                     ratio = v["median_ms"] / base_ms if base_ms else float("nan")
                     mem = sum(st["memory"].values()) / 2 ** 20
+                    wk = v["work"]
                     print(f"    {m:10s} {v['median_ms']:10.1f} ms  x{ratio:6.2f}  "
-                          f"{st['fragments']:>11d} fragments  {mem:8.1f} MiB"
-                          + ("  (1 run)" if len(v["runs_ms"]) == 1 else ""))
+                          f"{wk['fragments'] + wk['pixel_fragments']:>11d} fragments  "
+                          f"{wk['gaussian_evaluations']:>12d} Gaussian evaluations  "
+                          f"{mem:8.1f} MiB" + ("  (1 run)" if len(v["runs_ms"]) == 1 else ""))
                     rows.append({"scene": name, "kernels": r.n_kernels, "resolution": [W, H],
                                  "method": m, "median_ms": v["median_ms"], "runs_ms": v["runs_ms"],
-                                 "ratio_vs_instancing": ratio, "fragments": st["fragments"],
+                                 "warmup_ms": v["warmup_ms"], "ratio_vs_instancing": ratio,
+                                 "fragments": st["fragments"], "work": wk,
                                  "memory_bytes": sum(st["memory"].values()),
                                  "passes": st["passes"]})
                 sys.stdout.flush()

@@ -206,6 +206,9 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None):
 
     timer.run("raymarch", march)
     timer.passes["raymarch"].update(stats)
+    if r.work is not None:               # Renderer.count_work: the loop iterations of every ray
+        it = np.frombuffer(pos.read(), np.uint32).reshape(-1, 4)[:, 3]
+        r.work.march_iterations += int(it.sum(dtype=np.uint64))
     for b in bufs:
         b.release()
     a = r.readback(timer, acc)          # box-averaged when supersampled (linear below)

@@ -3,6 +3,7 @@
     r = Renderer(gaussian_set_or_shell_noise, camera, background=(0, 0, 0))
     img = r.render("oit", weight=7)          # float32 (H, W, 4), top row first
     r.last_stats                             # per-pass GPU/wall ms, kernels, fragments
+    r.count_work("oit", weight=7)            # the work a frame does (Work), counted, not timed
     r.set_camera(cam); r.update_kernel(k); r.update_fields(fields)   # GPU regeneration only
 
 Image: rgb = radiance with the background composited, a = 1 - transmittance. Methods (names
@@ -23,7 +24,7 @@ from __future__ import annotations
 
 import importlib
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -40,6 +41,7 @@ METHOD_KNOBS = {"instancing": _SPLAT | {"radius"},
                 "sorted": _SPLAT | {"sort", "msaa"},
                 "raymarch": frozenset({"lowpass", "supersample", "step", "step_rel", "t_stop"})}
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
+_COUNTERS: dict = {}    # id(program) -> the same vertex stage with count.frag (Work)
 _BOX_TABLES: dict = {}  # (context, truncation) -> the box footprint's 3D texture
 LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
                         # filtered thickness); the splatting methods use the pixel's own filter
@@ -60,6 +62,52 @@ def filter_uniforms(lowpass=None, footprint="box") -> dict:
     if not (lp >= 0 and np.isfinite(lp)):
         raise ValueError(f"lowpass must be a finite variance >= 0 (px^2), got {lowpass}")
     return {"lowpass": lp, "footprint": 2 - FOOTPRINTS.index(footprint) if lp > 0 else 0}
+
+
+@dataclass
+class Work:
+    """What one frame did, counted (``Renderer.count_work``), in units that do not depend on
+    the device: GL's rasterization rules fix which pixels a quad covers, so the same frame
+    rasterizes the same fragments on any conformant driver (up to the edge pixels of
+    float32 vertex positions).
+
+    ``fragments``: fragments rasterized by the splat draws (each shades one kernel, all its
+    ``group`` Gaussians), whatever the depth test or a discard then does with them;
+    ``pixel_fragments``: those of the full-screen passes (composite, resolve, downsample);
+    ``splats``: kernel quads drawn (4 vertices each, every vertex projecting the kernel's
+    Gaussians); ``footprints``: kernels whose pixel footprint was solved (a per-kernel
+    pre-pass); ``sort_keys``: kernels ordered for a sorted draw; ``march_iterations``: the
+    ray-march loop's iterations (one Gaussian of a cell's list for up to 8 samples, a
+    segment composited, or an empty cell skipped); ``readback_bytes``: bytes read back to the
+    host (the image). ``group``: Gaussians per kernel."""
+
+    group: int = 1
+    fragments: int = 0
+    pixel_fragments: int = 0
+    splats: int = 0
+    footprints: int = 0
+    sort_keys: int = 0
+    march_iterations: int = 0
+    readback_bytes: int = 0
+
+    @property
+    def gaussian_evaluations(self) -> int:
+        """The one-number cost: Gaussians evaluated at a ray (fragments x group, march
+        iterations) or projected (4 vertices x group per splat, group per footprint)."""
+        return (self.group * (self.fragments + 4 * self.splats + self.footprints)
+                + self.march_iterations)
+
+    def as_dict(self) -> dict:
+        return {**{k: int(v) for k, v in vars(self).items()},
+                "gaussian_evaluations": int(self.gaussian_evaluations)}
+
+
+class _CountingTimer(context.Timer):
+    """A counting frame's timer: no samples query of its own (the splat and full-screen
+    draws count in theirs; GL allows one occlusion query at a time)."""
+
+    def run(self, name, fn, samples=False):
+        return super().run(name, fn, samples=False)
 
 
 class Renderer:
@@ -83,6 +131,8 @@ class Renderer:
         self._dummy = self.ctx.buffer(reserve=16)
         self._frame = 0                 # frames rendered: the footprint pre-pass's cache key
         self._fp_key = None
+        self.work = None                # a Work while count_work renders a frame
+        self._count_targets: dict = {}  # viewport extent -> count_work's masked target
         if getattr(source, "explicit", None) is not None:       # explicit shell: its Gaussians
             self.set_gaussians(source.explicit)
         elif getattr(source, "cells", None) is not None:        # ShellNoise: GPU generation
@@ -262,6 +312,8 @@ class Renderer:
             out.bind_to_storage_buffer(13)
             context.dispatch(cs, self.n_kernels)
             self._fp_key = key
+            if self.work is not None:
+                self.work.footprints += self.n_kernels
         self.buffers["footprints"].bind_to_storage_buffer(13)
         prog["fp_ready"].value = True
 
@@ -274,6 +326,12 @@ class Renderer:
         (order or self._dummy).bind_to_storage_buffer(1)
         if "use_order" in prog:
             prog["use_order"].value = order is not None
+        if self.work is not None:
+            self.work.splats += self.n_kernels
+            self.work.sort_keys += self.n_kernels if order is not None else 0
+            self.work.fragments += self._counted(self._count_program(prog), 4, self.n_kernels,
+                                                 moderngl.TRIANGLE_STRIP)
+            return
         vao = self.ctx.vertex_array(prog, [])
         vao.render(moderngl.TRIANGLE_STRIP, vertices=4, instances=self.n_kernels)
         vao.release()
@@ -284,8 +342,63 @@ class Renderer:
         self.bind_box_table(prog)
         self.gauss_buffer.bind_to_storage_buffer(0)
         vao = self.ctx.vertex_array(prog, [])
-        vao.render(moderngl.TRIANGLES, vertices=3)
+        if self.work is not None:
+            q = self.ctx.query(samples=True)
+            with q:
+                vao.render(moderngl.TRIANGLES, vertices=3)
+            self.work.pixel_fragments += int(q.samples)
+        else:
+            vao.render(moderngl.TRIANGLES, vertices=3)
         vao.release()
+
+    # ------------------------------------------------------------------ counting (Work)
+    def count_work(self, method: str, **kw) -> dict:
+        """Render one frame of ``method`` (``render``'s arguments) counting its work instead
+        of drawing: each splat draw becomes the same quads through the same vertex stage
+        into a colour-masked target without depth, under an occlusion query (every fragment
+        rasterized counts, whatever the real draw's depth test or discards would keep).
+        Returns ``Work.as_dict()``; the frame's image is meaningless and not returned."""
+        self.work = Work(group=int(self.group))
+        try:
+            self.render(method, **kw)
+            return self.work.as_dict()
+        finally:
+            self.work = None
+
+    def _count_program(self, prog):
+        """``prog``'s vertex shader (its file and defines) with shaders/count.frag."""
+        if id(prog) not in _COUNTERS:
+            key = next(k for k, v in _PROGRAMS.items() if v is prog)
+            _COUNTERS[id(prog)] = self.program(key[1], "count.frag", dict(key[3]))
+        cp = _COUNTERS[id(prog)]
+        for name in cp:
+            if name in prog and hasattr(cp[name], "write") and hasattr(prog[name], "read"):
+                cp[name].write(prog[name].read())
+        return cp
+
+    def _counted(self, prog, vertices: int, instances: int, mode) -> int:
+        """Fragments rasterized by one draw, into a masked target of the viewport's extent
+        (the active framebuffer and viewport restored after)."""
+        ctx = self.ctx
+        prev, vp = ctx.fbo, tuple(ctx.viewport)
+        size = (vp[0] + vp[2], vp[1] + vp[3])
+        if size not in self._count_targets:
+            self._count_targets[size] = ctx.texture(size, 1, dtype="f1")
+        tex = self._count_targets[size]
+        fbo = ctx.framebuffer(color_attachments=[tex])
+        fbo.color_mask = (False, False, False, False)
+        fbo.use()
+        ctx.viewport = vp
+        vao = ctx.vertex_array(prog, [])
+        q = ctx.query(samples=True)
+        with q:
+            vao.render(mode, vertices=vertices, instances=instances)
+        vao.release()
+        fbo.release()
+        if prev is not None:
+            prev.use()
+        ctx.viewport = vp
+        return int(q.samples)
 
     # ------------------------------------------------------------------ rendering
     def render(self, method: str, lit: bool = True, supersample: int | None = None,
@@ -307,7 +420,7 @@ class Renderer:
         if measured:               # the measured defaults, then the caller's knobs
             knobs = defaults.apply(method, mod.render, knobs)
         n = supersample_factor(knobs.pop("supersample", 1), self.camera, self.ctx)
-        timer = context.Timer(self.ctx)
+        timer = (context.Timer if self.work is None else _CountingTimer)(self.ctx)
         self._frame += 1
         cam = self._native = self.camera
         if n > 1:
@@ -368,6 +481,8 @@ class Renderer:
             timer.run("downsample", draw)
             fbo.release()
             tex = out
+        if self.work is not None:
+            self.work.readback_bytes += tex.size[0] * tex.size[1] * tex.components * 4
         return timer.run("readback", lambda: context.read_rgba(tex))
 
     def memory(self) -> dict:
@@ -386,11 +501,11 @@ class Renderer:
     def release(self):
         for b in self.buffers.values():
             b.release()
-        for t in self._targets.values():
+        for t in [*self._targets.values(), *self._count_targets.values()]:
             t.release()
         if self.grid is not None:
             self.grid.release()
-        self.buffers, self._targets, self.grid = {}, {}, None
+        self.buffers, self._targets, self._count_targets, self.grid = {}, {}, {}, None
 
 
 MAX_SUPERSAMPLE = 16

@@ -28,7 +28,7 @@ layout(std430, binding = 10) readonly buffer PadBuf { vec2 pad_r2[]; };
 layout(std430, binding = 11) buffer CountBuf { uint remaining; uint cut; uint cut_min; uint spare; };
 layout(std430, binding = 12) buffer PartBuf { vec4 partial[]; };   // split: 8 vec4 per pixel
 layout(rgba32f, binding = 0) uniform image2D acc_img;     // L.rgb, T
-layout(rgba32ui, binding = 1) uniform uimage2D pos_img;   // k, next list entry, done, -
+layout(rgba32ui, binding = 1) uniform uimage2D pos_img;   // k, next list entry, done, iterations
 uniform vec3 grid_lo;
 uniform float grid_c;            // cell side
 uniform ivec3 grid_dims;
@@ -66,7 +66,7 @@ void main() {
 
     vec3 L;
     float T;
-    uint k, e;
+    uint k, e, iters = 0u;       // iters: loop iterations of the passes before (Work)
     bool done;
     // the segment's sums: extinction of samples 0-3 / 4-7 and their colour-weighted sums
     vec4 ex0 = vec4(0.0), ex1 = vec4(0.0), r0 = vec4(0.0), r1 = vec4(0.0), g0 = vec4(0.0),
@@ -79,7 +79,7 @@ void main() {
         uvec4 ps = imageLoad(pos_img, ip);
         if (ps.z != 0u) return;
         vec4 ac = imageLoad(acc_img, ip);
-        L = ac.rgb; T = ac.a; k = ps.x; e = ps.y;
+        L = ac.rgb; T = ac.a; k = ps.x; e = ps.y; iters = ps.w;
         done = false;
         if (e > 0u) {            // only with split: the segment's sums so far
             ex0 = partial[8 * pix]; ex1 = partial[8 * pix + 1]; r0 = partial[8 * pix + 2];
@@ -174,5 +174,5 @@ void main() {
         }
     }
     imageStore(acc_img, ip, vec4(L, T));
-    imageStore(pos_img, ip, uvec4(k, e, done ? 1u : 0u, 0u));
+    imageStore(pos_img, ip, uvec4(k, e, done ? 1u : 0u, iters + uint(it)));
 }
