@@ -83,9 +83,10 @@ def test_report_files_and_contents(run_dir):
     (case,) = data["cases"]
     assert case["name"] == "explicit/far" and len(case["points"]) == 2
     assert (out / "plots" / "explicit_flip.png").exists()
-    assert (out / "images" / "explicit_far" / "grid.png").exists()
-    for img in ("grid.png", "reference.exr", "off.png", "off_flip.png"):
-        assert (out / "images" / "explicit_far" / img).exists(), img
+    assert (out / "plots" / "explicit_flip_work.png").exists() is False   # no counted work here
+    for img in ("grid.png", "reference.exr", "off.png", "off_flip.png", "plot.png", "case.json"):
+        assert (out / "cases" / "explicit_far" / img).exists(), img
+    assert "](cases/explicit_far/grid.png)" in md
     assert data["headline"][0]["method"] == "off"
 
 

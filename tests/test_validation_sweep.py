@@ -37,8 +37,9 @@ def test_time_point_takes_the_median_after_warmup():
 
         def frame(self):
             return np.zeros((2, 2, 3), np.float32), next(self.times)
-    img, ms, all_ms = sweep.time_point(S(), {}, warmup=1, repeats=3)
-    assert ms == 3.0 and all_ms == [5.0, 1.0, 3.0]
+    img, t = sweep.time_point(S(), {}, warmup=1, repeats=3)
+    assert t["ms"] == 3.0 and t["all"] == [5.0, 1.0, 3.0]
+    assert t["stop"] == "fixed" and t["met"] is False          # 3 frames: no 95 % interval
 
 
 def test_no_gl_context_is_reported_missing(monkeypatch):
@@ -62,12 +63,14 @@ def test_time_point_repeats_until_the_interval_is_tight():
         def frame(self):
             return np.zeros((1, 1, 3), np.float32), next(self.times)
     # steady frames: stops at 6 (the first count with a 95 % interval) once it is within 5 %
-    _, ms, all_ms = sweep.time_point(S([100.0] + [10.0] * 40), {}, 1, 3, 25, 0.05, 60)
-    assert len(all_ms) == 6 and ms == 10.0
-    # noisy frames: keeps going to the cap
+    _, t = sweep.time_point(S([100.0] + [10.0] * 40), {}, 1, 3, 25, 0.05, 60)
+    assert len(t["all"]) == 6 and t["ms"] == 10.0
+    assert t["met"] and t["stop"] == "interval" and t["rel_half_width"] == 0
+    # noisy frames: keeps going to the cap, and says the criterion was missed
     rng = np.random.default_rng(0)
     noisy = list(rng.uniform(5, 20, 40))
-    _, _, all_ms = sweep.time_point(S(noisy), {}, 0, 3, 25, 0.05, 60)
-    assert len(all_ms) == 25
-    t = timing.summary(all_ms)
+    _, t = sweep.time_point(S(noisy), {}, 0, 3, 25, 0.05, 60)
+    assert len(t["all"]) == 25 and t["stop"] == "max_repeats" and not t["met"]
+    assert t["rel_half_width"] > 0.05
+    assert t == dict(timing.summary(t["all"], rel_ci=0.05, stop="max_repeats"), all=t["all"])
     assert t["ci"][0] <= t["ms"] <= t["ci"][1] and t["coverage"] >= 0.95

@@ -174,6 +174,44 @@ def load_suite(name_or_path) -> dict:
 
 VIEW_KEYS = {"name", "origin", "target", "up", "fov_y"}
 SCENE_KEYS = {"name", "file", "views", "resolution", "methods", "lit", "drop", *SCENE_SETTINGS}
+# [suite] keys and what each accepts: ("int"|"num", lo, hi) closed ("num>" : lo open), "str",
+# "bool", "method" (a method's name), "targets" (a list of FLIP values in (0, 1])
+SUITE_SETTINGS = {
+    "name": "str", "description": "str", "resolution": "resolution",
+    "warmup": ("int", 0, 1000),          # 0 (tests only): each point's first frame is timed
+    "repeats": ("int", 1, 100000), "max_repeats": ("int", 1, 100000),
+    "timing_rel_ci": ("num>", 0.0, 1.0), "timing_budget_s": ("num", 0.0, 1e6),
+    "reference": "method", "fallback_reference": "method", "lit_reference": "method",
+    "reference_spp": ("int", 2, 1 << 24), "reference_max_spp": ("int", 2, 1 << 30),
+    "reference_budget_s": ("num", 0.0, 1e7), "noise_ratio": ("num>", 0.0, 1.0),
+    "flip_targets": "targets", "hardcases": "bool", "oracle_check": "bool",
+    "pixel_integration": ("int", 0, 16), "pixel_integration_budget_s": ("num", 0.0, 1e6)}
+
+
+def _setting(path, key, spec, v, method_names=()):
+    """One [suite] (or [[scene]]) setting checked against its ``SUITE_SETTINGS`` spec."""
+    from mi_shellnoise.scene import SceneError, _num
+    if spec == "str":
+        ok, want = isinstance(v, str), "a string"
+    elif spec == "bool":
+        ok, want = isinstance(v, bool), "true or false"
+    elif spec == "method":
+        ok, want = v in method_names, "one of " + ", ".join(sorted(method_names))
+    elif spec == "targets":
+        ok = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                         and 0 < x <= 1 for x in v)
+        want = "a list of FLIP values in (0, 1]"
+    elif spec == "resolution":
+        return _resolution(path, key, v)
+    else:
+        kind, lo, hi = spec
+        try:
+            _num(path, key, v, lo, hi, lo_open=kind == "num>", integer=kind == "int")
+        except SceneError as e:
+            raise SuiteError(str(e)) from None
+        return
+    if not ok:
+        raise SuiteError(f"{path}: {key}: expected {want}, got {v!r}")
 
 
 def _resolution(path, key, r):
@@ -187,11 +225,22 @@ def check_suite(suite: dict, path: str) -> None:
     """The shape of a suite file: [[scene]] entries with a file, known views (a view table
     with a camera that can look: origin != target, up not along the view), resolutions."""
     from mi_shellnoise.scene import SceneError, _num, _vec
+    from . import knobs, methods
+    reg = methods.registry()
+    for key in suite:
+        if key not in ("suite", "methods", "scene"):
+            raise SuiteError(f"{path}: {key}: unknown table; a suite has [suite], "
+                             "[methods.NAME] and [[scene]]")
     cfg = suite.get("suite", {})
     if not isinstance(cfg, dict):
         raise SuiteError(f"{path}: suite: expected a [suite] table")
-    if "resolution" in cfg:
-        _resolution(path, "suite.resolution", cfg["resolution"])
+    for key, v in cfg.items():
+        if key not in SUITE_SETTINGS:
+            raise SuiteError(f"{path}: suite.{key}: unknown key; valid keys: "
+                             f"{', '.join(sorted(SUITE_SETTINGS))}")
+        _setting(path, f"suite.{key}", SUITE_SETTINGS[key], v, reg)
+    _check_repeats(path, "suite", cfg)
+    knobs.check_methods(path, "methods", suite.get("methods"), reg, SuiteError)
     scenes = suite.get("scene", [])
     if not isinstance(scenes, list) or not all(isinstance(s, dict) for s in scenes):
         raise SuiteError(f"{path}: scene: expected [[scene]] tables")
@@ -205,9 +254,13 @@ def check_suite(suite: dict, path: str) -> None:
             raise SuiteError(f"{path}: {k}.file: required: the scene TOML, relative to the "
                              f"suite file (got {s.get('file')!r})")
         for key in SCENE_SETTINGS:
-            if key in s and not (isinstance(s[key], (int, float)) and not isinstance(s[key], bool)
-                                 and s[key] >= 0):
-                raise SuiteError(f"{path}: {k}.{key}: expected a number >= 0, got {s[key]!r}")
+            if key in s:
+                _setting(path, f"{k}.{key}", SUITE_SETTINGS[key], s[key])
+        _check_repeats(path, k, {**cfg, **s})
+        knobs.check_methods(path, f"{k}.methods", s.get("methods"), reg, SuiteError)
+        for key in ("lit",):
+            if key in s and not isinstance(s[key], bool):
+                raise SuiteError(f"{path}: {k}.{key}: expected true or false, got {s[key]!r}")
         if "name" in s and not isinstance(s["name"], str):
             raise SuiteError(f"{path}: {k}.name: expected a string, got {s['name']!r}")
         if "resolution" in s:
@@ -245,6 +298,12 @@ def check_suite(suite: dict, path: str) -> None:
                 if up is not None and np.linalg.norm(np.cross(f, up)) <= 1e-9 * np.linalg.norm(
                         f) * np.linalg.norm(up):
                     raise SuiteError(f"{path}: {vk}.up: parallel to the view direction")
+
+
+def _check_repeats(path, where, cfg):
+    if "max_repeats" in cfg and cfg["max_repeats"] < cfg.get("repeats", 1):
+        raise SuiteError(f"{path}: {where}.max_repeats: expected at least repeats "
+                         f"({cfg.get('repeats')}), got {cfg['max_repeats']}")
 
 
 def suite_cases(suite: dict) -> tuple[list[Case], list[dict]]:

@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from . import pareto
+from .methods import ADAPTER_KNOBS
 
 TOLERANCE = 0.10
 ERR_TIE = 0.02
 METRIC = "flip"
-ADAPTER_KNOBS = ("kernels",)
 RULE = ("knee of the method's own front: the cheapest setting whose error (geometric mean of "
         "mean FLIP over the cases) is within 10 % of the method's best setting; a tie in time "
         "(overlapping 95 % intervals of the median) goes to the lower error where it is lower by "

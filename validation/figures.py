@@ -1,10 +1,13 @@
 """Figures of the report: one error-vs-time plot per scene, one image grid per case.
 
-The plot (:func:`pareto_plot`): mean FLIP on a log axis against ms per frame (log), one panel per
-view, one colour per method; every point carries its number in the scene's key (the report's
-table of settings) and, on the Pareto front, its settings written out; the front is drawn as a
-staircase, the realtime methods' defaults in use are starred and the frame budgets (16 and 33 ms)
-are dashed lines. The SVG twin has each point's settings, FLIP and ms as a hover title.
+The plot (:func:`pareto_plot`): mean FLIP on a log axis against ms per frame (log) with each
+point's 95 % timing interval as a horizontal bar, or against the frame's counted work
+(Gaussian evaluations, the realtime points: ``axis="work"``), one panel per view, one colour
+per method; every point carries its number in the scene's key (the report's table of
+settings) and, on the Pareto front, its settings written out; the front is drawn as a
+staircase, the realtime methods' defaults in use are starred and the frame budgets (16 and 33
+ms) are dashed lines. The SVG twin has each point's settings, FLIP, ms and work as a hover
+title.
 
 The grid (:func:`case_grid`): top row, the reference and each method's lowest-FLIP image;
 bottom row, under the reference the FLIP map of its two independent halves (how visible its own
@@ -53,11 +56,13 @@ def scene_key(cases) -> dict:
 
 
 def is_default(p, in_use: dict) -> bool:
-    """A point rendered with exactly its method's defaults in use (a level-of-detail point,
-    ``kernels``, renders other content and is not)."""
-    if p["method"] not in in_use or "kernels" in p["knobs"]:
+    """A point rendered with its method's defaults in use, compared with every default filled
+    in (``knobs.same``: ``{"weight": 0}`` is ``{"footprint": "box", "ns": 0, "weight": 0}``);
+    a level-of-detail point (``kernels`` < 1) renders other content and is not."""
+    from .knobs import same
+    if p["method"] not in in_use or in_use[p["method"]] is None:
         return False
-    return p["knobs"] == in_use[p["method"]]
+    return same(p["method"], p["knobs"], in_use[p["method"]], p.get("family"))
 
 
 def colours(methods):
@@ -70,65 +75,121 @@ def _method_list(cases):
     return [m for m in METHOD_ORDER if m in present] + sorted(present - set(METHOD_ORDER))
 
 
-def pareto_plot(scene: str, cases: list, out: Path, defaults: dict | None = None,
-                metric: str = "flip") -> tuple[str, str]:
-    """The scene's plot: (PNG path relative to ``out``, SVG text with hover labels)."""
+AXES = {"ms": "ms per frame (median, this device; bars: 95 % interval)",
+        "work": "Gaussian evaluations per frame (counted: the same on every device)"}
+
+
+def x_value(p, axis: str):
+    """A point's position on the plot's x axis: its median ms, or its counted work (None for
+    a point without counts: the Mitsuba and oracle points on the work axis)."""
+    if axis == "work":
+        w = p.get("work") or {}
+        return w.get("gaussian_evaluations") or None
+    return p.get("ms") or None
+
+
+def front_of(case, metric: str, axis: str) -> list:
+    return (case.get("fronts_work", {}) if axis == "work" else case["fronts"]).get(metric, [])
+
+
+def interval_bars(points, idx) -> tuple[list, list, list]:
+    """(median ms, length below, length above) of the 95 % timing intervals of the points at
+    ``idx``: what the ms plot draws as horizontal bars (a point without an interval: 0, 0)."""
+    xs, lo, hi = [], [], []
+    for i in idx:
+        p = points[i]
+        ci = (p.get("timing") or {}).get("ci") or [p["ms"], p["ms"]]
+        xs.append(p["ms"])
+        lo.append(max(p["ms"] - ci[0], 0.0))
+        hi.append(max(ci[1] - p["ms"], 0.0))
+    return xs, lo, hi
+
+
+def draw_panel(ax, c, v: int, key: dict, col: dict, defaults: dict, metric: str, axis: str,
+               gids: dict) -> list:
+    """One view's points on ``ax``: each point (a star for the default in use), on the ms
+    axis its 95 % interval as a horizontal bar, the front as a staircase; returns the labels
+    to place. ``gids``: SVG group id -> hover text, filled in."""
+    labels = []
+    front = set(front_of(c, metric, axis))
+    shown = [i for i, p in enumerate(c["points"]) if p.get("metrics") and x_value(p, axis)]
+    for i in shown:
+        p = c["points"][i]
+        x, y = x_value(p, axis), max(metrics.error_value(p["metrics"], metric), 1e-6)
+        k = key[setting_key(p)]
+        default = is_default(p, defaults)
+        if axis == "ms":
+            xs, lo, hi = interval_bars(c["points"], [i])
+            bar = ax.errorbar(xs, [y], xerr=[lo, hi], fmt="none", ecolor=col[p["method"]],
+                              elinewidth=0.9, capsize=2, alpha=0.7, zorder=2.5)
+            for art in bar.lines[2]:
+                art.set_gid(f"ci{v}_{i}")
+        sc = ax.scatter([x], [y], s=90 if default else 22, color=col[p["method"]],
+                        marker="*" if default else "o", edgecolors="k" if default else "none",
+                        linewidths=0.6, alpha=0.9, zorder=3)
+        gid = f"pt{v}_{i}"
+        sc.set_gid(gid)
+        gids[gid] = _hover_text(p, k, default, i in front)
+        labels.append((x, y, f"{k}" if i not in front else
+                       f"{k} {short_label(p['method'], p['knobs'])}", i in front))
+    fr = [c["points"][i] for i in front_of(c, metric, axis)]
+    if fr:
+        x = [x_value(p, axis) for p in fr]
+        y = [max(metrics.error_value(p["metrics"], metric), 1e-6) for p in fr]
+        ax.step(x, y, where="post", color="k", lw=1, label="Pareto front" if v == 0 else None,
+                zorder=2)
+        ax.scatter(x, y, s=60, facecolors="none", edgecolors="k", lw=0.8, zorder=2)
+    return labels
+
+
+def _hover_text(p, k, default, on_front) -> str:
+    tm = p.get("timing") or {}
+    ci = tm.get("ci")
+    w = (p.get("work") or {}).get("gaussian_evaluations")
+    return (f"#{k} {p['label']}: FLIP {p['metrics']['flip']:.4f}, {p['ms']:.3g} ms"
+            + (f" (95% {ci[0]:.3g}-{ci[1]:.3g}, n={tm.get('n')})" if ci else "")
+            + (f", {w:.3g} Gaussian evaluations" if w else "")
+            + (" [default]" if default else "") + (" [front]" if on_front else ""))
+
+
+def pareto_plot(scene: str, cases: list, path, defaults: dict | None = None,
+                metric: str = "flip", axis: str = "ms") -> tuple[str, str]:
+    """The scene's plot, one panel per view, on the ``axis`` "ms" (median ms with its
+    interval) or "work" (counted Gaussian evaluations, realtime points only), saved as PNG
+    at ``path``: (``path``, the SVG text with hover labels)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
     defaults = defaults or {}
     key = scene_key(cases)
-    methods = _method_list(cases)
-    col = colours(methods)
+    col = colours(_method_list(cases))
     fig, axes = plt.subplots(1, len(cases), figsize=(6.2 * len(cases), 5.0), squeeze=False)
     gids = {}
+    shown = {p["method"] for c in cases for p in c["points"] if x_value(p, axis)}
     for v, (ax, c) in enumerate(zip(axes[0], cases)):
-        pts = [p for p in c["points"] if p.get("metrics") and p.get("ms")]
-        labels = []
-        front = {i for i in c["fronts"].get(metric, [])}
-        for m in methods if v == 0 else []:
+        for m in [m for m in col if m in shown] if v == 0 else []:
             ax.scatter([], [], color=col[m], label=m, s=20)          # legend entries
-        for i, p in enumerate(c["points"]):
-            if p not in pts:
-                continue
-            x, y = p["ms"], max(metrics.error_value(p["metrics"], metric), 1e-6)
-            k = key[setting_key(p)]
-            default = is_default(p, defaults)
-            sc = ax.scatter([x], [y], s=90 if default else 22, color=col[p["method"]],
-                            marker="*" if default else "o", edgecolors="k" if default else "none",
-                            linewidths=0.6, alpha=0.9, zorder=3)
-            gid = f"pt{v}_{i}"
-            sc.set_gid(gid)
-            tm = p.get("timing") or {}
-            ci = tm.get("ci")
-            gids[gid] = (f"#{k} {p['label']}: FLIP {p['metrics']['flip']:.4f}, {p['ms']:.3g} ms"
-                         + (f" (95% {ci[0]:.3g}-{ci[1]:.3g}, n={tm.get('n')})" if ci else "")
-                         + (" [default]" if default else "") + (" [front]" if i in front else ""))
-            labels.append((x, y, f"{k}" if i not in front else
-                           f"{k} {short_label(p['method'], p['knobs'])}", i in front))
-        fr = [c["points"][i] for i in c["fronts"].get(metric, [])]
-        if fr:
-            x = [p["ms"] for p in fr]
-            y = [max(metrics.error_value(p["metrics"], metric), 1e-6) for p in fr]
-            ax.step(x, y, where="post", color="k", lw=1, label="Pareto front" if v == 0 else None,
-                    zorder=2)
-            ax.scatter(x, y, s=60, facecolors="none", edgecolors="k", lw=0.8, zorder=2)
-        for b in BUDGETS_MS:
-            ax.axvline(b, color="0.5", ls="--", lw=0.8, zorder=1)
-            ax.annotate(f"{b:g} ms", (b, 1), xycoords=("data", "axes fraction"), xytext=(2, -10),
-                        textcoords="offset points", fontsize=7, color="0.4")
+        labels = draw_panel(ax, c, v, key, col, defaults, metric, axis, gids)
+        if axis == "ms":
+            for b in BUDGETS_MS:
+                ax.axvline(b, color="0.5", ls="--", lw=0.8, zorder=1)
+                ax.annotate(f"{b:g} ms", (b, 1), xycoords=("data", "axes fraction"),
+                            xytext=(2, -10), textcoords="offset points", fontsize=7,
+                            color="0.4")
         if v == 0:
             ax.scatter([], [], marker="*", s=90, color="w", edgecolors="k", label="default in use")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        for axis in (ax.xaxis, ax.yaxis):
-            axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-            axis.set_minor_formatter(FuncFormatter(
-                lambda v, _: f"{v:g}" if f"{v:.1e}"[0] in "25" else ""))
-        place_labels(ax, labels)
+        if labels:
+            place_labels(ax, labels)
+        for a, lim in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
+            few = np.log10(max(lim) / max(min(lim), 1e-300)) < 1.2    # under a decade: all
+            a.set_major_formatter(FuncFormatter(lambda v, _: compact(v)))
+            a.set_minor_formatter(FuncFormatter(
+                lambda v, _, few=few: compact(v) if few or f"{v:.1e}"[0] in "25" else ""))
         ax.tick_params(which="minor", labelsize=7)
-        ax.set_xlabel("ms per frame (median, this device)")
+        ax.set_xlabel(AXES[axis])
         ax.set_ylabel(metrics.LABEL[metric] + " (log)")
         ax.set_title(f"{c['name']}: numbers = settings in the key", fontsize=10)
         ax.grid(True, which="both", alpha=0.25)
@@ -137,7 +198,7 @@ def pareto_plot(scene: str, cases: list, out: Path, defaults: dict | None = None
     rows = -(-len(names) // ncol)
     fig.legend(handles, names, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.045 * rows, 1, 1))
-    path = out / "plots" / f"{scene}_{metric}.png"
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
@@ -145,7 +206,15 @@ def pareto_plot(scene: str, cases: list, out: Path, defaults: dict | None = None
     from matplotlib.backends.backend_svg import FigureCanvasSVG
     FigureCanvasSVG(fig).print_svg(buf)
     plt.close(fig)
-    return f"plots/{scene}_{metric}.png", _hover(buf.getvalue(), gids)
+    return str(path), _hover(buf.getvalue(), gids)
+
+
+def compact(v: float) -> str:
+    """A tick label: ``0.02``, ``16``, ``250k``, ``1.2M``."""
+    for div, unit in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(v) >= 10 * div or (abs(v) >= div and unit != "k"):
+            return f"{v / div:g}{unit}"
+    return f"{v:g}"
 
 
 def place_labels(ax, labels, fontsize=6.5):
@@ -191,17 +260,17 @@ def best_points(case) -> dict:
     return {m: i for m, (_, i) in best.items()}
 
 
-def case_grid(case, out: Path) -> dict:
-    """EXR/PNG of the reference and of each method's best point, FLIP maps, the grid figure."""
+def case_grid(case, d: Path) -> dict:
+    """Into folder ``d``: EXR/PNG of the reference and of each method's best point, their
+    FLIP and colour-difference maps, the grid figure; returns {name: file name in d}."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    slug = case["name"].replace("/", "_")
-    d = out / "images" / slug
+    d = Path(d)
     ref = case["reference"]["image"]
     images.write_exr(d / "reference.exr", ref)
     images.write_png(d / "reference.png", imageio.to_srgb8(ref))
-    files = {"reference": f"images/{slug}/reference.png"}
+    files = {"reference": "reference.png"}
     noise = metrics.error_maps(case["reference"]["a"], case["reference"]["b"])["flip"]
     cols = [("reference", ref, f"reference\n{case['reference']['spp']} spp", noise,
              f"FLIP(A, B) {float(noise.mean()):.3f}\n(its own noise)")]
@@ -212,7 +281,7 @@ def case_grid(case, out: Path) -> dict:
         em = metrics.error_maps(ref, p["image"])
         images.write_png(d / f"{m}_flip.png", imageio.heat(em["flip"], 1.0))
         images.write_png(d / f"{m}_de.png", imageio.heat(em["de"], 10.0, "inferno"))
-        files[m] = f"images/{slug}/{m}.png"
+        files[m] = f"{m}.png"
         cols.append((m, p["image"], short_label(m, p["knobs"]).replace(" ", "\n", 1)
                      + f"\n{p['ms']:.3g} ms", em["flip"],
                      f"FLIP {p['metrics']['flip']:.3f}"))
@@ -238,5 +307,5 @@ def case_grid(case, out: Path) -> dict:
     with atomic_path(d / "grid.png") as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     plt.close(fig)
-    files["grid"] = f"images/{slug}/grid.png"
+    files["grid"] = "grid.png"
     return files

@@ -7,7 +7,8 @@ A *method* renders a case (scene, view) with knob values and says what a frame c
     img, ms = s.frame(**knobs)                 # float32 (H, W, 3) linear radiance, ms per frame
     s.close()
 
-``family``: "realtime" (realtime.Renderer: frame time = wall clock around ``Renderer.render``,
+``family``: "realtime" (realtime.Renderer: frame time = wall clock around ``Renderer.render``;
+``s.work(**knobs)``: the frame's counted work, ``Renderer.count_work``,
 GPU work finished and the image read back; every knob of ``Renderer.render`` passes through,
 ``supersample`` = N among them (N x N sub-pixels per pixel, box-downsampled on the GPU: with
 N = 8 the method's error is what is left when pixel integration is taken out), ``footprint``
@@ -27,7 +28,11 @@ from pathlib import Path
 import numpy as np
 
 SWEEP_SEED = 1 << 20          # reference-family sweep points use seeds the references never use
-SHOT_KNOBS = ("shadow_layers", "shadow_size", "shadows", "shadow_deep", "env_shadows")   # lit cases (lighting.py)
+# lit cases' knobs (realtime/lighting.py) and the values a point that names none renders with
+SHOT_DEFAULTS = {"shadow_layers": 16, "shadow_size": None, "shadows": True, "shadow_deep": True,
+                 "env_shadows": 0}
+SHOT_KNOBS = tuple(SHOT_DEFAULTS)
+ADAPTER_KNOBS = ("kernels",)           # the suite's own knob (kernel_subset), not a renderer's
 
 
 def _missing(module: str):
@@ -77,22 +82,29 @@ class _RealtimeSession:
             self.renderers[keep] = Renderer(gs, self.case.camera, self.case.background)
         r = self.renderers[keep]
         if getattr(self.case, "lit", False) and getattr(r, "_shot_knobs", None) != shot:
-            k = dict(shot)                  # lit case: the shot with this point's shadow knobs
-            r.set_shot(self.case.scene_obj(), layers=int(k.get("shadow_layers", 16)),
-                       size=k.get("shadow_size"), shadows=bool(k.get("shadows", True)),
-                       deep=bool(k.get("shadow_deep", True)),
-                       env_shadows=int(k.get("env_shadows", 0)))
+            k = {**SHOT_DEFAULTS, **dict(shot)}   # lit case: the shot with this point's knobs
+            r.set_shot(self.case.scene_obj(), layers=int(k["shadow_layers"]),
+                       size=k["shadow_size"], shadows=bool(k["shadows"]),
+                       deep=bool(k["shadow_deep"]), env_shadows=int(k["env_shadows"]))
             r._shot_knobs = shot
         return r
 
-    def frame(self, **knobs):
+    def _split(self, knobs):
         knobs = dict(knobs)
         shot = tuple(sorted((k, knobs.pop(k)) for k in SHOT_KNOBS if k in knobs))
-        r = self.renderer(float(knobs.pop("kernels", 1.0)), shot)
+        return self.renderer(float(knobs.pop("kernels", 1.0)), shot), knobs
+
+    def frame(self, **knobs):
+        r, knobs = self._split(knobs)
         t = time.perf_counter()
         img = r.render(self.method, measured=False, **knobs)   # knobs not given: the code's
         ms = (time.perf_counter() - t) * 1e3
         return np.asarray(img[..., :3], np.float32), ms
+
+    def work(self, **knobs) -> dict:
+        """The counted work of one frame of this setting (``Renderer.count_work``)."""
+        r, knobs = self._split(knobs)
+        return r.count_work(self.method, measured=False, **knobs)
 
     def close(self):
         for r in self.renderers.values():

@@ -17,6 +17,7 @@ from mi_shellnoise.files import write_text
 
 from . import figures, summary
 from .document import fmt, to_html, to_markdown
+from .knobs import same
 
 best_points = figures.best_points
 
@@ -47,22 +48,38 @@ def headline_blocks(results) -> list:
     cases_ = list(dict.fromkeys(r["case"] for r in rows))
     dev = results.get("device", {})
     return [("p", f"Best mean FLIP (lower is better) / ms per frame at that setting, against "
-                  f"converged references ({results.get('reference_renderer')}); device: "
+                  f"{references_phrase(results)} ({results.get('reference_renderer')}); device: "
                   f"{device_line(results)}; load average at start "
                   f"{dev.get('load_average_start', '?')}, at end {dev.get('load_average', '?')}; "
                   f"suite {results['suite'].get('name')}, {results['suite'].get('resolution')} px."),
             ("table", ["case"] + ms, [[c] + [cell.get((c, m), "-") for m in ms] for c in cases_])]
 
 
+def references_phrase(results) -> str:
+    """"converged references" when every case's reference converged; else says which not."""
+    cs = results.get("cases", [])
+    bad = [c["name"] for c in cs if c["reference"].get("converged") is False]
+    if not bad:
+        return "converged references"
+    return (f"references of which {len(cs) - len(bad)} of {len(cs)} converged (not: "
+            f"{', '.join(bad)}; their noise is an error floor, see References)")
+
+
 def timing_text(results) -> str:
     s = results["suite"]
-    return (f"Timing: {s.get('warmup', 1)} warm-up frame(s), then at least {s.get('repeats', 3)} "
+    warm = (f"{s.get('warmup', 1)} warm-up frame(s) (never timed)" if s.get("warmup", 1) else
+            "no warm-up frame (warmup = 0: each point's first frame, with its compilation, is "
+            "timed)")
+    return (f"Timing: {warm}, then at least {s.get('repeats', 3)} "
             f"timed frames per point, more (up to {s.get('max_repeats', s.get('repeats', 3))}, "
             f"or {s.get('timing_budget_s', 2.0)} s) until the 95 % confidence interval of the "
             f"median (order statistics, distribution-free) is within "
             f"{100 * float(s.get('timing_rel_ci', 0.05)):g} % of it. ms = the median; two "
             "points whose intervals overlap are a tie (named as such below); a point with fewer "
-            "than 6 frames has [min, max] as its interval, at a stated lower coverage.")
+            "than 6 frames has [min, max] as its interval, at a stated lower coverage. Each "
+            "setting is timed once per run (the pixel-integration table reuses the sweep's "
+            "timing of the same setting). Work = the frame's counted Gaussian evaluations "
+            "(realtime methods; see Work).")
 
 
 def defaults_blocks(results) -> list:
@@ -83,7 +100,10 @@ def defaults_blocks(results) -> list:
         rows.append([m, json.dumps(t["default"]), c["flip"], c["ms"],
                      json.dumps(b["knobs"]), b["flip"], b["ms"], len(t["cases"]),
                      json.dumps(used) if used is not None else "none",
-                     "yes" if used == t["default"] else "NO"])
+                     "yes" if used is not None and same(m, used, t["default"], "realtime")
+                     else "NO"])
+    B.append(("p", "same = the two settings render the same once every default is filled in "
+                   "(`{\"weight\": 0}` is `{\"footprint\": \"box\", \"ns\": 0, \"weight\": 0}`)."))
     B.append(("table", ["method", "knee (this run)", "FLIP", "ms", "best setting", "FLIP", "ms",
                         "cases", "packaged default", "same"], rows))
     return B
@@ -118,7 +138,10 @@ def pixel_blocks(results) -> list:
     rows = [[c["name"], r["method"], _knobs_text({k: v for k, v in r["knobs"].items()
                                                   if k != "supersample"}),
              r["flip"], r["flip_ss"], None if r["flip_ss"] is None else r["flip"] - r["flip_ss"],
-             r["ms"], r["ms_ss"], r.get("note", "")]
+             _ms_ci(r["ms"], r.get("timing")), _ms_ci(r["ms_ss"], r.get("timing_ss")),
+             _work(r.get("work")), _work(r.get("work_ss")),
+             "; ".join(x for x in (f"1 sample: timed as sweep point {r['timed_as']}"
+                                   if r.get("timed_as") else "", r.get("note", "")) if x)]
             for c in results["cases"] for r in c.get("pixel_integration") or []]
     B = [("h", 2, "Error due to pixel integration")]
     if not rows:
@@ -127,9 +150,23 @@ def pixel_blocks(results) -> list:
     return B + [("p", f"Each realtime method's default setting with one sample per pixel and "
                       f"supersampled {n}x{n} (box filter, as the reference), against the same "
                       "reference: the difference is the error due to pixel integration, what "
-                      f"remains at {n}x{n} the method's own approximation."),
+                      f"remains at {n}x{n} the method's own approximation. Times are medians "
+                      "[95 % interval]; the one-sample setting is the sweep's own point where "
+                      "the sweep has it (one timing per setting per run)."),
                 ("table", ["case", "method", "default", "FLIP", f"FLIP {n}x{n}",
-                           "due to pixel integration", "ms", f"ms {n}x{n}", "note"], rows)]
+                           "due to pixel integration", "ms", f"ms {n}x{n}", "work",
+                           f"work {n}x{n}", "note"], rows)]
+
+
+def _ms_ci(ms, t) -> str:
+    if ms is None:
+        return "-"
+    ci = (t or {}).get("ci")
+    return fmt(ms, 3) + (f" [{fmt(ci[0], 3)}-{fmt(ci[1], 3)}]" if ci else "")
+
+
+def _work(w) -> str:
+    return fmt(float(w["gaussian_evaluations"]), 3) if w else "-"
 
 
 def reference_blocks(results) -> list:
@@ -146,9 +183,96 @@ def reference_blocks(results) -> list:
                   "as rms(A - B) / 2 from two independent half-sample images; target = "
                   "noise_ratio x the smallest RMSE of a realtime method (e_min). Oracle check: "
                   "mean |reference - float64 oracle| at a few content pixels (4x4 box grid)."),
+            ("p", convergence_text(results)),
             ("table", ["case", "Gaussians", "renderer", "spp", "noise RMSE", "e_min", "target",
                        "converged", "FLIP(A,B)", "render s", "cached", "oracle |diff|",
                        "noise there"], rows)]
+
+
+def convergence_text(results) -> str:
+    """Which references converged, and for the others the error floor their noise sets."""
+    cs = results.get("cases", [])
+    bad = [c for c in cs if c["reference"].get("converged") is False]
+    if not bad:
+        return (f"Converged: every reference ({len(cs)}) has its noise under its target, so "
+                "each method's measured RMSE is its own within 0.5 %.")
+    parts = []
+    for c in bad:
+        r = c["reference"]
+        why = (f"reference_max_spp ({r.get('max_spp')})" if r.get("max_spp") and
+               r["spp"] >= r["max_spp"] else f"the time budget (reference_budget_s "
+               f"{fmt(r.get('budget_s'))} s)")
+        parts.append(f"**{c['name']}**: not converged, noise {r['noise_rmse']:.2g} against a "
+                     f"target of {r.get('target_noise') or 0:.2g} at {r['spp']} spp (stopped "
+                     f"by {why}); FLIP(A, B) {r['noise_flip']:.3g}")
+    return ("; ".join(parts) + ". Where a reference is not converged its noise n is an error "
+            "floor: a method of true RMSE e measures sqrt(e^2 + n^2), so no measured RMSE is "
+            "below n, differences between settings whose RMSE is within about n of it are not "
+            "resolved, and FLIP differences below the FLIP(A, B) of the reference's halves are "
+            "its noise. Raise reference_max_spp or reference_budget_s to converge it.")
+
+
+def timing_blocks(results) -> list:
+    """Where the timing criterion (interval within timing_rel_ci) was missed, and what the
+    ranking means then."""
+    pts = [(c["name"], p) for c in results.get("cases", []) for p in c["points"]
+           if (p.get("timing") or {}).get("met") is not None]
+    if not pts:
+        return []
+    missed = [(n, p) for n, p in pts if not p["timing"]["met"]]
+    rel = 100 * float(results["suite"].get("timing_rel_ci", 0.05))
+    B = [("h", 2, "Timing precision")]
+    if not missed:
+        return B + [("p", f"The timing criterion (95 % interval of the median within "
+                          f"{rel:g} % of it) was met by every point ({len(pts)}).")]
+    stops = {"max_repeats": "the frame cap (max_repeats)", "budget": "the time budget "
+             "(timing_budget_s)", "fixed": "a fixed frame count (max_repeats = repeats)"}
+    by = {}
+    for _, p in missed:
+        by[p["timing"].get("stop")] = by.get(p["timing"].get("stop"), 0) + 1
+    B.append(("p", f"The timing criterion (95 % interval of the median within {rel:g} % of "
+                   f"it) was missed by {len(missed)} of {len(pts)} points, stopped by "
+                   + ", ".join(f"{stops.get(k, k)}: {v}" for k, v in by.items()) + ". "
+                   "For those points the median is known only to within its interval: read "
+                   "the interval, not the median. Two settings whose intervals overlap are a "
+                   "tie, not ranked (the fastest-point table names them); a budget answer in "
+                   "the summary whose interval crosses the budget is marked uncertain (the "
+                   "setting may not fit it on this device); the defaults' rule treats a tie in "
+                   "time as a tie. The counted work (Work) has no such noise."))
+    missed.sort(key=lambda t: -t[1]["timing"].get("rel_half_width", 0))
+    rows = [[n, p["label"], p["ms"], _ci(p), f"{100 * p['timing'].get('rel_half_width', 0):.0f}%",
+             p["timing"]["n"], stops.get(p["timing"].get("stop"), "-")] for n, p in missed[:40]]
+    if len(missed) > 40:
+        rows.append(["...", f"and {len(missed) - 40} more (results.json)", None, "", "", None, ""])
+    B.append(("table", ["case", "setting", "ms", "95% CI", "half-width", "n", "stopped by"],
+              rows))
+    return B
+
+
+def work_blocks(results) -> list:
+    """What the counted work is and what it does not capture."""
+    if not any(p.get("work") for c in results.get("cases", []) for p in c["points"]):
+        return []
+    return [("h", 2, "Work: a cost that travels between devices"),
+            ("p", "Beside its milliseconds, every realtime setting's frame is counted once "
+                  "(`Renderer.count_work`): fragments rasterized by its splat draws (whatever "
+                  "the depth test or a discard keeps), full-screen fragments, splats drawn, "
+                  "pixel footprints solved, sort keys, ray-march loop iterations, bytes read "
+                  "back. The plots' work axis is the Gaussian evaluations these imply: "
+                  "group x (fragments + 4 x splats + footprints) + march iterations (group = "
+                  "Gaussians per kernel). GL's rasterization rules fix these counts: the same "
+                  "setting counts the same on any device (up to edge pixels), so the fronts "
+                  "on the work axis are the ones to read for a GPU when this run's "
+                  "milliseconds are a software rasterizer's. Not captured: the cost per "
+                  "unit differs by method (a march iteration evaluates one Gaussian at up to 8 "
+                  "samples, a fragment a closed-form line integral per Gaussian, a vertex a "
+                  "projection), blending and render-target bandwidth (oit writes two RGBA32F "
+                  "targets per fragment, sorted one), memory traffic and latency (the march's "
+                  "list gathers), the sort's own cost (n log n, and on llvmpipe a CPU sort with "
+                  "a key readback), divergence, the full-screen passes (counted as fragments, "
+                  "not as evaluations), the lit passes (shadow maps through the splat draws "
+                  "are counted; surfaces and the shading pass are not), driver overhead, and "
+                  "the Mitsuba references (not counted: they appear on the ms plots only).")]
 
 
 def _ci(p) -> str:
@@ -158,12 +282,46 @@ def _ci(p) -> str:
     return f"{fmt(t['ci'][0], 3)}-{fmt(t['ci'][1], 3)} ({100 * t['coverage']:.0f}%)"
 
 
+_PLOTS: dict = {}       # (out, scene, axis) -> (content key, png, svg): replotted on change
+
+
+def scene_plot(scene, cases, out: Path, in_use: dict, axis: str):
+    """(png relative to ``out``, svg) of a scene's plot, drawn again only when its cases
+    changed since the last rebuild of this run's report."""
+    from .sweep import dumps
+    key = hash(dumps([[c["name"], c.get("seconds")] for c in cases]))
+    name = f"{scene}_flip" + ("_work" if axis == "work" else "")
+    memo = _PLOTS.get((str(out), scene, axis))
+    if memo and memo[0] == key and (out / "plots" / f"{name}.png").exists():
+        return memo[1], memo[2]
+    _, svg = figures.pareto_plot(scene, cases, out / "plots" / f"{name}.png", in_use, axis=axis)
+    _PLOTS[(str(out), scene, axis)] = (key, f"plots/{name}.png", svg)
+    return f"plots/{name}.png", svg
+
+
+def case_files(c, out: Path) -> dict:
+    """The case's pictures (paths relative to ``out``): those of its folder, or drawn into
+    ``out/cases/<case>/`` for results that were never stored (``store``)."""
+    if c.get("files"):
+        return c["files"]
+    from . import store
+    d = store.folder(out, c["name"])
+    d.mkdir(parents=True, exist_ok=True)
+    c["files"] = {k: f"{store.CASES}/{d.name}/{v}" for k, v in figures.case_grid(c, d).items()}
+    return c["files"]
+
+
 def scene_blocks(scene, cases, out: Path, in_use: dict) -> list:
     B = [("h", 2, f"Scene {scene}")]
     if cases[0].get("description"):
         B.append(("p", cases[0]["description"]))
-    png, svg = figures.pareto_plot(scene, cases, out, in_use)
-    B.append(("fig", png, f"{scene}: mean FLIP against ms per frame", svg))
+    png, svg = scene_plot(scene, cases, out, in_use, "ms")
+    B.append(("fig", png, f"{scene}: mean FLIP against ms per frame (bars: 95 % intervals)",
+              svg))
+    if any(p.get("work") for c in cases for p in c["points"]):
+        png, svg = scene_plot(scene, cases, out, in_use, "work")
+        B.append(("fig", png, f"{scene}: mean FLIP against counted work (Gaussian "
+                              "evaluations per frame; realtime methods)", svg))
     key = figures.scene_key(cases)
     per = {}
     for c in cases:
@@ -180,35 +338,56 @@ def scene_blocks(scene, cases, out: Path, in_use: dict) -> list:
                    "settings of the front's points out)."))
     B.append(("table", ["#", "setting"] + [c["view"] for c in cases], rows))
     for c in cases:
-        B.append(("h", 3, c["name"]))
-        if c.get("device"):                       # a farm run: the worker that timed this case
-            d = c["device"]
-            B.append(("p", f"Every time of this case was measured on farm worker "
-                           f"{d.get('worker', '?')}: {d.get('cpu', '?')} ({d.get('cores', '?')} "
-                           f"cores), OpenGL {d.get('gl_renderer', '?')}."))
-        files = figures.case_grid(c, out)
-        B.append(("img", files["grid"], f"{c['name']} grid"))
-        rows = []
-        for p in c["points"]:
-            m = p.get("metrics") or {}
-            t = p.get("timing") or {}
-            rows.append([key[figures.setting_key(p)], p["label"], p.get("ms"), _ci(p),
-                         (f"{fmt(t['q1'], 3)}-{fmt(t['q3'], 3)}" if t else "-"), t.get("n"),
-                         m.get("rmse"), m.get("psnr"), m.get("ssim"), m.get("flip"),
-                         m.get("de_mean"), m.get("de_p95"), ",".join(p.get("pareto", [])) or "",
-                         p.get("error") or ("" if p["finite"] else "NON-FINITE")])
-        la = c.get("load_average", {})
-        B.append(("p", f"Load average (1 min) {la.get('start', ['?'])[0]} at the start of the "
-                       f"case, {la.get('end', ['?'])[0]} at its end."))
-        B.append(("table", ["#", "setting", "ms", "95% CI", "IQR", "n", "RMSE", "PSNR", "SSIM",
-                            "FLIP", "dE mean", "dE p95", "Pareto on", "error"], rows))
+        B += case_blocks(c, key, out)
     return B
+
+
+def case_blocks(c, key: dict, out: Path) -> list:
+    B = [("h", 3, c["name"])]
+    if c.get("device"):                       # a farm run: the worker that timed this case
+        d = c["device"]
+        B.append(("p", f"Every time of this case was measured on farm worker "
+                       f"{d.get('worker', '?')}: {d.get('cpu', '?')} ({d.get('cores', '?')} "
+                       f"cores), OpenGL {d.get('gl_renderer', '?')}."))
+    files = case_files(c, out)
+    B.append(("img", files["grid"], f"{c['name']} grid"))
+    rows = []
+    for p in c["points"]:
+        m = p.get("metrics") or {}
+        t = p.get("timing") or {}
+        rows.append([key[figures.setting_key(p)], p["label"], p.get("ms"), _ci(p),
+                     (f"{fmt(t['q1'], 3)}-{fmt(t['q3'], 3)}" if t else "-"), t.get("n"),
+                     "" if t.get("met", True) else "no", _work(p.get("work")),
+                     m.get("rmse"), m.get("psnr"), m.get("ssim"), m.get("flip"),
+                     m.get("de_mean"), m.get("de_p95"),
+                     ",".join(p.get("pareto", [])) or "", ",".join(p.get("pareto_work", [])) or "",
+                     p.get("error") or ("" if p["finite"] else "NON-FINITE")])
+    la = c.get("load_average", {})
+    B.append(("p", f"Load average (1 min) {la.get('start', ['?'])[0]} at the start of the "
+                   f"case, {la.get('end', ['?'])[0]} at its end; {fmt(c.get('seconds'), 3)} s. "
+                   f"Folder: `{store_folder(c)}` (every number of the case, its pictures)."))
+    B.append(("table", ["#", "setting", "ms", "95% CI", "IQR", "n", "CI met", "work", "RMSE",
+                        "PSNR", "SSIM", "FLIP", "dE mean", "dE p95", "front (ms)",
+                        "front (work)", "error"], rows))
+    return B
+
+
+def store_folder(c) -> str:
+    from . import store
+    return f"{store.CASES}/{store.slug(c['name'])}/"
 
 
 def build(results: dict, out: Path) -> list:
     """Write images and plots; return the document's blocks."""
     dev = results.get("device", {})
     B = [("h", 1, f"shellnoise validation: suite {results['suite']['name']}")]
+    if results.get("complete") is False:
+        B.append(("p", f"**Partial report**: {len(results['cases'])} case(s) finished so far "
+                       "(the run is going on, or was stopped: `shellnoise validate ... "
+                       "--resume` finishes it without rendering these again)."))
+    if results.get("resumed"):
+        B.append(("p", f"Resumed: {len(results['resumed'])} case(s) were taken from an earlier "
+                       f"run's folders with the same settings ({', '.join(results['resumed'])})."))
     B.append(("p", summary.paragraph(results)))
     B.append(("h", 2, "Device and run"))
     B.append(("p", f"Run {results.get('started', '')}, {fmt(results.get('seconds'))} s. Device: "
@@ -233,6 +412,8 @@ def build(results: dict, out: Path) -> list:
               [[r["case"], r["method"], json.dumps(r["knobs"]), r["flip"], r["rmse"], r["ms"]]
                for r in headline(results)]))
     B += fastest_blocks(results)
+    B += timing_blocks(results)
+    B += work_blocks(results)
     B += pixel_blocks(results)
     B += reference_blocks(results)
     from realtime import defaults as rt_defaults

@@ -31,7 +31,9 @@ def scene_settings(cases) -> list[dict]:
         out.append({"method": p["method"], "knobs": p["knobs"], "family": p["family"],
                     "flip": sum(q["metrics"]["flip"] for q in ps) / len(ps),
                     "ms_max": max(q["ms"] for q in ps),
-                    "ms_mean": sum(q["ms"] for q in ps) / len(ps)})
+                    "ms_mean": sum(q["ms"] for q in ps) / len(ps),
+                    "ci_max": max(((q.get("timing") or {}).get("ci") or [q["ms"]] * 2)[1]
+                                  for q in ps)})
     return out
 
 
@@ -65,6 +67,17 @@ def _fig(s) -> str:
     return f"FLIP {s['flip']:.3f}, {_ms(s['ms_mean'])}"
 
 
+def uncertain(s, budget_name: str) -> str:
+    """Where the answer for a budget rests on a median whose 95 % interval crosses the
+    budget: said, since the setting may not fit it."""
+    if budget_name == "unlimited" or s is None:
+        return ""
+    b = float(budget_name.split()[0])
+    hi = s.get("ci_max", s["ms_max"])
+    return (f" (uncertain at {budget_name}: its 95 % interval reaches {_ms(hi)})"
+            if hi > b else "")
+
+
 def _budgets(names) -> str:
     if len(names) == len(BUDGETS_MS):
         return "at every budget"
@@ -81,7 +94,7 @@ def sentence(sm: dict) -> str:
         else:
             groups.append(([budget], s))
     parts = [f"{_budgets(b)}: " + (f"{_name(s)} ({_fig(s)})" if s else "no setting")
-             for b, s in groups]
+             + "".join(uncertain(s, x) for x in b) for b, s in groups]
     text = f"**{sm['scene']}** ({views} view{'s' if views > 1 else ''}): best " + \
         "; ".join(parts) + "."
     rt = sm["best_realtime"]
@@ -108,5 +121,22 @@ def paragraph(results: dict) -> str:
     head = (f"Summary ({results['suite'].get('name')} suite, {results['suite'].get('resolution')} "
             f"px; {dev.get('cpu', '?')}, OpenGL {dev.get('gl_renderer', '?')}; {load}). "
             "Best = lowest mean FLIP over the scene's views among the settings whose median "
-            "frame time fits the budget in every view; times are medians on this device.")
-    return " ".join([head] + [sentence(scene_summary(s, cs)) for s, cs in scenes.items()])
+            "frame time fits the budget in every view; times are medians on this device "
+            "(a fit is marked uncertain where the median's 95 % interval crosses the budget).")
+    tail = references_sentence(results.get("cases", []))
+    return " ".join([head] + [sentence(scene_summary(s, cs)) for s, cs in scenes.items()]
+                    + ([tail] if tail else []))
+
+
+def references_sentence(cases) -> str:
+    """Whether the errors above are against converged references, in one sentence."""
+    bad = [c for c in cases if c["reference"].get("converged") is False]
+    if not cases:
+        return ""
+    if not bad:
+        return "Every reference converged (its noise under the target)."
+    names = ", ".join(f"{c['name']} (noise {c['reference']['noise_rmse']:.2g} against "
+                      f"{c['reference'].get('target_noise') or 0:.2g})" for c in bad[:4])
+    more = f" and {len(bad) - 4} more" if len(bad) > 4 else ""
+    return (f"Not converged: {names}{more}: there the reference's own noise is an error "
+            "floor (see References).")

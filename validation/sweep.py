@@ -5,15 +5,19 @@ For each case:
 2. every available method at every point of its knob grid (the product of the suite's lists):
    ``warmup`` frames, then at least ``repeats`` timed frames (more until the median's 95 %
    interval is within ``timing_rel_ci``, up to ``max_repeats`` or ``timing_budget_s``:
-   ``timing``), all on this device in this run; the point's time is the median, its image the
-   last frame; a non-finite image is recorded, never scored;
+   ``timing``, which says whether the criterion was met), all on this device in this run; the
+   point's time is the median, its image the last frame; a realtime point's work is counted
+   on one more frame (``Renderer.count_work``: device-independent); a non-finite image is
+   recorded, never scored;
 3. the smallest RMSE any non-reference method reaches, e_min: the reference is refined until
    its noise estimate is under ``noise_ratio`` e_min (or its spp/time caps; the result says
    which), then every point is scored again against the refined reference;
-4. Pareto fronts (ms, error) per metric, and for each FLIP target the fastest point reaching it;
+4. Pareto fronts (ms, error) and (work, error) per metric, and for each FLIP target the
+   fastest point reaching it;
 5. where a realtime method has a ``supersample`` option, its default setting rendered with
    one sample and with ``pixel_integration`` x ``pixel_integration`` samples per pixel (8):
-   the part of its error due to pixel integration, against the same reference;
+   the part of its error due to pixel integration, against the same reference (a setting is
+   timed once per run: the one-sample frame is the sweep's own point where it has it);
 6. an oracle spot check of the reference at a few pixels (box filter by a 4x4 grid of the float64
    oracle), where the case is small enough for the oracle.
 """
@@ -51,14 +55,15 @@ def label(method: str, knobs: dict) -> str:
 
 def time_point(session, knobs, warmup: int, repeats: int, max_repeats: int | None = None,
                rel_ci: float = 0.05, budget_s: float = 2.0):
-    """(last image, median ms, all ms) of one knob point: ``warmup`` frames, then at least
-    ``repeats`` timed frames, more (up to ``max_repeats``; default: exactly ``repeats``) until
-    the median's confidence interval is within ``rel_ci`` or ``budget_s`` is spent
-    (``timing.measure``)."""
-    img, ms = timing.measure(lambda: session.frame(**knobs), warmup, max(1, repeats),
-                             max(1, repeats) if max_repeats is None else max_repeats,
-                             rel_ci, budget_s)
-    return img, float(np.median(ms)), ms
+    """(last image, timing summary with ``all`` the ms) of one knob point: ``warmup`` frames,
+    then at least ``repeats`` timed frames, more (up to ``max_repeats``; default: exactly
+    ``repeats``) until the median's confidence interval is within ``rel_ci`` or ``budget_s``
+    is spent (``timing.measure``; the summary says whether the criterion was met and what
+    stopped the frames)."""
+    img, ms, stop = timing.measure(lambda: session.frame(**knobs), warmup, max(1, repeats),
+                                   max(1, repeats) if max_repeats is None else max_repeats,
+                                   rel_ci, budget_s)
+    return img, dict(timing.summary(ms, rel_ci=rel_ci, stop=stop), all=ms)
 
 
 def score(points, ref_img, full=True):
@@ -69,63 +74,102 @@ def score(points, ref_img, full=True):
                             {"rmse": metrics.rmse(ref_img, p["image"])})
 
 
-def fronts(points) -> dict:
-    """{metric: [indices on the front]} over all finite scored points."""
-    idx = [i for i, p in enumerate(points) if p.get("metrics")]
+def cost(p, axis: str = "ms"):
+    """A point's cost on an axis: its median ms, or its counted work (Gaussian evaluations,
+    ``Renderer.count_work``; None where not counted)."""
+    if axis == "work":
+        return (p.get("work") or {}).get("gaussian_evaluations")
+    return p.get("ms")
+
+
+def fronts(points, axis: str = "ms") -> dict:
+    """{metric: [indices on the front]} over the finite scored points with a cost on the
+    axis ("ms" or "work")."""
+    idx = [i for i, p in enumerate(points) if p.get("metrics") and cost(p, axis)]
     out = {}
     for m in metrics.ERROR_METRICS:
-        ms = [points[i]["ms"] for i in idx]
+        x = [cost(points[i], axis) for i in idx]
         err = [metrics.error_value(points[i]["metrics"], m) for i in idx]
-        out[m] = [idx[k] for k in pareto.front(ms, err)]
+        out[m] = [idx[k] for k in pareto.front(x, err)]
     return out
 
 
-def pixel_integration_frames(method, session, n: int, budget_s: float = 20.0) -> list[dict]:
-    """The method's default setting rendered once as is and once supersampled n x n (when its
-    renderer has a ``supersample`` option): what is left of its error when pixels are
-    integrated, against the same box-filtered reference. [] otherwise. The n x n frame is
-    skipped (and said so) when n^2 times the one-sample frame would exceed ``budget_s``."""
+def timing_args(s: dict) -> tuple:
+    """(warmup, repeats, max_repeats, rel_ci, budget_s) of the timing rule in settings ``s``."""
+    return (int(s.get("warmup", 1)), int(s.get("repeats", 3)),
+            int(s["max_repeats"]) if "max_repeats" in s else None,
+            float(s.get("timing_rel_ci", 0.05)), float(s.get("timing_budget_s", 2.0)))
+
+
+def timed_record(method, session, knobs: dict, s: dict) -> dict:
+    """One setting rendered and timed by the suite's rule (``time_point``), with its counted
+    work when the session counts (``work``); an exception is recorded, never raised."""
+    rec = {"method": method.name, "family": method.family, "knobs": knobs,
+           "label": label(method.name, knobs)}
+    try:
+        img, tm = time_point(session, knobs, *timing_args(s))
+        rec.update(ms=tm["ms"], ms_all=tm.pop("all"), timing=tm, image=img,
+                   finite=bool(np.all(np.isfinite(img))))
+        if hasattr(session, "work"):
+            rec["work"] = session.work(**knobs)
+    except Exception as e:
+        rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
+    return rec
+
+
+def pixel_integration_frames(method, session, n: int, s: dict, points=()) -> list[dict]:
+    """The method's default setting as is and supersampled n x n (when its renderer has a
+    ``supersample`` option): what is left of its error when pixels are integrated, against the
+    same box-filtered reference. [] otherwise. Each setting is timed once per run: where the
+    sweep has the one-sample setting among ``points`` (the same after its defaults are filled
+    in), its record is reused; otherwise, and for the n x n frame, the suite's timing rule
+    applies. The n x n frame is skipped (and said so) when its frames would take longer than
+    ``pixel_integration_budget_s``."""
+    from .knobs import same
     if n <= 1 or "supersample" not in getattr(method, "options", lambda: set())():
         return []
     base = {k: v for k, v in method.default_knobs().items() if k != "supersample"}
+    budget = float(s.get("pixel_integration_budget_s", 20))
+    warmup, repeats = timing_args(s)[:2]
     out = []
     for ss in (1, n):
         knobs = dict(base, supersample=ss)
-        rec = {"method": method.name, "family": method.family, "knobs": knobs, "supersample": ss}
-        est = out[0].get("ms", 0) * ss * ss / 1e3 if out and out[0].get("ms") else 0.0
-        if ss > 1 and est > budget_s:
-            rec.update(ms=None, finite=False, skipped=f"about {est:.0f} s > {budget_s:g} s")
-            out.append(rec)
-            continue
-        try:
-            img, ms = session.frame(**knobs)
-            rec.update(ms=ms, image=img, finite=bool(np.all(np.isfinite(img))))
-        except Exception as e:
-            rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
+        done = [p for p in points if ss == 1 and p["method"] == method.name
+                and same(method.name, p["knobs"], knobs, method.family)]
+        if done:
+            rec = dict(done[0], knobs=knobs, timed_as=done[0]["label"])
+        elif ss > 1 and out[0].get("ms") and \
+                out[0]["ms"] * ss * ss * (warmup + repeats) / 1e3 > budget:
+            est = out[0]["ms"] * ss * ss * (warmup + repeats) / 1e3
+            rec = {"method": method.name, "family": method.family, "knobs": knobs, "ms": None,
+                   "finite": False, "skipped": f"about {est:.0f} s > {budget:g} s"}
+        else:
+            rec = timed_record(method, session, knobs, s)
+        rec["supersample"] = ss
         out.append(rec)
     return out
 
 
 def pixel_table(pixel_points) -> list[dict]:
-    """Per method: its default's error with one sample per pixel and supersampled."""
+    """Per method: its default's error, ms (with its interval) and work with one sample per
+    pixel and supersampled; ``timed_as``: the sweep point whose timing the one-sample row is."""
     by = {}
     for p in pixel_points:
         by.setdefault(p["method"], {})[p["supersample"]] = p
     rows = []
     for m, d in by.items():
         one, many = d.get(1), next((d[k] for k in sorted(d) if k > 1), None)
-        if one and many and one.get("metrics") and (many.get("skipped") or many.get("error")):
-            rows.append({"method": m, "knobs": one["knobs"], "supersample": many["supersample"],
-                         "flip": one["metrics"]["flip"], "flip_ss": None,
-                         "rmse": one["metrics"]["rmse"], "rmse_ss": None, "ms": one["ms"],
-                         "ms_ss": None, "note": many.get("skipped") or many.get("error")})
+        if not (one and many and one.get("metrics")):
             continue
-        if not (one and many and one.get("metrics") and many.get("metrics")):
-            continue
+        mm = many.get("metrics") or {}
         rows.append({"method": m, "knobs": one["knobs"], "supersample": many["supersample"],
-                     "flip": one["metrics"]["flip"], "flip_ss": many["metrics"]["flip"],
-                     "rmse": one["metrics"]["rmse"], "rmse_ss": many["metrics"]["rmse"],
-                     "ms": one["ms"], "ms_ss": many["ms"]})
+                     "flip": one["metrics"]["flip"], "flip_ss": mm.get("flip"),
+                     "rmse": one["metrics"]["rmse"], "rmse_ss": mm.get("rmse"),
+                     "ms": one["ms"], "ms_ss": many.get("ms") if mm else None,
+                     "timing": one.get("timing"), "timing_ss": many.get("timing"),
+                     "work": one.get("work"), "work_ss": many.get("work"),
+                     "timed_as": one.get("timed_as"),
+                     "note": "" if mm else (many.get("skipped") or many.get("error") or "")})
     return rows
 
 
@@ -179,17 +223,9 @@ def check_content(case, ref_img) -> None:
                              "scored; fix the view or the scene")
 
 
-def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, log=print) -> dict:
-    """Sweep one case; returns its results (images kept in memory under ``image`` keys)."""
-    s = {**settings, **(getattr(case, "settings", None) or {})}   # a scene's own timing knobs
-    t0 = time.perf_counter()
-    load0 = [round(x, 2) for x in os.getloadavg()]
-    gs = case.gaussians()
-    log(f"[{case.name}] {len(gs)} Gaussians, {case.camera.width}x{case.camera.height}")
-    ref = cache.get(case, reference, int(s.get("reference_spp", 64)))
-    log(f"[{case.name}] reference {reference.name}: {ref.spp} spp, noise {ref.noise_rmse:.2e}"
-        f"{' (cached)' if ref.cached else ''}")
-    check_content(case, ref.image)
+def sweep_methods(case, methods: dict, s: dict, log) -> tuple[list, list, list]:
+    """(points, problems, pixel points): every method's knob grid on the case, timed
+    (``timed_record``), and each realtime default's pixel-integration pair."""
     points, problems, pixel_points = [], [], []
     for mname, grid in methods.items():
         m = s["_registry"][mname]
@@ -199,24 +235,19 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
             problems.append({"method": mname, "error": f"open: {type(e).__name__}: {e}"})
             log(f"[{case.name}] {mname}: cannot open: {e}")
             continue
-        for knobs in knob_points(grid):
-            rec = {"method": mname, "family": m.family, "knobs": knobs,
-                   "label": label(mname, knobs)}
-            try:
-                img, ms, all_ms = time_point(
-                    sess, knobs, int(s.get("warmup", 1)), int(s.get("repeats", 3)),
-                    int(s["max_repeats"]) if "max_repeats" in s else None,
-                    float(s.get("timing_rel_ci", 0.05)), float(s.get("timing_budget_s", 2.0)))
-                rec.update(ms=ms, ms_all=all_ms, timing=timing.summary(all_ms), image=img,
-                           finite=bool(np.all(np.isfinite(img))))
-            except Exception as e:
-                rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
-            points.append(rec)
+        mine = [timed_record(m, sess, knobs, s) for knobs in knob_points(grid)]
+        points += mine
         pixel_points += pixel_integration_frames(m, sess, int(s.get("pixel_integration", 8)),
-                                                 float(s.get("pixel_integration_budget_s", 20)))
+                                                 s, mine)
         sess.close()
+    return points, problems, pixel_points
+
+
+def refine_reference(case, points, s, cache, reference, ref, log):
+    """(reference, e_min): the reference refined until its noise is under ``noise_ratio``
+    x e_min, the smallest RMSE of a realtime method (of any method where none is realtime),
+    or until its spp or time caps (``RefCache.refine``)."""
     score(points, ref.image, full=False)
-    # 3. refine the reference to a tenth of the smallest error of a non-reference method
     ratio = float(s.get("noise_ratio", 0.1))
     errs = [p["metrics"]["rmse"] for p in points if p.get("metrics") and p["family"] == "realtime"]
     if not errs:
@@ -231,18 +262,41 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
                                float(s.get("reference_budget_s", 60)))
         else:
             ref.meta.update(target_noise=target, converged=True)
+    return ref, e_min
+
+
+def fastest_points(points, targets) -> tuple[dict, dict]:
+    """For each FLIP target: the fastest point reaching it, and the points tied with it."""
+    fastest, ties = {}, {}
+    for target in targets:
+        ok = [(p["ms"], i) for i, p in enumerate(points)
+              if p.get("metrics") and p.get("ms") and p["metrics"]["flip"] <= target]
+        fastest[str(target)] = points[min(ok)[1]]["label"] if ok else None
+        ties[str(target)] = [points[i]["label"] for i in tied_with(points, min(ok)[1],
+                             [i for _, i in ok])] if ok else []
+    return fastest, ties
+
+
+def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, log=print) -> dict:
+    """Sweep one case; returns its results (images kept in memory under ``image`` keys)."""
+    s = {**settings, **(getattr(case, "settings", None) or {})}   # a scene's own timing knobs
+    t0 = time.perf_counter()
+    load0 = [round(x, 2) for x in os.getloadavg()]
+    gs = case.gaussians()
+    log(f"[{case.name}] {len(gs)} Gaussians, {case.camera.width}x{case.camera.height}")
+    ref = cache.get(case, reference, int(s.get("reference_spp", 64)))
+    log(f"[{case.name}] reference {reference.name}: {ref.spp} spp, noise {ref.noise_rmse:.2e}"
+        f"{' (cached)' if ref.cached else ''}")
+    check_content(case, ref.image)
+    points, problems, pixel_points = sweep_methods(case, methods, s, log)
+    ref, e_min = refine_reference(case, points, s, cache, reference, ref, log)
     score(points, ref.image)
     score(pixel_points, ref.image)
-    f = fronts(points)
+    f, fw = fronts(points), fronts(points, "work")
     for i, p in enumerate(points):
         p["pareto"] = [m for m, idx in f.items() if i in idx]
-    fastest, fastest_ties = {}, {}
-    for target in s.get("flip_targets", [0.05, 0.1]):
-        ok = [(p["ms"], i) for i, p in enumerate(points)
-              if p.get("metrics") and p["metrics"]["flip"] <= target]
-        fastest[str(target)] = points[min(ok)[1]]["label"] if ok else None
-        fastest_ties[str(target)] = [points[i]["label"] for i in tied_with(points, min(ok)[1],
-                                     [i for _, i in ok])] if ok else []
+        p["pareto_work"] = [m for m, idx in fw.items() if i in idx]
+    fastest, fastest_ties = fastest_points(points, s.get("flip_targets", [0.05, 0.1]))
     check = None
     if s.get("oracle_check", True) and not getattr(case, "lit", False):   # oracle: unlit only
         try:
@@ -252,7 +306,10 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
     refrec = {"renderer": reference.name, "key": ref.key, "spp": ref.spp,
               "noise_rmse": ref.noise_rmse, "noise_flip": ref.noise_flip(),
               "target_noise": ref.meta.get("target_noise"), "e_min": e_min,
-              "noise_ratio": ratio, "converged": ref.meta.get("converged"),
+              "noise_ratio": float(s.get("noise_ratio", 0.1)),
+              "converged": ref.meta.get("converged"), "max_spp": int(s.get("reference_max_spp",
+                                                                           4096)),
+              "budget_s": float(s.get("reference_budget_s", 60)),
               "seconds": ref.seconds, "cached": ref.cached, "oracle_check": check,
               "image": ref.image, "a": ref.a, "b": ref.b}
     log(f"[{case.name}] done in {time.perf_counter() - t0:.1f} s; reference {ref.spp} spp, "
@@ -263,9 +320,10 @@ def run_case(case, methods: dict, settings: dict, cache: RefCache, reference, lo
             "camera": {"origin": list(map(float, case.camera.origin)),
                        "target": list(map(float, case.camera.target)),
                        "fov_y": float(case.camera.fov_y_deg)},
-            "reference": refrec, "points": points, "fronts": f, "fastest_flip": fastest,
-            "fastest_flip_ties": fastest_ties, "pixel_integration": pixel_table(pixel_points),
-            "problems": problems, "seconds": time.perf_counter() - t0,
+            "reference": refrec, "points": points, "fronts": f, "fronts_work": fw,
+            "fastest_flip": fastest, "fastest_flip_ties": fastest_ties,
+            "pixel_integration": pixel_table(pixel_points), "problems": problems,
+            "seconds": time.perf_counter() - t0,
             "load_average": {"start": load0, "end": [round(x, 2) for x in os.getloadavg()]}}
 
 

@@ -9,7 +9,9 @@ distribution (frame times are skewed: a loaded machine adds long frames, never s
 
 :func:`measure` times frames until the interval's half-width is within ``rel_ci`` of the
 median (after ``min_repeats``), or ``max_repeats`` frames, or ``budget_s`` seconds of timed
-frames. Two points whose intervals overlap are a tie (:func:`tie`): neither is reported faster.
+frames, and says which of these stopped it (``STOPS``). Two points whose intervals overlap are
+a tie (:func:`tie`): neither is reported faster. :func:`summary` states whether a point met
+the criterion (``met``: at least 6 frames and a half-width within ``rel_ci``).
 """
 from __future__ import annotations
 
@@ -19,6 +21,10 @@ import time
 import numpy as np
 
 CONFIDENCE = 0.95
+MIN_FRAMES = 6           # the fewest frames with a 95 % interval of the median
+# why measure() stopped: the interval was tight, the frame cap, the time budget, or a fixed
+# count (max_repeats = min_repeats: no criterion tried)
+STOPS = ("interval", "max_repeats", "budget", "fixed")
 
 
 def _coverage(n: int, l: int) -> float:
@@ -43,13 +49,24 @@ def median_ci(ms, confidence: float = CONFIDENCE) -> tuple[float, float, float]:
     return float(x[best - 1]), float(x[n - best]), _coverage(n, best)
 
 
-def summary(ms, confidence: float = CONFIDENCE) -> dict:
-    """Median, quartiles, confidence interval of the median (with its coverage), count."""
+def summary(ms, confidence: float = CONFIDENCE, rel_ci: float | None = None,
+            stop: str | None = None) -> dict:
+    """Median, quartiles, confidence interval of the median (with its coverage), count; with
+    ``rel_ci``: the interval's half-width relative to the median and whether it met the
+    criterion (``met``); ``stop``: what ended the measurement (``STOPS``)."""
     x = np.asarray(ms, np.float64)
     lo, hi, cov = median_ci(x, confidence)
     q1, q3 = (np.percentile(x, [25, 75]) if len(x) else (math.nan, math.nan))
-    return {"ms": float(np.median(x)), "q1": float(q1), "q3": float(q3), "ci": [lo, hi],
-            "coverage": cov, "n": int(len(x))}
+    med = float(np.median(x)) if len(x) else math.nan
+    out = {"ms": med, "q1": float(q1), "q3": float(q3), "ci": [lo, hi],
+           "coverage": cov, "n": int(len(x))}
+    if rel_ci is not None:
+        half = (hi - lo) / 2 / med if med > 0 else math.inf
+        out.update(rel_half_width=float(half), rel_ci=float(rel_ci),
+                   met=bool(len(x) >= MIN_FRAMES and half <= rel_ci))
+    if stop is not None:
+        out["stop"] = stop
+    return out
 
 
 def tie(a: dict, b: dict) -> bool:
@@ -59,8 +76,9 @@ def tie(a: dict, b: dict) -> bool:
 
 def measure(frame, warmup: int = 1, min_repeats: int = 5, max_repeats: int = 25,
             rel_ci: float = 0.05, budget_s: float = 2.0):
-    """(last image, all ms) of ``frame() -> (image, ms)``: warm-up frames, then timed frames
-    until the median's interval is tight enough or a cap is reached (module docstring)."""
+    """(last image, all ms, stop) of ``frame() -> (image, ms)``: warm-up frames, then timed
+    frames until the median's interval is tight enough or a cap is reached (module
+    docstring); ``stop`` says which (``STOPS``)."""
     img = None
     for _ in range(warmup):
         img, _ = frame()
@@ -70,10 +88,11 @@ def measure(frame, warmup: int = 1, min_repeats: int = 5, max_repeats: int = 25,
         img, t = frame()
         ms.append(float(t))
         n = len(ms)
-        if n >= max(1, max_repeats) or (n >= min_repeats and time.perf_counter() - t0 >= budget_s):
-            break
-        if n >= max(min_repeats, 6):
+        if n >= max(min_repeats, MIN_FRAMES):
             lo, hi, _ = median_ci(ms)
             if (hi - lo) / 2 <= rel_ci * float(np.median(ms)):
-                break
-    return img, ms
+                return img, ms, "interval"
+        if n >= max(1, max_repeats):
+            return img, ms, "fixed" if max_repeats <= min_repeats else "max_repeats"
+        if n >= min_repeats and time.perf_counter() - t0 >= budget_s:
+            return img, ms, "budget"
