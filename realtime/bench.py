@@ -37,18 +37,16 @@ def run_methods(renderer, methods=METHODS, repeat: int = 3, warmup: int = 1, kno
 
     Wall milliseconds per frame (render() including readback), median of ``repeat`` frames
     after ``warmup`` frames (at least one: a first frame, with its shader compilation and
-    first-use costs, is never timed); a method whose last warm-up frame exceeded
-    ``max_frame_s`` is timed on one frame after it. ``knobs``: {method: {knob: value}}.
+    first-use costs, is never timed); a method whose first timed frame exceeds
+    ``max_frame_s`` is timed on that one frame. ``knobs``: {method: {knob: value}}.
     """
     out = {}
     for m in methods:
         k = (knobs or {}).get(m, {})
-        warm = []
-        for _ in range(max(1, int(warmup))):
-            warm.append(_frame_ms(renderer, m, k)[1])
-        n = 1 if warm[-1] > max_frame_s * 1e3 else max(1, int(repeat))
-        runs, img = [], None
-        for _ in range(n):
+        warm = [_frame_ms(renderer, m, k)[1] for _ in range(max(1, int(warmup)))]
+        img, dt = _frame_ms(renderer, m, k)
+        runs = [dt]
+        while len(runs) < max(1, int(repeat)) and runs[0] <= max_frame_s * 1e3:
             img, dt = _frame_ms(renderer, m, k)
             runs.append(dt)
         out[m] = {"median_ms": statistics.median(runs), "runs_ms": runs, "warmup_ms": warm,
@@ -94,8 +92,8 @@ def configure(p):
     p.add_argument("--ns", type=int, default=0,
                    help="samples per kernel ray for the splatting methods (0: analytic)")
     p.add_argument("--max-frame-s", type=float, default=30.0, dest="max_frame_s",
-                   help="a method whose warm-up frame is slower than this is timed on one "
-                   "frame after it (never on the warm-up frame)")
+                   help="a method whose first timed frame (after the warm-up frame) is "
+                   "slower than this is timed on that one frame")
     p.add_argument("--json", help="also write the figures to this JSON file")
 
 

@@ -199,3 +199,74 @@ def test_error_due_to_pixel_integration(run_dir):
     (p1,) = [p for p in res["cases"][0]["points"] if p["knobs"] == {"gain": 1.0}]
     assert row["flip"] == pytest.approx(p1["metrics"]["flip"])   # the same setting, 1 sample
     assert "Error due to pixel integration" in (out / "report.md").read_text()
+
+
+def _ref(converged, noise=1e-3, target=5e-4, spp=1024, max_spp=1024):
+    return {"converged": converged, "noise_rmse": noise, "target_noise": target, "spp": spp,
+            "max_spp": max_spp, "budget_s": 5.0, "noise_flip": 0.005, "renderer": "mitsuba_ea"}
+
+
+def test_converged_wording_only_when_every_reference_converged():
+    from validation import summary
+    ok = {"cases": [{"name": "a/far", "reference": _ref(True)},
+                    {"name": "a/close", "reference": _ref(True)}]}
+    assert report.references_phrase(ok) == "converged references"
+    assert report.convergence_text(ok).startswith("Converged: every reference (2)")
+    assert summary.references_sentence(ok["cases"]).startswith("Every reference converged")
+    bad = {"cases": [{"name": "a/far", "reference": _ref(True)},
+                     {"name": "a/close", "reference": _ref(False)}]}
+    phrase = report.references_phrase(bad)
+    assert "converged references" not in phrase and "1 of 2 converged" in phrase
+    assert "not: a/close" in phrase and "error floor" in phrase
+    text = report.convergence_text(bad)
+    assert "**a/close**: not converged, noise 0.001 against a target of 0.0005 at 1024 spp" in text
+    assert "stopped by reference_max_spp (1024)" in text and "error floor" in text
+    assert "sqrt(e^2 + n^2)" in text and "a/far" not in text
+    by_budget = {"cases": [{"name": "b", "reference": _ref(False, spp=256)}]}
+    assert "the time budget (reference_budget_s 5 s)" in report.convergence_text(by_budget)
+    s = summary.references_sentence(bad["cases"])
+    assert s.startswith("Not converged: a/close (noise 0.001 against 0.0005)")
+    for c in bad["cases"]:
+        c["points"] = []
+    blocks = report.headline_blocks(dict(bad, suite={"name": "t"}, device={},
+                                         reference_renderer="mitsuba_ea"))
+    assert "against converged references" not in blocks[0][1]
+
+
+def _timed(label, ms, ci, met, stop, n=12):
+    return {"method": label.split()[0], "knobs": {}, "label": label, "ms": ms, "finite": True,
+            "timing": {"ms": ms, "ci": ci, "n": n, "coverage": 0.96, "met": met, "stop": stop,
+                       "rel_half_width": (ci[1] - ci[0]) / 2 / ms, "rel_ci": 0.1}}
+
+
+def test_report_says_where_the_timing_criterion_was_missed():
+    res = {"suite": {"timing_rel_ci": 0.1},
+           "cases": [{"name": "a/far", "points": [
+               _timed("oit", 10.0, [9.5, 10.4], True, "interval"),
+               _timed("sorted", 22.8, [1.2, 47.0], False, "max_repeats"),
+               _timed("hybrid", 30.0, [20.0, 40.0], False, "budget", n=7)]}]}
+    B = report.timing_blocks(res)
+    text = B[1][1]
+    assert "missed by 2 of 3 points" in text
+    assert "the frame cap (max_repeats): 1" in text and "the time budget (timing_budget_s): 1" in text
+    assert "read the interval, not the median" in text and "tie" in text and "uncertain" in text
+    rows = B[2][2]
+    assert [r[1] for r in rows] == ["sorted", "hybrid"]        # widest first, met points out
+    assert rows[0][4] == "100%"
+    for p in res["cases"][0]["points"]:
+        p["timing"]["met"] = True
+    assert "was met by every point (3)" in report.timing_blocks(res)[1][1]
+
+
+def test_summary_marks_a_budget_fit_that_its_interval_crosses():
+    from validation import summary
+    p = _timed("sorted", 14.0, [9.0, 20.0], False, "max_repeats")
+    p.update(family="realtime", metrics={"flip": 0.03})
+    q = _timed("oit", 30.0, [29.0, 31.0], True, "interval")
+    q.update(family="realtime", metrics={"flip": 0.02})
+    cases_ = [{"name": "s/far", "view": "far", "scene": "s", "points": [p, q],
+               "reference": _ref(True) | {"seconds": 1.0}}]
+    text = summary.sentence(summary.scene_summary("s", cases_))
+    assert "within 16 ms: sorted (FLIP 0.030, 14 ms) (uncertain at 16 ms: its 95 % interval " \
+           "reaches 20 ms)" in text
+    assert "oit (FLIP 0.020, 30 ms)" in text and text.count("uncertain") == 1

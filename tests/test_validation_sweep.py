@@ -74,3 +74,62 @@ def test_time_point_repeats_until_the_interval_is_tight():
     assert t["rel_half_width"] > 0.05
     assert t == dict(timing.summary(t["all"], rel_ci=0.05, stop="max_repeats"), all=t["all"])
     assert t["ci"][0] <= t["ms"] <= t["ci"][1] and t["coverage"] >= 0.95
+
+
+class _Counted:
+    """A 'realtime' method whose frames are counted (which knobs, how many)."""
+
+    family = "realtime"
+    name = "fake"
+
+    def __init__(self):
+        self.frames = []
+
+    def options(self):
+        return {"weight", "supersample"}
+
+    def default_knobs(self):
+        return {"weight": 0}                     # the table's default, written its own way
+
+    def session(self):
+        outer = self
+
+        class S:
+            def frame(self, weight=0, supersample=1):
+                outer.frames.append((weight, supersample))
+                return np.zeros((8, 8, 3), np.float32), 10.0 * supersample
+
+            def work(self, weight=0, supersample=1):
+                return {"gaussian_evaluations": 100 * supersample ** 2}
+        return S()
+
+
+def test_a_setting_is_timed_once_per_run():
+    """The pixel-integration table's one-sample row is the sweep's own point (its timing,
+    its frames) when the sweep has that setting (compared with the defaults filled in, as
+    tests/test_validation_figures.py checks for the real methods)."""
+    m = _Counted()
+    sess = m.session()
+    s = {"warmup": 1, "repeats": 3, "max_repeats": 3, "pixel_integration_budget_s": 60}
+    points = [sweep.timed_record(m, sess, {"weight": 0}, s),
+              sweep.timed_record(m, sess, {"weight": 7}, s)]
+    assert points[0]["work"] == {"gaussian_evaluations": 100}
+    n_sweep = len(m.frames)
+    assert n_sweep == 8                           # (1 warm-up + 3) per point
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points)
+    one, many = pix
+    assert one["timed_as"] == "fake weight=0" and one["ms"] == points[0]["ms"]
+    assert one["timing"] is points[0]["timing"]
+    assert m.frames[n_sweep:] == [(0, 4)] * 4     # only the 4x4 setting rendered, warmed up
+    assert many["timing"]["n"] == 3 and many["work"] == {"gaussian_evaluations": 1600}
+    # a setting the sweep lacks is timed by the same rule (warm-up, then the frames)
+    m.frames.clear()
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points[1:])
+    assert "timed_as" not in pix[0] and m.frames == [(0, 1)] * 4 + [(0, 4)] * 4
+    # and the 4x4 frames are skipped, said so, where they would exceed the budget
+    s["pixel_integration_budget_s"] = 0.1
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points)
+    assert pix[1]["skipped"].startswith("about") and pix[1]["ms"] is None
+    sweep.score(pix, np.zeros((8, 8, 3), np.float32))
+    (row,) = sweep.pixel_table(pix)
+    assert row["ms"] == points[0]["ms"] and row["ms_ss"] is None and row["note"]
