@@ -155,20 +155,29 @@ class RefCache:
                budget_s: float = np.inf, aim: float = 0.8) -> Reference:
         """Add samples until ``ref.noise_rmse <= aim * target_noise`` (the margin keeps a rerun,
         whose e_min may differ in the last bits, from refining again), ``max_spp`` or the time
-        budget is reached; ``converged`` records ``noise <= target_noise``."""
+        budget is reached; ``converged`` records ``noise <= target_noise``. The count comes
+        from noise ~ 1 / sqrt(spp); where the margin does not fit in what is left of the budget,
+        the target itself is aimed at, and the time per sample is the last render's (the first
+        render's includes compilation)."""
         start = time.perf_counter()
         goal = aim * target_noise
+        per_spp = ref.seconds / max(ref.spp, 1)
         while ref.noise_rmse > goal and ref.spp < max_spp:
-            want = ref.spp * (ref.noise_rmse / max(goal, 1e-30)) ** 2 * 1.2
-            total = int(min(max_spp, 2 ** np.ceil(np.log2(max(want, ref.spp + 2)))))
-            per_spp = ref.seconds / max(ref.spp, 1)
+            def more(level, factor):        # samples to add for noise <= level, in pairs
+                want = ref.spp * (ref.noise_rmse / max(level, 1e-30)) ** 2 * factor
+                return int(min(max_spp, max(want, ref.spp + 2))) - ref.spp + 1 & ~1
+            add = int(min(max_spp, 2 ** np.ceil(np.log2(ref.spp + max(more(goal, 1.2), 2))))) \
+                - ref.spp
             left = budget_s - (time.perf_counter() - start)
-            add = total - ref.spp
-            if per_spp * add > left:            # what fits in the budget, in pairs
-                add = int(left / max(per_spp, 1e-9)) // 2 * 2
+            if per_spp * add > left:            # the target itself, or what fits, in pairs
+                add = more(target_noise, 1.1)
+                if per_spp * add > left:
+                    add = int(left / max(per_spp, 1e-9)) // 2 * 2
                 if add < 2:
                     break
+            t = time.perf_counter()
             ref = self._render(ref.key, case, renderer, ref, add)
+            per_spp = (time.perf_counter() - t) / add
         ref.meta["target_noise"] = float(target_noise)
         ref.meta["converged"] = bool(ref.noise_rmse <= target_noise)
         self.save(ref)
