@@ -77,6 +77,6 @@ def test_default_recognised_with_defaults_filled_in():
 
 
 def test_tick_labels_are_compact():
-    assert [figures.compact(v) for v in (0.02, 16, 1270, 55200, 2e6, 3.5e9)] == \
-        ["0.02", "16", "1270", "55.2k", "2M", "3.5G"]
+    assert [figures.compact(v) for v in (0.02, 16, 1270, 55200, 2e6, 1234567, 3.5e9)] == \
+        ["0.02", "16", "1270", "55.2k", "2M", "1.23M", "3.5G"]
     assert np.isfinite(sweep.cost(_case()["points"][0], "work"))

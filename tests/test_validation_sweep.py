@@ -120,16 +120,24 @@ def test_a_setting_is_timed_once_per_run():
     one, many = pix
     assert one["timed_as"] == "fake weight=0" and one["ms"] == points[0]["ms"]
     assert one["timing"] is points[0]["timing"]
-    assert m.frames[n_sweep:] == [(0, 4)] * 4     # only the 4x4 setting rendered, warmed up
-    assert many["timing"]["n"] == 3 and many["work"] == {"gaussian_evaluations": 1600}
+    assert m.frames[n_sweep:] == [(0, 4)]         # only the 4x4 setting rendered, once
+    assert many["once"] and "timing" not in many and many["ms"] == 40.0
+    assert many["work"] == {"gaussian_evaluations": 1600}
     # a setting the sweep lacks is timed by the same rule (warm-up, then the frames)
     m.frames.clear()
     pix = sweep.pixel_integration_frames(m, sess, 4, s, points[1:])
-    assert "timed_as" not in pix[0] and m.frames == [(0, 1)] * 4 + [(0, 4)] * 4
-    # and the 4x4 frames are skipped, said so, where they would exceed the budget
+    assert "timed_as" not in pix[0] and m.frames == [(0, 1)] * 4 + [(0, 4)]
+    assert pix[0]["timing"]["n"] == 3
+    # and the 4x4 frame is skipped, said so, where it would exceed the budget (16 x 10 ms)
     s["pixel_integration_budget_s"] = 0.1
+    m.frames.clear()
     pix = sweep.pixel_integration_frames(m, sess, 4, s, points)
-    assert pix[1]["skipped"].startswith("about") and pix[1]["ms"] is None
+    assert pix[1]["skipped"].startswith("4x4: about") and pix[1]["ms"] is None
     sweep.score(pix, np.zeros((8, 8, 3), np.float32))
     (row,) = sweep.pixel_table(pix)
     assert row["ms"] == points[0]["ms"] and row["ms_ss"] is None and row["note"]
+    # a default the sweep lacks is not even rendered once when its twin would be over budget
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points[1:])
+    assert m.frames == [] and pix[0]["skipped"] == pix[1]["skipped"]
+    (row,) = sweep.pixel_table(pix)
+    assert row["flip"] is None and row["note"].startswith("neither rendered: 4x4: about")

@@ -210,11 +210,11 @@ def pareto_plot(scene: str, cases: list, path, defaults: dict | None = None,
 
 
 def compact(v: float) -> str:
-    """A tick label: ``0.02``, ``16``, ``250k``, ``1.2M``."""
+    """A tick label or a count: ``0.02``, ``16``, ``1270``, ``250k``, ``1.23M``."""
     for div, unit in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
         if abs(v) >= 10 * div or (abs(v) >= div and unit != "k"):
-            return f"{v / div:g}{unit}"
-    return f"{v:g}"
+            return f"{v / div:.3g}{unit}"
+    return f"{v:.4g}"
 
 
 def place_labels(ax, labels, fontsize=6.5):

@@ -137,7 +137,8 @@ def _knobs_text(knobs: dict) -> str:
 def pixel_blocks(results) -> list:
     rows = [[c["name"], r["method"], _knobs_text({k: v for k, v in r["knobs"].items()
                                                   if k != "supersample"}),
-             r["flip"], r["flip_ss"], None if r["flip_ss"] is None else r["flip"] - r["flip_ss"],
+             r["flip"], r["flip_ss"],
+             None if r["flip_ss"] is None or r["flip"] is None else r["flip"] - r["flip_ss"],
              _ms_ci(r["ms"], r.get("timing")), _ms_ci(r["ms_ss"], r.get("timing_ss")),
              _work(r.get("work")), _work(r.get("work_ss")),
              "; ".join(x for x in (f"1 sample: timed as sweep point {r['timed_as']}"
@@ -150,11 +151,13 @@ def pixel_blocks(results) -> list:
     return B + [("p", f"Each realtime method's default setting with one sample per pixel and "
                       f"supersampled {n}x{n} (box filter, as the reference), against the same "
                       "reference: the difference is the error due to pixel integration, what "
-                      f"remains at {n}x{n} the method's own approximation. Times are medians "
-                      "[95 % interval]; the one-sample setting is the sweep's own point where "
-                      "the sweep has it (one timing per setting per run)."),
+                      f"remains at {n}x{n} the method's own approximation. ms: the median "
+                      "[95 % interval] of the one-sample setting, the sweep's own point where "
+                      "the sweep has it (one timing per setting per run); the "
+                      f"{n}x{n} frame is rendered once for its error: its ms is that one "
+                      "frame's (first use included), not a timing."),
                 ("table", ["case", "method", "default", "FLIP", f"FLIP {n}x{n}",
-                           "due to pixel integration", "ms", f"ms {n}x{n}", "work",
+                           "due to pixel integration", "ms", f"ms {n}x{n} (one frame)", "work",
                            f"work {n}x{n}", "note"], rows)]
 
 
@@ -166,7 +169,7 @@ def _ms_ci(ms, t) -> str:
 
 
 def _work(w) -> str:
-    return fmt(float(w["gaussian_evaluations"]), 3) if w else "-"
+    return figures.compact(float(w["gaussian_evaluations"])) if w else "-"
 
 
 def reference_blocks(results) -> list:

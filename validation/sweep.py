@@ -117,59 +117,79 @@ def timed_record(method, session, knobs: dict, s: dict) -> dict:
     return rec
 
 
+def once_record(method, session, knobs: dict) -> dict:
+    """One frame of a setting, not a timing (its ms is that frame's, first use included), with
+    its counted work: the pixel-integration table's n x n frame, whose purpose is its error."""
+    rec = {"method": method.name, "family": method.family, "knobs": knobs,
+           "label": label(method.name, knobs), "once": True}
+    try:
+        img, ms = session.frame(**knobs)
+        rec.update(ms=float(ms), image=img, finite=bool(np.all(np.isfinite(img))))
+        if hasattr(session, "work"):
+            rec["work"] = session.work(**knobs)
+    except Exception as e:
+        rec.update(ms=None, error=f"{type(e).__name__}: {e}", finite=False)
+    return rec
+
+
 def pixel_integration_frames(method, session, n: int, s: dict, points=()) -> list[dict]:
     """The method's default setting as is and supersampled n x n (when its renderer has a
     ``supersample`` option): what is left of its error when pixels are integrated, against the
-    same box-filtered reference. [] otherwise. Each setting is timed once per run: where the
-    sweep has the one-sample setting among ``points`` (the same after its defaults are filled
-    in), its record is reused; otherwise, and for the n x n frame, the suite's timing rule
-    applies. The n x n frame is skipped (and said so) when its frames would take longer than
-    ``pixel_integration_budget_s``."""
+    same box-filtered reference. [] otherwise. A setting is timed once per run: where the sweep
+    has the one-sample setting among ``points`` (the same after its defaults are filled in),
+    its record is reused, else it is timed by the suite's rule; the n x n setting is rendered
+    once (``once_record``: its error is the point; its ms is one frame's). The n x n frame is
+    skipped (and said so) when it would take longer than ``pixel_integration_budget_s``
+    (estimated as n^2 one-sample frames: from the one-sample frame, or before it is rendered
+    from the method's sweep points, and then neither is rendered)."""
     from .knobs import same
     if n <= 1 or "supersample" not in getattr(method, "options", lambda: set())():
         return []
     base = {k: v for k, v in method.default_knobs().items() if k != "supersample"}
     budget = float(s.get("pixel_integration_budget_s", 20))
-    warmup, repeats = timing_args(s)[:2]
-    out = []
-    for ss in (1, n):
-        knobs = dict(base, supersample=ss)
-        done = [p for p in points if ss == 1 and p["method"] == method.name
-                and same(method.name, p["knobs"], knobs, method.family)]
-        if done:
-            rec = dict(done[0], knobs=knobs, timed_as=done[0]["label"])
-        elif ss > 1 and out[0].get("ms") and \
-                out[0]["ms"] * ss * ss * (warmup + repeats) / 1e3 > budget:
-            est = out[0]["ms"] * ss * ss * (warmup + repeats) / 1e3
-            rec = {"method": method.name, "family": method.family, "knobs": knobs, "ms": None,
-                   "finite": False, "skipped": f"about {est:.0f} s > {budget:g} s"}
-        else:
-            rec = timed_record(method, session, knobs, s)
-        rec["supersample"] = ss
-        out.append(rec)
-    return out
+    knobs1, knobs_n = dict(base, supersample=1), dict(base, supersample=n)
+    mine = [p for p in points if p["method"] == method.name and p.get("ms")]
+    done = [p for p in mine if same(method.name, p["knobs"], knobs1, method.family)]
+
+    def skipped(knobs, ss, ms):
+        return {"method": method.name, "family": method.family, "knobs": knobs, "ms": None,
+                "finite": False, "supersample": ss,
+                "skipped": f"{n}x{n}: about {ms * n * n / 1e3:.0f} s > {budget:g} s"}
+    if done:
+        one = dict(done[0], knobs=knobs1, timed_as=done[0]["label"], supersample=1)
+    elif mine and float(np.median([p["ms"] for p in mine])) * n * n / 1e3 > budget:
+        ms = float(np.median([p["ms"] for p in mine]))
+        return [skipped(knobs1, 1, ms), skipped(knobs_n, n, ms)]
+    else:
+        one = dict(timed_record(method, session, knobs1, s), supersample=1)
+    if one.get("ms") and one["ms"] * n * n / 1e3 > budget:
+        return [one, skipped(knobs_n, n, one["ms"])]
+    return [one, dict(once_record(method, session, knobs_n), supersample=n)]
 
 
 def pixel_table(pixel_points) -> list[dict]:
     """Per method: its default's error, ms (with its interval) and work with one sample per
-    pixel and supersampled; ``timed_as``: the sweep point whose timing the one-sample row is."""
+    pixel and supersampled; ``timed_as``: the sweep point whose timing the one-sample row is;
+    a frame not rendered (over the budget) or failed has None and a ``note``."""
     by = {}
     for p in pixel_points:
         by.setdefault(p["method"], {})[p["supersample"]] = p
     rows = []
     for m, d in by.items():
         one, many = d.get(1), next((d[k] for k in sorted(d) if k > 1), None)
-        if not (one and many and one.get("metrics")):
+        if not (one and many):
             continue
-        mm = many.get("metrics") or {}
+        m1, mm = one.get("metrics") or {}, many.get("metrics") or {}
+        note = "" if mm else (many.get("skipped") or many.get("error") or "not scored")
         rows.append({"method": m, "knobs": one["knobs"], "supersample": many["supersample"],
-                     "flip": one["metrics"]["flip"], "flip_ss": mm.get("flip"),
-                     "rmse": one["metrics"]["rmse"], "rmse_ss": mm.get("rmse"),
-                     "ms": one["ms"], "ms_ss": many.get("ms") if mm else None,
+                     "flip": m1.get("flip"), "flip_ss": mm.get("flip"),
+                     "rmse": m1.get("rmse"), "rmse_ss": mm.get("rmse"),
+                     "ms": one.get("ms") if m1 else None, "ms_ss": many.get("ms") if mm else None,
                      "timing": one.get("timing"), "timing_ss": many.get("timing"),
                      "work": one.get("work"), "work_ss": many.get("work"),
                      "timed_as": one.get("timed_as"),
-                     "note": "" if mm else (many.get("skipped") or many.get("error") or "")})
+                     "note": note if m1 or one.get("skipped") != many.get("skipped") else
+                     f"neither rendered: {note}"})
     return rows
 
 
