@@ -458,6 +458,22 @@ def save_npy(path, arr, inputs=()) -> None:
     atomic_write(path, lambda f: np.save(f, np.asarray(arr), allow_pickle=False), inputs)
 
 
+def publish_dir(tmp, final, old) -> None:
+    """Put the finished folder ``tmp`` at ``final`` (same filesystem) by renames: a folder
+    already there is first renamed to the unused name ``old`` and removed after, so that a
+    reader sees the old folder, none, or the new one, never a mix (validation's case folders)."""
+    import shutil
+    moved = False
+    if os.path.exists(final):
+        os.rename(final, old)
+        moved = True
+    os.rename(tmp, final)
+    _sync_dir(os.path.dirname(os.path.abspath(os.fspath(final))))
+    if moved:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 __all__ = ["FileError", "allow", "allowed", "input_path", "check_regular", "open_input",
            "read_bytes", "load_npy", "load_npz", "load_image", "check_outputs", "atomic_path",
-           "atomic_write", "write_text", "save_npz", "save_npy", "clean_stale", "umask"]
+           "atomic_write", "write_text", "save_npz", "save_npy", "clean_stale", "umask",
+           "publish_dir"]

@@ -120,16 +120,11 @@ def _umask() -> int:
 
 
 def _replace_dir(tmp: Path, final: Path) -> None:
-    """Put the folder ``tmp`` at ``final``: a rename; an old folder there is renamed away
-    first and removed after (a reader sees the old case, none, or the new one: never a mix)."""
-    old = None
-    if final.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_tag()}old.", dir=final.parent))
-        os.rmdir(old)
-        os.rename(final, old)
-    os.rename(tmp, final)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    """Put the folder ``tmp`` at ``final`` (``files.publish_dir``: an old folder there is
+    renamed away first and removed after; a reader sees the old case, none, or the new one)."""
+    from mi_shellnoise.files import publish_dir
+    old = final.parent / f".{final.name}.{_tag()}old"
+    publish_dir(tmp, final, old)
 
 
 def load_case(out, name: str) -> dict | None:
