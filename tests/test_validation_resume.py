@@ -114,4 +114,5 @@ def test_progress_line_estimates_what_is_left():
     st = progress.RunState("/nowhere", header, ["a/far", "a/close", "b/far"], log=None)
     st.add({"name": "a/far", "seconds": 20.0, "points": [], "problems": []})
     line = st.progress("a/far", est)
-    assert line == "[1/3] a/far: done in 20 s; 2 case(s) left, about 60 s (from the cases done)"
+    assert line == ("[1/3] a/far: done in 20 s; 2 case(s) left, about 60 s (from the cases "
+                    "done; 1 of scenes not run yet, estimated per knob point)")

@@ -41,6 +41,12 @@ class Estimate:
         w = sum(self.weights[n] for n in names)
         return sum(self.spent[n] for n in names) / w if w else None
 
+    def unseen(self, remaining) -> list:
+        """The remaining cases of scenes none of whose views has run yet (their estimate is
+        the run's rate per knob point, which a heavier scene exceeds)."""
+        seen = {self.scenes[m] for m in self.spent}
+        return [n for n in remaining if self.scenes[n] not in seen]
+
     def left(self, remaining) -> float | None:
         """Seconds the ``remaining`` cases should take (None before any case has run)."""
         if not self.spent:
@@ -86,8 +92,11 @@ class RunState:
         else:
             what = f"done in {self.cases[name].get('seconds', 0):.0f} s"
         eta = est.left(left)
+        new = len(est.unseen(left)) if eta is not None else 0
         rest = ("nothing left" if not left else f"{len(left)} case(s) left" +
-                (f", about {_fmt_s(eta)} (from the cases done)" if eta is not None else ""))
+                (f", about {_fmt_s(eta)} (from the cases done" +
+                 (f"; {new} of scenes not run yet, estimated per knob point" if new else "") + ")"
+                 if eta is not None else ""))
         return f"[{k}/{n}] {name}: {what}; {rest}"
 
     def _failed(self) -> list:
