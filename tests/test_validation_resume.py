@@ -49,7 +49,9 @@ def test_killed_run_keeps_its_first_case_and_resume_does_not_render_it(tmp_path,
     assert {p["method"] for p in data["points"]} == {"sorted", "mitsuba_ea"}
     assert all(p.get("work") for p in data["points"] if p["method"] == "sorted")
     if not (out / "cases" / "explicit_close").exists():   # the kill came before the second
-        assert "Partial report" in (out / "report.md").read_text()
+        md = (out / "report.md").read_text()
+        assert "Partial report" in md and "(explicit/close still to run)" in md
+        assert "](cases/explicit_far/plot.png)" in md      # the case's own plot meanwhile
     # resumed: the first case is taken as it is, the rest rendered, the report whole
     from mi_shellnoise.commands import cli
     assert cli.main(["validate", "smoke", "-o", str(out), "--cache", str(cache), "--methods",
@@ -64,6 +66,7 @@ def test_killed_run_keeps_its_first_case_and_resume_does_not_render_it(tmp_path,
     assert res["cases"][0]["points"] == data["points"]
     md = (out / "report.md").read_text()
     assert "Partial report" not in md and "Resumed: 1 case(s)" in md
+    assert "](plots/explicit_flip.png)" in md and "](plots/explicit_flip_work.png)" in md
     assert not list((out / "cases").glob(".*"))          # no temporary folder left
 
 

@@ -119,6 +119,7 @@ class RunState:
         if self.hardcases is not None:
             res["hardcases"] = self.hardcases
         res["resumed"] = list(self.resumed)
+        res["pending"] = [] if final else [n for n in self.order if n not in self.cases]
         res["complete"] = final
         res["seconds"] = time.perf_counter() - self.t0
         res["defaults"] = defaults_mod.compute(res)

@@ -314,17 +314,24 @@ def case_files(c, out: Path) -> dict:
     return c["files"]
 
 
-def scene_blocks(scene, cases, out: Path, in_use: dict) -> list:
+def scene_blocks(scene, cases, out: Path, in_use: dict, pending=()) -> list:
+    """A scene's plots (drawn once its views are all done: while a run goes on, each case
+    shows its own plot), the key of its settings, its cases."""
     B = [("h", 2, f"Scene {scene}")]
     if cases[0].get("description"):
         B.append(("p", cases[0]["description"]))
-    png, svg = scene_plot(scene, cases, out, in_use, "ms")
-    B.append(("fig", png, f"{scene}: mean FLIP against ms per frame (bars: 95 % intervals)",
-              svg))
-    if any(p.get("work") for c in cases for p in c["points"]):
-        png, svg = scene_plot(scene, cases, out, in_use, "work")
-        B.append(("fig", png, f"{scene}: mean FLIP against counted work (Gaussian "
-                              "evaluations per frame; realtime methods)", svg))
+    waiting = [n for n in pending if n.split("/")[0] == scene]
+    if waiting:
+        B.append(("p", f"The scene's plots are drawn when its views are done ({', '.join(waiting)} "
+                       "still to run); each case below shows its own."))
+    else:
+        png, svg = scene_plot(scene, cases, out, in_use, "ms")
+        B.append(("fig", png, f"{scene}: mean FLIP against ms per frame (bars: 95 % "
+                              "intervals)", svg))
+        if any(p.get("work") for c in cases for p in c["points"]):
+            png, svg = scene_plot(scene, cases, out, in_use, "work")
+            B.append(("fig", png, f"{scene}: mean FLIP against counted work (Gaussian "
+                                  "evaluations per frame; realtime methods)", svg))
     key = figures.scene_key(cases)
     per = {}
     for c in cases:
@@ -341,11 +348,11 @@ def scene_blocks(scene, cases, out: Path, in_use: dict) -> list:
                    "settings of the front's points out)."))
     B.append(("table", ["#", "setting"] + [c["view"] for c in cases], rows))
     for c in cases:
-        B += case_blocks(c, key, out)
+        B += case_blocks(c, key, out, own_plot=bool(waiting))
     return B
 
 
-def case_blocks(c, key: dict, out: Path) -> list:
+def case_blocks(c, key: dict, out: Path, own_plot: bool = False) -> list:
     B = [("h", 3, c["name"])]
     if c.get("device"):                       # a farm run: the worker that timed this case
         d = c["device"]
@@ -353,6 +360,8 @@ def case_blocks(c, key: dict, out: Path) -> list:
                        f"{d.get('worker', '?')}: {d.get('cpu', '?')} ({d.get('cores', '?')} "
                        f"cores), OpenGL {d.get('gl_renderer', '?')}."))
     files = case_files(c, out)
+    if own_plot and files.get("plot"):
+        B.append(("img", files["plot"], f"{c['name']}: mean FLIP against ms per frame"))
     B.append(("img", files["grid"], f"{c['name']} grid"))
     rows = []
     for p in c["points"]:
@@ -425,7 +434,7 @@ def build(results: dict, out: Path) -> list:
     for c in results["cases"]:
         scenes.setdefault(c["scene"], []).append(c)
     for scene, cases in scenes.items():
-        B += scene_blocks(scene, cases, out, in_use)
+        B += scene_blocks(scene, cases, out, in_use, results.get("pending") or ())
     hc = results.get("hardcases")
     if hc:
         B.append(("h", 2, "Hard cases"))
