@@ -227,9 +227,10 @@ def plan(suite: dict, only=None, method_names=None, registry=None) -> dict:
 
 
 def run_info(results: dict) -> dict:
-    """The part of a case's settings that is the run's: source revision and device."""
+    """The part of a case's settings that is the run's: the code its numbers come from
+    (``store.code_hash``) and the device."""
     dev = results["device"]
-    return {"source": results["versions"].get("shellnoise source"),
+    return {"code": store.code_hash(),
             "device": {k: dev.get(k) for k in ("cpu", "cores", "gl_renderer")}}
 
 

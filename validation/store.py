@@ -8,7 +8,8 @@ plot ``plot.png``. It is written under a temporary name in ``OUT/cases/`` and re
 place when complete, so a folder under its case's name is always whole: a run stopped at any
 moment leaves the cases it finished, and ``--resume`` takes a folder whose hash equals the
 one this run computes for the case (same scene content, view, settings, knob grids, reference
-renderer, source revision and device) instead of rendering the case again.
+renderer, the code its numbers come from (``code_hash``) and the device) instead of rendering
+the case again.
 
 Folder names: the case name with ``/`` as ``_`` (``grass/far`` -> ``grass_far``); the
 hard-case suite is ``hardcases``.
@@ -37,6 +38,23 @@ def folder(out, name: str) -> Path:
     return Path(out) / CASES / slug(name)
 
 
+# the code a case's numbers come from (not the report's): its hash is part of the settings
+CODE = ("mi_shellnoise/**/*.py", "realtime/**/*.py", "realtime/shaders/*",
+        *(f"validation/{m}.py" for m in ("cases", "images", "knobs", "methods", "metrics",
+                                         "pareto", "refcache", "sweep", "timing")))
+
+
+def code_hash() -> str:
+    """sha256 of the files the numbers of a case come from (``CODE``): an edit there makes a
+    stored case stale for ``--resume``; a change of the report's code or the docs does not."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted({q for pat in CODE for q in root.glob(pat) if q.is_file()}):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:24]
+
+
 def settings_hash(settings: dict) -> str:
     """sha256 of a case's settings (JSON, keys sorted): what ``--resume`` compares."""
     text = json.dumps(settings, sort_keys=True, default=str, allow_nan=True)
@@ -46,7 +64,7 @@ def settings_hash(settings: dict) -> str:
 def case_settings(case, grid: dict, cfg: dict, reference: str, run: dict) -> dict:
     """What a case's results depend on, besides the code of the renderers: the scene file's
     content, the view, the suite and scene settings, the knob grids, the reference renderer,
-    and the run's source revision and device (``run``)."""
+    and the run's code hash and device (``run``)."""
     sc = getattr(case, "_scene", None)
     cam = case.camera
     return {"case": case.name, "scene": sc.content_hash() if sc is not None else None,
