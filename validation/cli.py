@@ -24,9 +24,11 @@ from .refcache import RefCache
 
 def configure(p):
     p.add_argument("suite", nargs="?", default=None, help="suite name or TOML (default: default)")
-    p.add_argument("-o", "--output", help="report directory")
+    p.add_argument("-o", "--output", help="report folder (report.md, report.html, "
+                   "results.json; each finished case in DIR/cases/CASE/)")
     p.add_argument("--full", action="store_true", help="the full suite (paper scenes, full size)")
-    p.add_argument("--compare", nargs=2, metavar=("A", "B"), help="compare two runs and exit")
+    p.add_argument("--compare", nargs=2, metavar=("A", "B"), help="what changed between two "
+                   "runs (folders or results.json), or two devices side by side; renders nothing")
     p.add_argument("--cache", default=None, help="reference cache directory (default: "
                    "$SHELLNOISE_CACHE or ~/.cache/shellnoise/references)")
     p.add_argument("--only", nargs="*", default=None, help="scene names to run (default: all)")
