@@ -10,16 +10,11 @@ from __future__ import annotations
 import json
 import os
 
-from .renderer import FOOTPRINTS, METHOD_KNOBS, METHODS
+from .renderer import FOOTPRINTS, METHOD_KNOBS, METHODS, RANGES  # noqa: F401 (RANGES: the CLI's checks)
 
 APPLIES = METHOD_KNOBS
 KNOBS = tuple(sorted(set().union(*METHOD_KNOBS.values())))
 
-# accepted ranges of the knobs (lo, hi, integer): beyond them a frame is blank or meaningless
-RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False), "supersample": (1, 16, True),
-          "depth_unit": (1e-9, 1e9, False), "alpha_cut": (0.0, 1.0, False),
-          "radius": (1e-3, 6.0, False), "step": (1e-12, 1e9, False), "step_rel": (1e-6, 1e3, False),
-          "t_stop": (0.0, 0.5, False)}
 MAX_PIXELS = 4096 * 4096     # a frame's render targets: about 64 bytes a pixel
 
 

@@ -47,6 +47,12 @@ LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must reso
                         # filtered thickness); the splatting methods use the pixel's own filter
 FOOTPRINTS = ("box", "gauss", "depth")         # shaders' footprint = 2, 1, 0
 
+# accepted ranges of the knobs (lo, hi, integer): beyond them a frame is blank or meaningless
+RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False), "supersample": (1, 16, True),
+          "depth_unit": (1e-9, 1e9, False), "alpha_cut": (0.0, 1.0, False),
+          "radius": (1e-3, 6.0, False), "step": (1e-12, 1e9, False), "step_rel": (1e-6, 1e3, False),
+          "t_stop": (0.0, 0.5, False)}
+
 
 def filter_uniforms(lowpass=None, footprint="box") -> dict:
     """The splatting methods' pixel filter (realtime/footprint.py).

@@ -27,13 +27,12 @@ ORACLE_KNOBS = {"spp_grid"}
 
 
 def specs() -> dict:
-    """{knob: spec} from the renderers' own limits (realtime/cli.py RANGES, oit.WEIGHTS,
+    """{knob: spec} from the renderers' own limits (realtime/renderer.py RANGES, oit.WEIGHTS,
     lighting.SHADOW_LAYERS, MAX_ENV_SHADOWS) and the suite adapters' knobs."""
     out = {k: ("choice", v) for k, v in _SPLAT_CHOICES.items()} | dict(_EXTRA)
     try:
         from realtime import lighting, oit
-        from realtime.cli import RANGES
-        from realtime.renderer import FOOTPRINTS
+        from realtime.renderer import FOOTPRINTS, RANGES
     except ImportError:                  # no realtime package: its knobs are not checked
         return out
     for k, (lo, hi, integer) in RANGES.items():
