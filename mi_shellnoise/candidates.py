@@ -89,36 +89,50 @@ def outside_support(mean, frame, scale, truncation: float, g, ijk, origin, cell:
     the exact closest point, 300 steps, 23.4 %)."""
     scale = np.asarray(scale, np.float64).reshape(-1, 3)
     vol = scale[:, 2] > 0
-    M = np.zeros((len(scale), 3, 3))
-    M[vol] = np.linalg.inv(np.asarray(frame, np.float64).reshape(-1, 3, 3)[vol]) \
-        / scale[vol][:, :, None]
-    h = 0.5 * cell + pad
     out = np.zeros(len(g), bool)
-    for a in range(0, len(g), chunk):
-        gi = g[a:a + chunk]
-        c = np.asarray(origin, np.float64) + (ijk[a:a + chunk] + 0.5) * cell
-        Mg, mu = M[gi], np.asarray(mean, np.float64)[gi]
-        z = np.einsum("eij,ej->ei", Mg, c - mu)
-        sep = np.zeros(len(gi), bool)
-        # candidate normals: at the cell's centre, at the cell's point nearest the mean
-        # (z_p = M (p - mean)), and at the cell's point a few projected-gradient steps on
-        # nearer the mean in the support's own metric |M (x - mean)| (where the separating
-        # plane, if any, is tangent); the plane test for normal M^T z_p is
-        # z_p . z_c - h |M^T z_p|_1 > r_c |z_p|, valid for any z_p
-        p = np.clip(mu, c - h, c + h)
-        zs = [z, np.einsum("eij,ej->ei", Mg, p - mu)]
-        A = np.einsum("eki,ekj->eij", Mg, Mg)
-        step = 1.0 / np.maximum(np.linalg.eigvalsh(A)[:, -1], 1e-300)
-        for _ in range(PROJECTED_STEPS):
-            p = np.clip(p - step[:, None] * np.einsum("eij,ej->ei", A, p - mu), c - h, c + h)
-        zs.append(np.einsum("eij,ej->ei", Mg, p - mu))
-        for zp in zs:
-            zn = np.linalg.norm(zp, axis=1)
-            n1 = np.abs(np.einsum("eji,ej->ei", Mg, zp)).sum(axis=1)      # |M^T z_p|_1
-            sep |= (zn > 0) & (np.einsum("ei,ei->e", zp, z) - h * n1
-                               > truncation * (1 + 1e-6) * zn)
-        out[a:a + chunk] = vol[gi] & sep
+    pv = np.nonzero(vol[g])[0]                      # sheets are never dropped: not tested
+    if len(pv) == 0:
+        return out
+    nv = np.nonzero(vol)[0]
+    M = np.zeros((len(scale), 3, 3))
+    M[nv] = np.linalg.inv(np.asarray(frame, np.float64).reshape(-1, 3, 3)[nv]) \
+        / scale[nv][:, :, None]
+    # per Gaussian, not per pair: the metric A = M^T M and the projected-gradient step
+    # 1 / lambda_max(A)
+    A_all = np.zeros_like(M)
+    A_all[nv] = np.einsum("nki,nkj->nij", M[nv], M[nv])
+    step_all = np.zeros(len(M))
+    step_all[nv] = 1.0 / np.maximum(np.linalg.eigvalsh(A_all[nv])[:, -1], 1e-300)
+    h = 0.5 * cell + pad
+    mean = np.asarray(mean, np.float64)
+    for a in range(0, len(pv), chunk):
+        rows = pv[a:a + chunk]
+        gi = g[rows]
+        c = np.asarray(origin, np.float64) + (ijk[rows] + 0.5) * cell
+        out[rows] = _separated(M[gi], A_all[gi], step_all[gi], mean[gi], c, h, truncation)
     return out
+
+
+def _separated(Mg, A, step, mu, c, h, truncation):
+    """(E,) bool: cubes of centre c and half-side h lie outside the supports |M (x - mu)| <=
+    truncation, proven by one of three separating planes (``outside_support``): the normals
+    M^T z_p at the cube's centre, at its point nearest the mean, and at its point a few
+    projected-gradient steps on nearer the mean in the support's own metric (where the
+    separating plane, if any, is tangent); the plane test for normal M^T z_p is
+    z_p . z_c - h |M^T z_p|_1 > r_c |z_p|, valid for any z_p."""
+    z = np.einsum("eij,ej->ei", Mg, c - mu)
+    p = np.clip(mu, c - h, c + h)
+    zs = [z, np.einsum("eij,ej->ei", Mg, p - mu)]
+    for _ in range(PROJECTED_STEPS):
+        p = np.clip(p - step[:, None] * np.einsum("eij,ej->ei", A, p - mu), c - h, c + h)
+    zs.append(np.einsum("eij,ej->ei", Mg, p - mu))
+    sep = np.zeros(len(c), bool)
+    for zp in zs:
+        zn = np.linalg.norm(zp, axis=1)
+        n1 = np.abs(np.einsum("eji,ej->ei", Mg, zp)).sum(axis=1)      # |M^T z_p|_1
+        sep |= (zn > 0) & (np.einsum("ei,ei->e", zp, z) - h * n1
+                           > truncation * (1 + 1e-6) * zn)
+    return sep
 
 
 def linear(ijk, res) -> np.ndarray:

@@ -195,6 +195,23 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
     return Cells(float(h), ijk, P_local, N, face, bary, d, cut, slot, dropped)
 
 
+def unique_rows(ijk):
+    """``np.unique(ijk, axis=0, return_inverse=True)`` of integer rows (the same sorted rows,
+    lexicographic, and the same inverse), through one int64 key per row: a row sort on a
+    structured view is several times slower than sorting integers."""
+    ijk = np.asarray(ijk, np.int64).reshape(-1, 3)
+    if len(ijk) == 0:
+        return ijk.copy(), np.zeros(0, np.int64)
+    lo = ijk.min(0)
+    ext = ijk.max(0) - lo + 1
+    if float(ext[0]) * float(ext[1]) * float(ext[2]) >= 2.0 ** 62:      # keys would overflow
+        rows, inv = np.unique(ijk, axis=0, return_inverse=True)
+        return rows, inv.reshape(-1)
+    key = ((ijk[:, 0] - lo[0]) * ext[1] + (ijk[:, 1] - lo[1])) * ext[2] + (ijk[:, 2] - lo[2])
+    keys, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    return ijk[first], inv.reshape(-1)
+
+
 def _edges(F):
     """Edge topology: edge id of each (face, corner k) edge (corner k to k + 1), the number of
     triangles on each edge, and the triangles of each edge (CSR: ``start``, ``faces``)."""
@@ -249,8 +266,7 @@ def _chunk(piece, brick, cnt, h, reach, V, F, vn, fn, topo, pv, pf, fp, fd):
     ok = d <= grow
     ijk, face, q, bary, d = ijk[ok], face[ok], q[ok], bary[ok], d[ok]
     # nodes: (cell, triangle) with the triangle's nearest point (its nearest piece)
-    cells, cid = np.unique(ijk, axis=0, return_inverse=True)
-    cid = cid.reshape(-1)
+    cells, cid = unique_rows(ijk)
     o = np.lexsort((d, face, cid))
     first = np.ones(len(o), bool)
     first[1:] = (cid[o][1:] != cid[o][:-1]) | (face[o][1:] != face[o][:-1])
