@@ -119,27 +119,15 @@ def _dot(u, v):
 def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
     """The sparse cells of a shell of cell size ``h`` and height range ``height`` over ``mesh``:
     one record per (cell, layer), see the module docstring."""
-    if not (np.isfinite(h) and h > 0):
-        raise ValueError(f"cell size must be a positive number, got {h}")
-    reach = max(abs(height[0]), abs(height[1])) + 0.5 * np.sqrt(3.0) * h
-    V = np.asarray(mesh.vertices, np.float64)
-    F = np.asarray(mesh.faces, np.int64)
-    vn = np.asarray(mesh.vertex_normals, np.float64)
-    fn = np.asarray(mesh.face_normals, np.float64)
-    topo = _edges(F)
+    sm = ShellMesh(mesh, h, height, index=False)
     # pieces, for enumeration only (closest points are taken on whole triangles)
-    pv, pf = _split(V, F, SPLIT * h)
-    tri = V[F]
-    fp = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # the triangles' planes
-    fp /= np.linalg.norm(fp, axis=1, keepdims=True)
-    fd = _dot(fp, tri[:, 0])
-    del tri
-    lo, hi = _box(pv, h, reach + LINK_TOL * h)
+    pv, pf = _split(sm.V, sm.F, SPLIT * h)
+    lo, hi = _box(pv, h, sm.reach + LINK_TOL * h)
     if np.prod(hi - lo + 1, 1).sum() > 64 * MAX_CELLS:
         raise ValueError(f"cell size {h} is too small for this mesh (over {MAX_CELLS} cells)")
     if max(np.abs(lo).max(), np.abs(hi).max()) >= 2 ** 31 - BRICK:
         raise ValueError(f"cell coordinates beyond 32 bits (the mesh reaches "
-                         f"{np.abs(V).max():.3g} from the origin with cells of {h:g})")
+                         f"{np.abs(sm.V).max():.3g} from the origin with cells of {h:g})")
     # (piece, brick) rows, sorted by brick: a chunk is a run of whole bricks
     blo, bhi = lo // BRICK, hi // BRICK
     bext = bhi - blo + 1
@@ -171,8 +159,8 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
                  b0 + 1)
         rows = slice(bstart[b0], bstart[b1])
         b0 = b1
-        part, drop = _chunk(piece[rows], brick[rows], cnt[rows], h, reach, V, F, vn, fn,
-                            topo, pv, pf, fp, fd)
+        b = brick[rows].astype(np.int64) * BRICK
+        part, drop = sm.records(piece[rows], b, b + BRICK - 1, cnt[rows], pv, pf)
         dropped += drop
         n_rec += len(part[0])
         if n_rec > MAX_CELLS:
@@ -180,19 +168,114 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
         parts.append(part)
     if n_rec == 0:
         raise ValueError("the shell has no cells (is the mesh empty?)")
-    # one array at a time: lexicographic (i, j, k, slot) order
-    ijk = np.concatenate([p[0] for p in parts])
-    slot = np.concatenate([p[1] for p in parts])
+    return _cells_of(parts, h, dropped)
+
+
+def _cells_of(parts, h, dropped) -> Cells:
+    """``Cells`` of the record chunks of ``ShellMesh.records``, in lexicographic
+    (i, j, k, slot) order (one array at a time)."""
+    ijk = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3), np.int64)
+    slot = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
     order = np.lexsort((slot, ijk[:, 2], ijk[:, 1], ijk[:, 0]))
     ijk, slot = ijk[order], slot[order]
+    empty = [np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3)),
+             np.zeros(0), np.zeros((0, 4))]
     cols = []
     for k in range(2, 8):
-        a = np.concatenate([p[k] for p in parts])[order]
+        a = np.concatenate([p[k] for p in parts])[order] if parts else empty[k - 2]
         for p in parts:
             p[k] = None
         cols.append(a)
     P_local, N, face, bary, d, cut = cols
     return Cells(float(h), ijk, P_local, N, face, bary, d, cut, slot, dropped)
+
+
+class ShellMesh:
+    """A mesh prepared for the shell cells of any box of cells (render-time generation
+    builds the cells of a region, not of the whole shell): its edge topology, its triangles'
+    planes and, with ``index``, its triangles listed per brick of ``BRICK``^3 cells that their
+    boxes grown by reach touch. ``cells_in(lo, hi)`` gives the records ``shell_cells`` gives for
+    the cells of the box, bit for bit (a cell's records depend only on the triangles within
+    reach of its centre, and every such triangle is near the box)."""
+
+    def __init__(self, mesh, h: float, height=(0.0, 0.0), index: bool = True):
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"cell size must be a positive number, got {h}")
+        self.h = float(h)
+        self.reach = max(abs(height[0]), abs(height[1])) + 0.5 * np.sqrt(3.0) * h
+        self.V = np.asarray(mesh.vertices, np.float64)
+        self.F = np.asarray(mesh.faces, np.int64)
+        self.vn = np.asarray(mesh.vertex_normals, np.float64)
+        self.fn = np.asarray(mesh.face_normals, np.float64)
+        self.topo = _edges(self.F)
+        tri = self.V[self.F]
+        fp = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # the triangles' planes
+        self.fp = fp / np.linalg.norm(fp, axis=1, keepdims=True)
+        self.fd = _dot(self.fp, tri[:, 0])
+        if index:
+            lo, hi = _box(tri, h, self.reach + LINK_TOL * h)
+            self._index(lo // BRICK, hi // BRICK)
+
+    def _index(self, blo, bhi):
+        """CSR of the triangles by brick: ``self.keys`` (sorted brick keys), ``self.start``,
+        ``self.tris``."""
+        ext = bhi - blo + 1
+        n = np.prod(ext, 1)
+        tri = np.repeat(np.arange(len(n)), n)
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        e = ext[tri]
+        b = blo[tri] + np.stack([k % e[:, 0], (k // e[:, 0]) % e[:, 1],
+                                 k // (e[:, 0] * e[:, 1])], 1)
+        key = _brick_key(b)
+        order = np.argsort(key, kind="stable")
+        key, self.tris = key[order], tri[order]
+        self.keys, first = np.unique(key, return_index=True)
+        self.start = np.append(first, len(key))
+
+    def triangles_near(self, lo, hi) -> np.ndarray:
+        """Triangles whose boxes grown by reach touch the bricks of cells [lo, hi] (inclusive,
+        int64 (3,)): every triangle within reach of a cell of the box, and a few more."""
+        blo, bhi = np.asarray(lo) // BRICK, np.asarray(hi) // BRICK
+        g = np.stack(np.meshgrid(*[np.arange(a, b + 1) for a, b in zip(blo, bhi)],
+                                 indexing="ij"), -1).reshape(-1, 3)
+        key = _brick_key(g)
+        pos = np.searchsorted(self.keys, key)
+        pos = np.minimum(pos, max(len(self.keys) - 1, 0))
+        hit = pos[(len(self.keys) > 0) & (self.keys[pos] == key)] if len(self.keys) else pos[:0]
+        if len(hit) == 0:
+            return np.zeros(0, np.int64)
+        return np.unique(np.concatenate([self.tris[self.start[i]:self.start[i + 1]]
+                                         for i in hit]))
+
+    def cells_in(self, lo, hi) -> Cells:
+        """The shell's records of the cells in [lo, hi] (inclusive integer cell ranges)."""
+        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+        tris = self.triangles_near(lo, hi)
+        pv, pf = _split(self.V, self.F[tris], SPLIT * self.h)
+        pf = tris[pf] if len(tris) else pf
+        plo, phi = _box(pv, self.h, self.reach + LINK_TOL * self.h)
+        clo, chi = np.maximum(plo, lo), np.minimum(phi, hi)
+        cnt = np.prod(np.maximum(chi - clo + 1, 0), 1) if len(pv) else np.zeros(0, np.int64)
+        keep = np.nonzero(cnt > 0)[0]
+        parts, dropped = [], 0
+        if len(keep):
+            part, dropped = self.records(keep, np.broadcast_to(lo, (len(keep), 3)),
+                                         np.broadcast_to(hi, (len(keep), 3)), cnt[keep], pv, pf)
+            parts.append(part)
+        return _cells_of(parts, self.h, dropped)
+
+    def records(self, piece, blo, bhi, cnt, pv, pf):
+        """Records of the cells of pieces' boxes within boxes [blo, bhi] (one box per row; a
+        cell's pieces all in this call): [ijk, slot, P_local, N, face, bary, distance, cut] and
+        the number of layers dropped beyond MAX_LAYERS."""
+        return _chunk(piece, blo, bhi, cnt, self.h, self.reach, self.V, self.F, self.vn,
+                      self.fn, self.topo, pv, pf, self.fp, self.fd)
+
+
+def _brick_key(b) -> np.ndarray:
+    """One int64 per brick coordinate triple (bricks within +-2^20 on each axis)."""
+    b = np.asarray(b, np.int64) + (1 << 20)
+    return (b[..., 0] << 42) | (b[..., 1] << 21) | b[..., 2]
 
 
 def unique_rows(ijk):
@@ -238,16 +321,16 @@ def _box(pv, h, reach):
             np.floor((pv.max(1) + reach) / h).astype(np.int64))
 
 
-def _chunk(piece, brick, cnt, h, reach, V, F, vn, fn, topo, pv, pf, fp, fd):
-    """Records of the cells of whole bricks: [ijk, slot, P_local, N, face, bary, distance,
-    cut] and the number of layers dropped beyond MAX_LAYERS."""
+def _chunk(piece, blo, bhi, cnt, h, reach, V, F, vn, fn, topo, pv, pf, fp, fd):
+    """Records of the cells of the pieces' boxes within boxes [blo, bhi] (per row; every
+    piece near a cell in the same call): [ijk, slot, P_local, N, face, bary, distance, cut]
+    and the number of layers dropped beyond MAX_LAYERS."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     grow = reach + LINK_TOL * h     # triangles just outside reach: connectivity only
     lo, hi = _box(pv[piece], h, grow)
-    b = brick.astype(np.int64) * BRICK
-    clo, chi = np.maximum(lo, b), np.minimum(hi, b + BRICK - 1)
-    del lo, hi, b
+    clo, chi = np.maximum(lo, blo), np.minimum(hi, bhi)
+    del lo, hi
     row = np.repeat(np.arange(len(piece)), cnt)
     local = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
     e = (chi - clo + 1)[row]

@@ -102,30 +102,36 @@ class ShellNoise:
 
     def bake(self, time: float | None = None):
         """(Re)evaluate the fields at every cell's surface point, e.g. a wind field at ``time``."""
-        c, m = self.cells, self.mesh
-        P, N = c.P, c.N
-        faces = np.asarray(m.faces) if m is not None else None
-        ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in self.field_defs.items()}
-        d = ev["density"][:, 0]
-        self.fields = {
-            "density": np.clip(d, 0.0, 1.0),
-            "bend": np.radians(ev["bend"][:, 0]),
-            "spin": np.radians(ev["spin"][:, 0]),
-            "scale": ev["scale"],
-            "tint": ev["colour"],
-        }
-        if np.any(ev["scale"] <= 0):
-            bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
-            raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
-                             f"x = {P[bad].tolist()}")
-        if np.any(ev["colour"] < 0):
-            raise FieldError("fields.colour: must be >= 0")
-        orient = ev.get("orientation")
-        self.T = cells_mod.tangent_frame(N, orient)
+        self.fields, self.T = bake_fields(self.field_defs, self.cells, self.mesh, time)
         return self
 
     def check_cell_size(self):
         check_cell_size(self.params, self.kernel, float(np.max(self.fields["scale"])))
+
+
+def bake_fields(field_defs: dict, cells, mesh, time: float | None = None):
+    """(fields, T): the control fields evaluated at the cells' surface points (density in
+    [0, 1], bend and spin in radians, scale, tint; per-cell arrays) and the tangent frames
+    (docs/MODEL.md s7); the same values for any subset of a shell's cells."""
+    c, m = cells, mesh
+    P, N = c.P, c.N
+    faces = np.asarray(m.faces) if m is not None else None
+    ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in field_defs.items()}
+    d = ev["density"][:, 0]
+    fields = {
+        "density": np.clip(d, 0.0, 1.0),
+        "bend": np.radians(ev["bend"][:, 0]),
+        "spin": np.radians(ev["spin"][:, 0]),
+        "scale": ev["scale"],
+        "tint": ev["colour"],
+    }
+    if np.any(ev["scale"] <= 0):
+        bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
+        raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
+                         f"x = {P[bad].tolist()}")
+    if np.any(ev["colour"] < 0):
+        raise FieldError("fields.colour: must be >= 0")
+    return fields, cells_mod.tangent_frame(N, ev.get("orientation"))
 
 
 def check_cell_size(params, kernel: Kernel, max_scale: float):
