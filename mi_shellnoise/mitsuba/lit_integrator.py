@@ -54,12 +54,13 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import hashing
+from . import streams
 from .ea_integrator import ShellNoiseEA, _rgb
-from .gaussian import GaussianRecords, along_ray, one_minus_exp
+from .gaussian import GaussianRecords, one_minus_exp
 from .grid import CandidateGrid, spatial_order
 from .phase import Phase
-from .tracer import Tracer, lane_key, uniform
+from .streams import lane_key, uniform
+from .tracer import Tracer
 
 NO_SKIP = 0xFFFFFFFF
 
@@ -83,22 +84,32 @@ class ShellNoiseLit(ShellNoiseEA):
         self.sheet = mi.Bool(np.asarray(gs.flat))
         return self
 
+    @classmethod
+    def of_noise(cls, noise, max_depth, background, emission):
+        """``shellnoise_lit`` tracing a scene noise (a ``medium.ShellNoiseMedium``: its
+        tracer, sheets, albedo and phase) with this ``max_depth``, ``background`` and
+        ``emission``: the kernels ``shellnoise_path`` hands a scene to when it needs no
+        more (``path_integrator.choose_kernel``)."""
+        props = mi.Properties()
+        props["max_depth"] = int(max_depth)
+        props["emission"] = float(emission)
+        props["cell_factor"] = float(noise.cell_factor)
+        lit = cls(props)
+        lit.background = [float(v) for v in background]
+        lit.albedo = [float(v) for v in dr.ravel(noise.albedo)][:3]
+        lit.phase = noise.phase
+        lit.tracer, lit.sheet, lit.empty = noise.tracer, noise.sheet, False
+        return lit
+
     def _lights(self, scene):
         return [e for e in scene.emitters() if not e.is_environment()]
 
     def _axis(self, gid, active):
-        if not self.phase.needs_axis:
-            return None
-        return dr.gather(mi.Vector3f, self.tracer.rec.axis, gid, active)
+        """The long axis of record ``gid`` where the phase needs it, else None."""
+        return self.tracer.axis(gid, active) if self.phase.needs_axis else None
 
     def _skip(self, gid, active):
         return dr.select(active & dr.gather(mi.Bool, self.sheet, gid, active), gid, NO_SKIP)
-
-    def _sheet_tau(self, gid, o, d, active):
-        """Optical depth of record ``gid`` along the whole line o + t d (closed form)."""
-        W, mean, sz, pref, _ = self.tracer.rec.gather(gid, active)
-        rg = along_ray(W, mean, sz, pref, o, d, self.tracer.rc)
-        return rg.optical_depth(mi.Float(-dr.inf), mi.Float(dr.inf))
 
     def _sheet_factor(self, gid, o, d, x, wl, active):
         """Exact sheet limit of single scattering: an event inside a thin slab sees the light
@@ -108,8 +119,8 @@ class ShellNoiseLit(ShellNoiseEA):
         back-lit   tau_c (e^-tau_l - e^-tau_c) / ((tau_c - tau_l)(1 - e^-tau_c))
         (the limit of a slab of thickness -> 0 at fixed optical depth). 1 for volumes."""
         sheet = active & dr.gather(mi.Bool, self.sheet, gid, active)
-        tc = self._sheet_tau(gid, o, d, sheet)
-        tl = self._sheet_tau(gid, x, wl, sheet)
+        tc = self.tracer.line_depth(gid, o, d, sheet)
+        tl = self.tracer.line_depth(gid, x, wl, sheet)
         W = self.tracer.rec.frame(gid, sheet)
         n = mi.Vector3f(W[2, 0], W[2, 1], W[2, 2])           # sheet normal (row Q_2)
         front = dr.dot(d, n) * dr.dot(wl, n) < 0
@@ -167,8 +178,8 @@ class ShellNoiseLit(ShellNoiseEA):
         if scatter:
             x = ray.o + t * ray.d
             beta = dr.select(ev, w * albedo * col, 0.0)
-            h = self._offset(key, 1 << 23)
-            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev, ray.o, h)
+            h = self._offset(key, streams.LIT_OFFSET)
+            L += beta * self._direct(scene, x, ray.d, gid, key, streams.LIGHT, ev, ray.o, h)
             if self.max_depth > 2:
                 L = self._bounces(scene, x, mi.Vector3f(ray.d), gid, beta, L, key, ev,
                                   albedo, emission, h)
@@ -181,9 +192,9 @@ class ShellNoiseLit(ShellNoiseEA):
         h = mi.Float(0.0) if h is None else h
 
         def body(depth, x, d, gid, beta, L, act, h):
-            k = hashing.pcg(key + depth * 0x9E3779B9)
+            k = streams.vertex_key(key, depth)
             t_axis = self._axis(gid, act)
-            n = 1 << 22
+            n = streams.PHASE
             wo, wgt, _ = self.phase.sample(d, uniform(k, n), uniform(k, n + 1), t_axis,
                                            uniform(k, n + 2), uniform(k, n + 3), h)
             beta = beta * wgt
@@ -195,8 +206,8 @@ class ShellNoiseLit(ShellNoiseEA):
             beta = dr.select(ev, beta * w * albedo * col, 0.0)
             x_prev = x
             x = dr.select(ev, x + t * wo, x)
-            h2 = self._offset(k, 1 << 23)
-            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev, x_prev, h2)
+            h2 = self._offset(k, streams.LIT_OFFSET)
+            L += beta * self._direct(scene, x, wo, g2, k, streams.LIGHT, ev, x_prev, h2)
             act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1)
             return depth + 1, x, wo, g2, beta, L, act, (h if h2 is None else h2)
         state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active), h),
