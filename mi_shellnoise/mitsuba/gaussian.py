@@ -66,6 +66,7 @@ class GaussianRecords:
         rows = np.zeros((len(gs), ROW), np.float32)
         rows[:, 0:9], rows[:, 9:12] = r["W"], r["mean"]
         rows[:, 12], rows[:, 13] = r["sz"], r["pref"]
+        rows[:, 14] = np.arange(len(gs), dtype=np.uint32).view(np.float32)    # uid (i, 0)
         self.geom = packet_array(rows)
         self.colour = mi.Float(r["colour"].ravel())
         self.axis = mi.Float(long_axis(gs).astype(np.float32).ravel()) if with_axis else None
@@ -101,15 +102,28 @@ class GaussianRecords:
         """The colours of the Gaussians ``idx``."""
         return dr.gather(mi.Color3f, self.colour, mi.UInt32(idx), active)
 
-    def gather(self, idx, active=True, colour=True):
+    def gather(self, idx, active=True, colour=True, uid=False):
         """(W, mean, sz, pref, colour) of the Gaussians ``idx`` (mi.UInt32): one packet load
         of the 16-float row, the colour apart (unused, it is never loaded; ``colour=False``:
-        None)."""
+        None); with ``uid``, also the records' uid (two UInt32 from the row's spare floats:
+        the same for every record of one Gaussian, ``pool``)."""
         idx = mi.UInt32(idx)
         g = dr.gather(mi.ArrayXf, self.geom, idx, active, shape=(ROW, dr.width(idx)))
         W = mi.Matrix3f(g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
-        return (W, mi.Point3f(g[9], g[10], g[11]), mi.Float(g[12]), mi.Float(g[13]),
-                self.colour_of(idx, active) if colour else None)
+        out = (W, mi.Point3f(g[9], g[10], g[11]), mi.Float(g[12]), mi.Float(g[13]),
+               self.colour_of(idx, active) if colour else None)
+        if uid:
+            out += ((dr.reinterpret_array(mi.UInt32, mi.Float(g[14])),
+                     dr.reinterpret_array(mi.UInt32, mi.Float(g[15]))),)
+        return out
+
+    def uid_of(self, idx, active=True):
+        """The uid (two UInt32) of records ``idx``."""
+        idx = mi.UInt32(idx)
+        return (dr.reinterpret_array(mi.UInt32, dr.gather(mi.Float, self.geom, idx * ROW + 14,
+                                                          active)),
+                dr.reinterpret_array(mi.UInt32, dr.gather(mi.Float, self.geom, idx * ROW + 15,
+                                                          active)))
 
 
 def packet_array(rows: np.ndarray):

@@ -51,63 +51,14 @@ def spatial_order(gs: GaussianSet) -> GaussianSet:
     return gs.subset(np.argsort(morton.interleave(q, 10), kind="stable"))
 
 
-class CandidateGrid:
-    """Dense uniform grid with CSR candidate lists (host build in numpy, device arrays)."""
+class GridWalk:
+    """The 3D-DDA over a lattice of cubic cells in bricks of 8^3 (``d_lo``, ``d_res``,
+    ``d_rb``, ``d_inv_cell``), with empty-brick skipping: the walk every tracer uses. A
+    subclass supplies ``lookup(cell, active)``: (start, end) of a cell's list, whether its
+    brick holds any, and whether its brick is missing (a region not resident yet:
+    ``pool.PagedGrid``; never in a ``CandidateGrid``)."""
 
-    def __init__(self, gs: GaussianSet, centre=(0, 0, 0), cell: float | None = None,
-                 cell_factor: float = None, max_cells: int = 1 << 27):
-        cell_factor = DEFAULT_CELL_FACTOR if cell_factor is None else cell_factor
-        lo, hi = support_boxes(gs, centre)
-        if len(gs) == 0:
-            lo, hi = np.zeros((1, 3)), np.ones((1, 3))
-        if cell is None:
-            side = np.max(hi - lo, axis=1)
-            cell = cell_factor * float(np.median(side))
-        # Pad every box (a sheet's has zero thickness) by more than float32 rounding of the
-        # walk, so a Gaussian on or near a cell face is listed on both sides: the segment that
-        # holds its jump then always lists it, and the walk never ends exactly on a sheet.
-        eps = 1e-4 * cell + 4e-7 * float(np.abs(np.concatenate([lo, hi])).max())
-        lo, hi = lo - eps, hi + eps
-        blo, bhi = lo.min(0), hi.max(0)
-        ext = bhi - blo
-        cell = max(float(cell), float(ext.max()) / 4096)
-        while np.prod(np.ceil(ext / cell)) > max_cells:
-            cell *= 1.25
-        blo, res = candidates.lattice(lo, hi, cell)
-        self.cell, self.res, self.lo = cell, res, blo
-        c0, c1 = candidates.cell_ranges(lo[:len(gs)], hi[:len(gs)], blo, cell, res)
-        g, ijk = candidates.pairs(c0, c1)
-        self.entries_box = int(len(g))
-        if len(gs):          # box cells the ellipsoid provably misses: dropped, exactly
-            out = candidates.outside_support(gs.mean - np.asarray(centre, np.float64),
-                                             gs.frame, gs.scale, gs.truncation, g, ijk, blo,
-                                             cell, eps)
-            g, ijk = g[~out], ijk[~out]
-        brick_slot, offsets, items, counts = candidates.brick_lists(g, ijk, res, BRICK)
-        rb = (res + BRICK - 1) // BRICK                                  # brick grid
-        occupied = np.count_nonzero(brick_slot != EMPTY)
-        self.entries = int(len(items))
-        self.ncells = int(np.prod(res))
-        self.bricks, self.occupied = int(np.prod(rb)), int(occupied)
-        self.max_per_cell = int(counts.max()) if len(counts) else 0
-        self.offsets = mi.UInt32(offsets)
-        self.brick_slot = mi.UInt32(brick_slot)
-        self.items = mi.UInt32(items)
-        self.d_rb = dr.opaque(mi.Vector3i, [int(v) for v in rb])
-        self.d_lo = dr.opaque(mi.Point3f, [float(v) for v in blo])
-        self.d_res = dr.opaque(mi.Vector3i, [int(v) for v in res])
-        self.d_inv_cell = dr.opaque(mi.Float, 1.0 / cell)
-
-    @property
-    def nbytes(self) -> int:
-        return 4 * (self.bricks + self.occupied * BRICK ** 3 + 1 + self.entries)
-
-    def stats(self) -> dict:
-        return {"cells": self.ncells, "res": self.res.tolist(), "cell": self.cell,
-                "bricks": self.bricks, "occupied_bricks": self.occupied,
-                "entries": self.entries, "entries_box": self.entries_box,
-                "max_per_cell": self.max_per_cell,
-                "bytes": self.nbytes}
+    paged = False
 
     # ------------------------------------------------------------------ traced helpers
 
@@ -166,21 +117,6 @@ class CandidateGrid:
         t_new = dr.select(ki > 0, t_next + k * dr.select(moving, t_step, 0.0), t_next)
         return cell + step * ki, t_new, t_far
 
-    def cell_range(self, cell, active=True, occupancy=False):
-        """[start, end) of the candidate list of ``cell`` (Vector3i, inside the grid); with
-        ``occupancy``, also whether its brick holds any candidates."""
-        b = cell >> 3
-        slot = dr.gather(mi.UInt32, self.brick_slot,
-                         mi.UInt32(b.x + self.d_rb.x * (b.y + self.d_rb.y * b.z)), active)
-        occ = mi.Bool(active) & (slot != EMPTY)
-        loc = cell & 7
-        gi = slot * (BRICK ** 3) + mi.UInt32(loc.x + BRICK * (loc.y + BRICK * loc.z))
-        start = dr.gather(mi.UInt32, self.offsets, gi, occ)
-        end = dr.gather(mi.UInt32, self.offsets, gi + 1, occ)
-        if occupancy:
-            return dr.select(occ, start, 0), dr.select(occ, end, 0), occ
-        return dr.select(occ, start, 0), dr.select(occ, end, 0)
-
     def advance(self, occupied, cell, t_next, t_step, step, t_exit, active=True):
         """One step of the walk with empty-space skipping: (segment end, cell, t_next). In an
         occupied brick the next cell (``dda_advance``); in an empty one the brick's exit, in a
@@ -198,10 +134,94 @@ class CandidateGrid:
 
     def enter(self, cell, t_next, t_step, step, t_exit, active=True):
         """A walk entering ``cell``: (start, end) of its list, the end of its segment, and
-        the walk's next cell and t_next (``cell_range``, then ``advance``)."""
-        start, end, occ = self.cell_range(cell, active, occupancy=True)
+        the walk's next cell and t_next (``cell_range``, then ``advance``). A brick that is
+        not resident reads as empty: a lane that meets one is to be run again once it is
+        (``pool``); ``enter_checked`` also says which lanes met one."""
+        return self.enter_checked(cell, t_next, t_step, step, t_exit, active)[:5]
+
+    def enter_checked(self, cell, t_next, t_step, step, t_exit, active=True):
+        """``enter``'s values and the lanes whose cell's brick is not resident."""
+        start, end, occ, miss = self.lookup(cell, active)
         t_out, cell_n, t_next = self.advance(occ, cell, t_next, t_step, step, t_exit, active)
-        return start, end, t_out, cell_n, t_next
+        return start, end, t_out, cell_n, t_next, miss
 
     def in_grid(self, cell):
         return dr.all((cell >= 0) & (cell < self.d_res))
+
+
+class CandidateGrid(GridWalk):
+    """Dense uniform grid with CSR candidate lists (host build in numpy, device arrays)."""
+
+    def __init__(self, gs: GaussianSet, centre=(0, 0, 0), cell: float | None = None,
+                 cell_factor: float = None, max_cells: int = 1 << 27):
+        cell_factor = DEFAULT_CELL_FACTOR if cell_factor is None else cell_factor
+        lo, hi = support_boxes(gs, centre)
+        if len(gs) == 0:
+            lo, hi = np.zeros((1, 3)), np.ones((1, 3))
+        if cell is None:
+            side = np.max(hi - lo, axis=1)
+            cell = cell_factor * float(np.median(side))
+        # Pad every box (a sheet's has zero thickness) by more than float32 rounding of the
+        # walk, so a Gaussian on or near a cell face is listed on both sides: the segment that
+        # holds its jump then always lists it, and the walk never ends exactly on a sheet.
+        eps = 1e-4 * cell + 4e-7 * float(np.abs(np.concatenate([lo, hi])).max())
+        lo, hi = lo - eps, hi + eps
+        blo, bhi = lo.min(0), hi.max(0)
+        ext = bhi - blo
+        cell = max(float(cell), float(ext.max()) / 4096)
+        while np.prod(np.ceil(ext / cell)) > max_cells:
+            cell *= 1.25
+        blo, res = candidates.lattice(lo, hi, cell)
+        self.cell, self.res, self.lo = cell, res, blo
+        c0, c1 = candidates.cell_ranges(lo[:len(gs)], hi[:len(gs)], blo, cell, res)
+        g, ijk = candidates.pairs(c0, c1)
+        self.entries_box = int(len(g))
+        if len(gs):          # box cells the ellipsoid provably misses: dropped, exactly
+            out = candidates.outside_support(gs.mean - np.asarray(centre, np.float64),
+                                             gs.frame, gs.scale, gs.truncation, g, ijk, blo,
+                                             cell, eps)
+            g, ijk = g[~out], ijk[~out]
+        brick_slot, offsets, items, counts = candidates.brick_lists(g, ijk, res, BRICK)
+        rb = (res + BRICK - 1) // BRICK                                  # brick grid
+        occupied = np.count_nonzero(brick_slot != EMPTY)
+        self.entries = int(len(items))
+        self.ncells = int(np.prod(res))
+        self.bricks, self.occupied = int(np.prod(rb)), int(occupied)
+        self.max_per_cell = int(counts.max()) if len(counts) else 0
+        self.offsets = mi.UInt32(offsets)
+        self.brick_slot = mi.UInt32(brick_slot)
+        self.items = mi.UInt32(items)
+        self.d_rb = dr.opaque(mi.Vector3i, [int(v) for v in rb])
+        self.d_lo = dr.opaque(mi.Point3f, [float(v) for v in blo])
+        self.d_res = dr.opaque(mi.Vector3i, [int(v) for v in res])
+        self.d_inv_cell = dr.opaque(mi.Float, 1.0 / cell)
+
+    @property
+    def nbytes(self) -> int:
+        return 4 * (self.bricks + self.occupied * BRICK ** 3 + 1 + self.entries)
+
+    def stats(self) -> dict:
+        return {"cells": self.ncells, "res": self.res.tolist(), "cell": self.cell,
+                "bricks": self.bricks, "occupied_bricks": self.occupied,
+                "entries": self.entries, "entries_box": self.entries_box,
+                "max_per_cell": self.max_per_cell,
+                "bytes": self.nbytes}
+
+    def cell_range(self, cell, active=True, occupancy=False):
+        """[start, end) of the candidate list of ``cell`` (Vector3i, inside the grid); with
+        ``occupancy``, also whether its brick holds any candidates."""
+        b = cell >> 3
+        slot = dr.gather(mi.UInt32, self.brick_slot,
+                         mi.UInt32(b.x + self.d_rb.x * (b.y + self.d_rb.y * b.z)), active)
+        occ = mi.Bool(active) & (slot != EMPTY)
+        loc = cell & 7
+        gi = slot * (BRICK ** 3) + mi.UInt32(loc.x + BRICK * (loc.y + BRICK * loc.z))
+        start = dr.gather(mi.UInt32, self.offsets, gi, occ)
+        end = dr.gather(mi.UInt32, self.offsets, gi + 1, occ)
+        if occupancy:
+            return dr.select(occ, start, 0), dr.select(occ, end, 0), occ
+        return dr.select(occ, start, 0), dr.select(occ, end, 0)
+
+    def lookup(self, cell, active=True):
+        """``cell_range`` with occupancy, and no brick missing."""
+        return (*self.cell_range(cell, active, occupancy=True), mi.Bool(False))

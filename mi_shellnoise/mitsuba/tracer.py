@@ -37,6 +37,8 @@ from .gaussian import (INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, _line_form
 from .grid import CandidateGrid
 from .streams import IN_CELL, lane_key, uniform, walk_key  # noqa: F401 (lane_key: importers)
 
+NO_SKIP = 0xFFFFFFFF     # no record to skip (a ray that does not leave a sheet)
+
 A_STOP = 40.0
 QUEUE_LANES = 4096  # persistent lanes of ``transmittance_queue`` (1024 to 32768 measured alike
                     # on this 2-core CPU, 65536 lost the gain: lanes that find no ray idle)
@@ -66,19 +68,33 @@ class Tracer:
         self.rc = records.truncation
 
     # ---------------------------------------------------------------- per-cell sums
-    def _ray_gaussian(self, i, o, d, active, skip=None):
+    def skip_id(self, skip, active=True):
+        """The uid of record ``skip`` (a UInt32 record index, or ``NO_SKIP``: none), which
+        the walks compare with their candidates' (a Gaussian has one record per region it
+        reaches: the uid is the same in each); None stays None."""
+        if skip is None:
+            return None
+        on = mi.Bool(active) & (mi.UInt32(skip) != NO_SKIP)
+        lo, hi = self.rec.uid_of(skip, on)
+        return dr.select(on, lo, NO_SKIP), dr.select(on, hi, NO_SKIP)
+
+    def _gather(self, i, active, skip, colour):
+        """(record index, W, mean, sz, pref, colour) of list entry i; a record whose uid is
+        ``skip``'s (the sheet a ray leaves: ignored) has pref 0."""
         gid = dr.gather(mi.UInt32, self.grid.items, i, active)
-        W, mean, sz, pref, colour = self.rec.gather(gid, active)
-        if skip is not None:         # a ray leaving a sheet it scattered on ignores that sheet
-            pref = dr.select(gid == skip, 0.0, pref)
+        if skip is None:
+            return (gid, *self.rec.gather(gid, active, colour=colour))
+        W, mean, sz, pref, c, (lo, hi) = self.rec.gather(gid, active, colour=colour, uid=True)
+        pref = dr.select((lo == skip[0]) & (hi == skip[1]), 0.0, pref)
+        return gid, W, mean, sz, pref, c
+
+    def _ray_gaussian(self, i, o, d, active, skip=None):
+        _, W, mean, sz, pref, colour = self._gather(i, active, skip, True)
         return along_ray(W, mean, sz, pref, o, d, self.rc), colour
 
     def _segment(self, i, o, d, t0, t1, active, skip=None):
         """Optical depth over [t0, t1] of list entry i (``gaussian.segment_depth``)."""
-        gid = dr.gather(mi.UInt32, self.grid.items, i, active)
-        W, mean, sz, pref, _ = self.rec.gather(gid, active)
-        if skip is not None:
-            pref = dr.select(gid == skip, 0.0, pref)
+        _, W, mean, sz, pref, _ = self._gather(i, active, skip, False)
         return segment_depth(W, mean, sz, pref, o, d, t0, t1, self.rc, active)
 
     def segment_depth(self, start, end, o, d, t0, t1, active=True, skip=None):
@@ -106,10 +122,7 @@ class Tracer:
 
         def body(i, S, Wsum, t_min, col, gid):
             act = i < end
-            g_i = dr.gather(mi.UInt32, self.grid.items, i, act)
-            W, mean, sz, pref, _ = self.rec.gather(g_i, act, colour=False)
-            if skip is not None:     # a ray leaving a sheet it scattered on ignores that sheet
-                pref = dr.select(g_i == skip, 0.0, pref)
+            g_i, W, mean, sz, pref, _ = self._gather(i, act, skip, False)
             wh = _whitened(W, mean, sz, o, d)
 
             def meets(i, S, Wsum, t_min, col, gid, g_i, pref, *wh):
@@ -181,24 +194,33 @@ class Tracer:
         return na, dr.select(na > 0, col / dr.select(na > 0, na, 1.0), 0.0)
 
     # ---------------------------------------------------------------- along a ray
-    def depth(self, o, d, tmax, active=True, skip=None):
+    # Every walk takes ``skip`` as a record index (``NO_SKIP``: none) and compares uids
+    # (``skip_id``). With ``checked``, a walk also returns the lanes that met a brick that
+    # is not resident (``pool.PagedGrid``): their values are to be thrown away and the walk
+    # run again once the brick is there; a lane stops at the first such brick.
+    def depth(self, o, d, tmax, active=True, skip=None, checked=False):
         """Total optical depth A(tmax) of rays (shadow rays, absorption-only images)."""
         g = self.grid
+        skip = self.skip_id(skip, active)
         t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
         act = mi.Bool(active) & (t < t_exit)
 
-        def body(act, t, cell, t_next, A):
-            start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
+        def body(act, t, cell, t_next, A, flt):
+            start, end, t_out, cell_n, t_next, miss = g.enter_checked(
+                cell, t_next, t_step, step, t_exit, act)
+            flt |= miss
+            act &= ~miss
             A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act, skip),
                            TAU_MAX)
             cell = cell_n
             act &= (t_out < t_exit) & (A < A_STOP) & g.in_grid(cell)
-            return act, t_out, cell, t_next, A
-        _, _, _, _, A = dr.while_loop((act, t, cell, t_next, mi.Float(0.0)),
-                                      lambda act, *_: act, body, label="depth")
-        return A
+            return act, t_out, cell, t_next, A, flt
+        state = dr.while_loop((act, t, cell, t_next, mi.Float(0.0), mi.Bool(False)),
+                              lambda act, *_: act, body, label="depth")
+        return (state[4], state[5]) if checked else state[4]
 
-    def transmittance(self, o, d, tmax, key, active=True, skip=None, log_rr=None):
+    def transmittance(self, o, d, tmax, key, active=True, skip=None, log_rr=None,
+                      checked=False):
         """Unbiased estimate of T = exp(-A(tmax)): the closed-form walk of ``depth``, with
         Russian roulette once the running estimate falls below ``exp(log_rr)`` (a Float, per
         lane; None or -inf: no roulette, the closed form itself). Roulette after a cell whose
@@ -208,38 +230,42 @@ class Tracer:
         after a few cells with probability 1 - T_run / t_rr instead of walking out of it.
         The estimate is exact where T >= t_rr (at most one roulette step from t_rr)."""
         g = self.grid
+        skip = self.skip_id(skip, active)
         t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
         act = mi.Bool(active) & (t < t_exit)
         lrr = None if log_rr is None else mi.Float(log_rr)
 
-        def body(act, t, cell, t_next, logT, n):
-            start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
+        def body(act, t, cell, t_next, logT, n, flt):
+            start, end, t_out, cell_n, t_next, miss = g.enter_checked(
+                cell, t_next, t_step, step, t_exit, act)
+            flt |= miss
+            act &= ~miss
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             logT = past_cell(logT, tau, lrr, key, n, act)
             act &= (t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n)
-            return act, t_out, cell_n, t_next, logT, n + 1
-        state = dr.while_loop((act, t, cell, t_next, mi.Float(0.0), mi.UInt32(0)),
-                              lambda act, *_: act, body, label="transmittance")
-        return dr.exp(state[4])
+            return act, t_out, cell_n, t_next, logT, n + 1, flt
+        state = dr.while_loop((act, t, cell, t_next, mi.Float(0.0), mi.UInt32(0),
+                               mi.Bool(False)), lambda act, *_: act, body,
+                              label="transmittance")
+        T = dr.exp(state[4])
+        return (T, state[6]) if checked else T
 
-    def transmittance_queue(self, o, d, tmax, key, skip, log_rr=None, lanes=None):
+    def transmittance_queue(self, o, d, tmax, key, skip, log_rr=None, lanes=None,
+                            checked=False):
         """``transmittance`` of a batch of rays (arrays of one width M: o, d, tmax, key, skip,
         log_rr a Float per ray or None), walked by persistent lanes: ``lanes`` lanes each take
         the next ray from a shared counter (``dr.scatter_inc``) when theirs ends, and a lane
         moves to its next cell as soon as its list ends (one flat loop: no lane waits for its
         packet's longest list or longest ray). Each ray's walk, sums and roulette numbers are
         those of ``transmittance`` (same cells, same candidates in the same order, same
-        uniforms), so the estimates are the same. Measured on the fur bunny (``shellnoise
-        bench walk``'s rays, random directions): 0.64 to 0.69x the time of the nested walk
-        without roulette, 0.73 to 0.75x with ``rr_transmittance`` 0.75. (Persistent lanes with
-        a nested loop, a cell's list summed per step, were 1.07x slower on the production
-        shot than this flat loop.)
-        """
+        uniforms), so the estimates are the same. With ``checked``: (T, rays that met a
+        missing brick)."""
         g = self.grid
         m = dr.width(o)
         out = dr.zeros(mi.Float, m)
+        faults = dr.zeros(mi.Bool, m)
         if m == 0:
-            return out
+            return (out, faults) if checked else out
         if lanes is None:     # a GPU wants a thread per ray (untested here: no GPU)
             lanes = QUEUE_LANES if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else m
         lanes = min(m, lanes)
@@ -258,19 +284,21 @@ class Tracer:
             t, t_exit, cell, t_next, t_step, step = g.dda_start(
                 oo, dd, dr.gather(mi.Float, tmax, idx, ok))
             live = ok & (t < t_exit)
-            start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, live)
-            return (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step,
-                    start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
-                    dr.gather(mi.UInt32, skip, idx, ok),
-                    dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f)
+            start, end, t_out, cell_n, t_next, miss = g.enter_checked(
+                cell, t_next, t_step, step, t_exit, live)
+            sk = self.skip_id(dr.gather(mi.UInt32, skip, idx, ok), ok)
+            return (ok, idx, live & ~miss, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step,
+                    step, start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
+                    sk, dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f, miss)
 
         def move(t, t_out, i, end, cell_n, t_next, t_step, step, t_exit):
             """On to the next cell (traced in the branch of the lanes that step)."""
-            s2, e2, to2, cn2, tn2 = g.enter(cell_n, t_next, t_step, step, t_exit, True)
-            return t_out, to2, s2, e2, cn2, tn2, t_step, step, t_exit
+            s2, e2, to2, cn2, tn2, miss = g.enter_checked(cell_n, t_next, t_step, step, t_exit,
+                                                          True)
+            return t_out, to2, s2, e2, cn2, tn2, t_step, step, t_exit, miss
 
         def body(ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
-                 end, tau, logT, n, k, sk, lrr):
+                 end, tau, logT, n, k, sk, lrr, flt):
             # a lane at the end of its cell's list closes the cell and steps on, then (in the
             # same step) takes a candidate of its cell: a step per candidate or empty cell
             fin = live & (i >= end)
@@ -280,29 +308,33 @@ class Tracer:
             live &= ~fin | ((t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n))
             mv = fin & live
             # stepping on and fetching a ray are real branches (``dr.if_stmt``), taken only
-            # when some lane of the packet needs them (0.92x the time of computing both for
-            # every lane at every step and selecting)
-            t, t_out, i, end, cell_n, t_next, *_ = dr.if_stmt(
+            # when some lane of the packet needs them
+            t, t_out, i, end, cell_n, t_next, _, _, _, miss = dr.if_stmt(
                 (t, t_out, i, end, cell_n, t_next, t_step, step, t_exit), mv, move,
-                lambda *s: s, label="queue_move")
+                lambda *s: (*s, mi.Bool(False)), label="queue_move")
+            miss &= mv
+            flt |= miss
+            live &= ~miss
             has = live & (i < end)
             tau = dr.select(has, tau + self._segment(i, oo, dd, t, t_out, has, sk), tau)
             i = dr.select(has, i + 1, i)
             done = ok & ~live                         # the ray is through: next one
             dr.scatter(out, dr.exp(logT), idx, done & (idx < M))
+            if checked:
+                dr.scatter(faults, flt, idx, done & (idx < M))
             state = (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
-                     end, tau, logT, n, k, sk, lrr)
+                     end, tau, logT, n, k, sk, lrr, flt)
             return dr.if_stmt(state, done, fetch, lambda *s: s, label="queue_fetch")
         # every lane starts without a ray (idx = M): its first iteration fetches one
         z3f, z3i = mi.Vector3f(0.0), mi.Vector3i(0)
         init = (dr.full(mi.Bool, True, lanes), dr.zeros(mi.UInt32, lanes) + M,
                 dr.full(mi.Bool, False, lanes), mi.Point3f(z3f), mi.Vector3f(z3f), zero_f,
                 zero_f, zero_f, z3i, mi.Vector3f(z3f), mi.Vector3f(z3f), z3i, zero_u, zero_u,
-                zero_f, zero_f, zero_u, zero_u, zero_u, zero_f)
+                zero_f, zero_f, zero_u, zero_u, (zero_u, zero_u), zero_f, mi.Bool(False))
         dr.while_loop(init, lambda ok, *_: ok, body, label="transmittance_queue")
-        return out
+        return (out, faults) if checked else out
 
-    def segment_event(self, o, d, tmax, key, closed, analog, skip=None):
+    def segment_event(self, o, d, tmax, key, closed, analog, skip=None, checked=False):
         """The event cell of a segment, per lane: ``sample_event``'s on lanes ``closed`` (the
         closed form, an event forced), the analog free flight's on lanes ``analog``. Both
         visit the same cells, sum the same depths and draw the cell's decision from uniform n
@@ -317,33 +349,37 @@ class Tracer:
         event is the cell's first given one there (memorylessness of the event process).
 
         One flat loop: a lane whose cell list ends closes the cell (its decision) and steps
-        on, then takes a candidate of its new cell, in the same step (0.98x the time of the
-        nested loop, a cell per step, on the production shot)."""
+        on, then takes a candidate of its new cell, in the same step."""
         g = self.grid
         active = mi.Bool(closed) | analog
+        skip = self.skip_id(skip, active)
         t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
         act = active & (t < t_exit)
-        start, end, t_out, cell_n, t_next = g.enter(cell, t_next, t_step, step, t_exit, act)
+        start, end, t_out, cell_n, t_next, miss0 = g.enter_checked(cell, t_next, t_step, step,
+                                                                   t_exit, act)
         z, zu = mi.Float(0.0), mi.UInt32(0)
 
         def move(t, t_out, start, end, cell_n, t_next, n):
             """On to the next cell with candidates: an empty cell on the way would only count
             (its depth is 0: no event, no pick, A unchanged), so it is passed here, counted
-            in n, unless the walk ends in it."""
-            s2, e2, to2, cn2, tn2 = g.enter(cell_n, t_next, t_step, step, t_exit, True)
+            in n, unless the walk ends in it (or the cell's brick is missing)."""
+            s2, e2, to2, cn2, tn2, m2 = g.enter_checked(cell_n, t_next, t_step, step, t_exit,
+                                                        True)
 
-            def empty(t, s2, e2, to2, cn2, tn2, n):
-                return (s2 == e2) & (to2 < t_exit) & g.in_grid(cn2)
+            def empty(t, s2, e2, to2, cn2, tn2, n, m2):
+                return (s2 == e2) & (to2 < t_exit) & g.in_grid(cn2) & ~m2
 
-            def skip(t, s2, e2, to2, cn2, tn2, n):
-                s3, e3, to3, cn3, tn3 = g.enter(cn2, tn2, t_step, step, t_exit, True)
-                return to2, s3, e3, to3, cn3, tn3, n + 1
-            t, s2, e2, to2, cn2, tn2, n = dr.while_loop(
-                (t_out, s2, e2, to2, cn2, tn2, n), empty, skip, label="segment_event_skip")
-            return t, to2, s2, e2, cn2, tn2, n
+            def past(t, s2, e2, to2, cn2, tn2, n, m2):
+                s3, e3, to3, cn3, tn3, m3 = g.enter_checked(cn2, tn2, t_step, step, t_exit,
+                                                            True)
+                return to2, s3, e3, to3, cn3, tn3, n + 1, m3
+            t, s2, e2, to2, cn2, tn2, n, m2 = dr.while_loop(
+                (t_out, s2, e2, to2, cn2, tn2, n, m2), empty, past,
+                label="segment_event_skip")
+            return t, to2, s2, e2, cn2, tn2, n, m2
 
         def body(act, t, t_out, cell_n, t_next, start, i, end, tau, A, Wsum, n, chosen, s0,
-                 s1, ta, tb):
+                 s1, ta, tb, flt):
             fin = act & (i >= end)
             tau = dr.minimum(tau, TAU_MAX)
             u = uniform(key, n)
@@ -360,33 +396,42 @@ class Tracer:
             act &= ~fin | ((t_out < t_exit) & g.in_grid(cell_n)
                            & dr.select(analog, ~take, A < A_STOP))
             mv = fin & act
-            t, t_out, start, end, cell_n, t_next, n = dr.if_stmt(
-                (t, t_out, start, end, cell_n, t_next, n), mv, move, lambda *s: s,
-                label="segment_event_move")
+            t, t_out, start, end, cell_n, t_next, n, miss = dr.if_stmt(
+                (t, t_out, start, end, cell_n, t_next, n), mv, move,
+                lambda *s: (*s, mi.Bool(False)), label="segment_event_move")
+            miss &= mv
+            flt |= miss
+            act &= ~miss
             i = dr.select(mv, start, i)
             has = act & (i < end)
             tau = dr.select(has, tau + self._segment(i, o, d, t, t_out, has, skip), tau)
             i = dr.select(has, i + 1, i)
             return (act, t, t_out, cell_n, t_next, start, i, end, tau, A, Wsum, n, chosen, s0,
-                    s1, ta, tb)
-        state = dr.while_loop((act, t, t_out, cell_n, t_next, start, mi.UInt32(start), end, z,
-                               z, z, zu, mi.Bool(False), zu, zu, z, z),
+                    s1, ta, tb, flt)
+        state = dr.while_loop((act & ~miss0, t, t_out, cell_n, t_next, start, mi.UInt32(start),
+                               end, z, z, z, zu, mi.Bool(False), zu, zu, z, z, miss0),
                               lambda act, *_: act, body, label="segment_event")
-        return state[9], tuple(state[12:])
+        if checked:
+            return state[9], tuple(state[12:17]), state[17]
+        return state[9], tuple(state[12:17])
 
-    def sample_event(self, o, d, tmax, key, active=True, skip=None, events=1):
+    def sample_event(self, o, d, tmax, key, active=True, skip=None, events=1, checked=False):
         """One walk: total depth A and ``events`` independent reservoir-chosen event cells.
 
-        Returns (A, [(chosen, start, end, ta, tb) per event]).
+        Returns (A, [(chosen, start, end, ta, tb) per event]) (and the faulted lanes).
         """
         g = self.grid
+        skip = self.skip_id(skip, active)
         t, t_exit, cell, t_next, t_step, step = g.dda_start(o, d, tmax)
         act = mi.Bool(active) & (t < t_exit)
         z = mi.Float(0.0)
         zu = mi.UInt32(0)
 
-        def body(act, t, cell, t_next, A, Wsum, n, picks):
-            start, end, t_out, cell_n, t_next_n = g.enter(cell, t_next, t_step, step, t_exit, act)
+        def body(act, t, cell, t_next, A, Wsum, n, picks, flt):
+            start, end, t_out, cell_n, t_next_n, miss = g.enter_checked(
+                cell, t_next, t_step, step, t_exit, act)
+            flt |= miss
+            act &= ~miss
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w
@@ -398,18 +443,20 @@ class Tracer:
             A = dr.minimum(A + tau, TAU_MAX)
             cell, t_next = cell_n, t_next_n
             act &= (t_out < t_exit) & (A < A_STOP) & g.in_grid(cell)
-            return act, t_out, cell, t_next, A, Wsum, n + 1, new
+            return act, t_out, cell, t_next, A, Wsum, n + 1, new, flt
         picks = [(mi.Bool(False), zu, zu, z, z) for _ in range(events)]
-        state = dr.while_loop((act, t, cell, t_next, z, z, mi.UInt32(0), picks),
+        state = dr.while_loop((act, t, cell, t_next, z, z, mi.UInt32(0), picks, mi.Bool(False)),
                               lambda act, *_: act, body, label="sample_event")
+        if checked:
+            return state[4], state[7], state[8]
         return state[4], state[7]
 
-    def first_event(self, o, d, tmax, key, active=True, skip=None):
+    def first_event(self, o, d, tmax, key, active=True, skip=None, checked=False):
         """Exact first event of rays conditioned on one before tmax: (A, event exists, t*,
-        colour and record index of the Gaussian that caused it)."""
-        A, picks = self.sample_event(o, d, tmax, key, active, skip)
+        colour and record index of the Gaussian that caused it) (and the faulted lanes)."""
+        A, picks, flt = self.sample_event(o, d, tmax, key, active, skip, checked=True)
         chosen, t_ev, col, gid = self.event_in(picks[0], o, d, key, active, skip)
-        return A, chosen, t_ev, col, gid
+        return (A, chosen, t_ev, col, gid, flt) if checked else (A, chosen, t_ev, col, gid)
 
     def event_in(self, pick, o, d, key, active, skip=None):
         """The event inside a walk's chosen cell (``pick`` of ``sample_event`` or
@@ -417,22 +464,28 @@ class Tracer:
         Gaussian that caused it), drawn from the lane's ``key``."""
         chosen, s0, s1, ta, tb = pick
         chosen &= mi.Bool(active)
+        skip = self.skip_id(skip, chosen)
         t_ev, col, gid = self.sample_in_cell(s0, s1, o, d, ta, tb, key, chosen, skip)
         if not self.rec.one_colour:        # (one colour: E[colour | event] is that colour)
             sheet = self.rec.gather(gid, chosen)[2] == 0
             col = self.colour_at(s0, s1, o, d, t_ev, col, chosen & ~sheet, skip)
         return chosen, t_ev, col, gid
 
-    def radiance(self, o, d, tmax, sampler, active=True, events=EVENTS):
-        """(emitted radiance (1 - T) n_rgb(t*), transmittance T, t*, event) of rays o + t d;
-        the colour is the mean over ``events`` independent events drawn in the same walk."""
-        key = lane_key(sampler, active)
-        A, picks = self.sample_event(o, d, tmax, key, active, None, events)
+    def radiance(self, o, d, tmax, sampler_or_key, active=True, events=EVENTS,
+                 checked=False):
+        """(emitted radiance (1 - T) n_rgb(t*), transmittance T, t*, event) of rays o + t d
+        (and the faulted lanes); the colour is the mean over ``events`` independent events
+        drawn in the same walk. ``sampler_or_key``: a Mitsuba sampler (the lane's key drawn
+        from it) or the keys themselves."""
+        key = sampler_or_key if isinstance(sampler_or_key, mi.UInt32) else \
+            lane_key(sampler_or_key, active)
+        A, picks, flt = self.sample_event(o, d, tmax, key, active, None, events, checked=True)
         col = mi.Color3f(0.0)
         for k, pick in enumerate(picks):
             chosen, t_ev, c, _ = self.event_in(pick, o, d, walk_key(key, k), active)
             col += dr.select(chosen, c, 0.0)
-        return col * (one_minus_exp(A) / events), dr.exp(-A), t_ev, chosen
+        out = col * (one_minus_exp(A) / events), dr.exp(-A), t_ev, chosen
+        return (*out, flt) if checked else out
 
     # ---------------------------------------------------------------- one record
     def axis(self, gid, active=True):
