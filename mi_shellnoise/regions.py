@@ -125,6 +125,24 @@ def make_lattice(lo, hi, cell: float, rb: int = 2, max_bricks: int = 1 << 26) ->
                    tuple(int(v) for v in regions))
 
 
+def choose_lattice(source, cell_factor: float = DEFAULT_CELL_FACTOR,
+                   max_bricks: int = 1 << 26) -> Lattice:
+    """The lattice of a source: cells of ``cell_factor`` x the median support-box side of
+    its ``sample()`` (what ``mitsuba.grid.CandidateGrid`` measured best), regions of ``rb``^3
+    bricks with ``rb`` the smallest of 1, 2, 4 whose region spans at least 6 shell cells
+    (its halo of one cell then costs at most 1.8x its cells; explicit sources: 2)."""
+    gs = source.sample()
+    if len(gs):
+        lo, hi = candidates.support_boxes(gs.mean, gs.frame, gs.scale, gs.truncation)
+        cell = cell_factor * float(np.median(np.max(hi - lo, axis=1)))
+    else:
+        cell = 1.0
+    h = getattr(source, "h", None)
+    rb = 2 if h is None else next((r for r in (1, 2, 4) if r * BRICK * cell >= 6 * h), 4)
+    lo, hi = source.bounds()
+    return make_lattice(lo, hi, max(cell, 1e-9), rb, max_bricks)
+
+
 # ------------------------------------------------------------------------------ sources
 @dataclass
 class Found:

@@ -41,7 +41,7 @@ import mitsuba as mi
 from .data import build_tracer, load_gaussians
 from .grid import DEFAULT_CELL_FACTOR, spatial_order
 from .streams import MAX_EVENTS
-from .tracer import EVENTS
+from .tracer import EVENTS, lane_key
 
 
 def _rgb(props, name, default=0.0):
@@ -93,9 +93,30 @@ class ShellNoiseEA(mi.SamplingIntegrator):
             raise RuntimeError("shellnoise_ea: no Gaussians (give 'filename' or call "
                                "set_gaussians)")
         Lb, tmax = self.background_radiance(scene, ray, active)
-        L, T, _, _ = self.tracer.radiance(ray.o, ray.d, tmax, sampler, active, self.events)
+        if self.tracer.grid.paged:
+            L, T = self._paged(ray, tmax, sampler, active)
+        else:
+            L, T, _, _ = self.tracer.radiance(ray.o, ray.d, tmax, sampler, active, self.events)
         L = L + T * Lb
         return dr.select(active, L, 0.0), mi.Bool(active), []
+
+    def _paged(self, ray, tmax, sampler, active):
+        """``Tracer.radiance`` over regions generated on demand (``pager.run_lanes``):
+        (emitted radiance, T) per lane."""
+        from .pager import gather_lanes, run_lanes
+        key = lane_key(sampler, active)
+        o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+        n = dr.width(o)
+        act = dr.full(mi.Bool, True, n) & mi.Bool(active)
+        tmax = mi.Float(tmax) + dr.zeros(mi.Float, n)
+        dr.eval(o, d, tmax, key, act)
+
+        def run(idx):
+            oo, dd, tm, kk, aa = gather_lanes(idx, o, d, tmax, key, act)
+            L, T, _, _, flt = self.tracer.radiance(oo, dd, tm, kk, aa, self.events,
+                                                   checked=True)
+            return (L, T), flt
+        return run_lanes([self.tracer.grid.pool], n, run)
 
     def aov_names(self):
         return []

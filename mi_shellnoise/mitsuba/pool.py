@@ -28,7 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from .. import regions as regions_mod
-from .gaussian import ROW, long_axis, records_numpy
+from .gaussian import ROW, GaussianRecords, long_axis, records_numpy
 from .grid import GridWalk
 
 EMPTY = 0xFFFFFFFF               # a brick with nothing in it (known)
@@ -111,6 +111,10 @@ class RegionPool:
         self.now = 0
         self.d_now = dr.opaque(mi.UInt32, 0)
         self.cap = None                            # (records, items, bricks) once allocated
+        # placeholders until the first regions arrive (nothing is resident: never read)
+        self.geom, self.colour = dr.zeros(mi.Float, ROW), dr.zeros(mi.Float, 3)
+        self.axis = dr.zeros(mi.Float, 3) if with_axis else None
+        self.items, self.cells = dr.zeros(mi.UInt32, 1), dr.zeros(mi.UInt32, CELL_WORDS)
         self.stats = {"regions generated": 0, "gaussians generated": 0, "evicted": 0,
                       "peak bytes": 0, "batches": 0}
 
@@ -143,13 +147,7 @@ class RegionPool:
         unit = per @ np.array([self.record_bytes, 4, 4 * CELL_WORDS], np.float64)
         avail = max(self.budget - self.meta_bytes, 0)
         regions = min(1.25 * total_regions + 1, avail / max(unit, 1.0))
-        need = np.array([len(batch.gs), len(batch.items), len(batch.cells)])
-        cap = np.maximum(np.ceil(per * regions).astype(np.int64), need)
-        if cap @ np.array([self.record_bytes, 4, 4 * CELL_WORDS]) > avail:
-            raise MemoryError(
-                f"the memory budget ({self.budget / 2**20:.0f} MB) holds less than the "
-                f"{len(batch.regions)} regions one pass of walks needs (raise --max-memory)")
-        self.cap = tuple(int(v) for v in cap)
+        self.cap = tuple(int(v) for v in np.floor(per * regions).astype(np.int64))
         r, i, b = self.cap
         self.geom = dr.zeros(mi.Float, r * ROW)
         self.colour = dr.zeros(mi.Float, 3 * r)
@@ -384,3 +382,50 @@ class PagedGrid(GridWalk):
     def stats(self) -> dict:
         return {"cell": self.cell, "res": self.res.tolist(), "regions": self.pool.lattice.count,
                 "resident": len(self.pool.resident), **self.pool.stats}
+
+
+class PoolRecords(GaussianRecords):
+    """The records of a ``RegionPool`` behind ``gaussian.GaussianRecords``' interface (what
+    the tracer gathers). Look-dev factors apply when a record is read: ``density_scale``
+    multiplies every prefactor, ``tint`` every colour (device values: editing them
+    recompiles nothing and regenerates nothing)."""
+
+    def __init__(self, pool: RegionPool, truncation: float, one_colour: bool):
+        self.pool = pool
+        self.truncation = float(truncation)
+        self.one_colour = bool(one_colour)
+        self.centre = np.zeros(3)
+        self.density_scale = dr.opaque(mi.Float, 1.0)
+        self.tint = mi.Color3f(*[dr.opaque(mi.Float, 1.0) for _ in range(3)])
+
+    geom = property(lambda self: self.pool.geom)
+    axis = property(lambda self: self.pool.axis)
+
+    @property
+    def count(self) -> int:
+        return sum(v.n_rec for v in self.pool.resident.values())
+
+    @property
+    def nbytes(self) -> int:
+        return self.pool.nbytes()
+
+    def gather(self, idx, active=True, colour=True, uid=False):
+        out = list(super().gather(idx, active, colour, uid))
+        out[3] = out[3] * self.density_scale
+        return tuple(out)
+
+    def colour_of(self, idx, active=True):
+        return dr.gather(mi.Color3f, self.pool.colour, mi.UInt32(idx), active) * self.tint
+
+
+def paged_tracer(source, budget: int, cell_factor: float | None = None,
+                 with_axis: bool = False, one_colour: bool = False, lattice=None,
+                 track: bool = True):
+    """A ``tracer.Tracer`` over a ``RegionPool`` of ``source`` in ``budget`` bytes (the
+    lattice of ``regions.choose_lattice`` unless given)."""
+    from .tracer import Tracer
+    lat = lattice or regions_mod.choose_lattice(
+        source, regions_mod.DEFAULT_CELL_FACTOR if cell_factor is None else cell_factor)
+    pool = RegionPool(source, lat, budget, with_axis)
+    trunc = source.gs.truncation if hasattr(source, "gs") else source.d.params.truncation
+    return Tracer(PoolRecords(pool, trunc, one_colour), PagedGrid(pool, track))
