@@ -166,12 +166,27 @@ class ExplicitSource:
     def __len__(self):
         return len(self.gs)
 
+    @property
+    def one_colour(self) -> bool:
+        return bool(len(self.gs) == 0 or np.all(self.gs.colour == self.gs.colour[:1]))
+
+    @property
+    def has_sheets(self) -> bool:
+        return bool(np.any(self.gs.flat))
+
+    @property
+    def truncation(self) -> float:
+        return float(self.gs.truncation)
+
     def bounds(self):
         if len(self.gs) == 0:
             return np.zeros(3), np.ones(3)
         return self.lo.min(0), self.hi.max(0)
 
     def sample(self) -> GaussianSet:
+        return self.gs
+
+    def all_gaussians(self) -> GaussianSet:
         return self.gs
 
     def _regions_of(self, lattice):
@@ -214,6 +229,26 @@ class Definition:
     time: float | None = None
 
 
+def definition(scene, time: float | None = None) -> Definition:
+    """The ``Definition`` of a procedural ``scene.Scene`` (its mesh loaded, fields parsed),
+    without its cells: what render-time generation starts from. Errors name the scene's
+    keys as ``Scene.noise`` does (a field that does not parse, a kernel that outgrows its
+    cell)."""
+    from .model.fields import FieldError
+    from .model.shell import CellSizeError, parse_fields
+    mesh = scene.load_mesh()
+    params, kernel = scene.params(), scene.kernel()
+    try:
+        defs = parse_fields(scene.fields, mesh, scene.base_dir)
+        if defs["scale"].kind == "constant":
+            check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
+        profile = scene.profile()
+    except (FieldError, CellSizeError) as e:
+        raise ValueError(f"{scene.path}: {e}") from None
+    t = scene.render.get("time") if time is None else time
+    return Definition(mesh, params, kernel, defs, profile, t)
+
+
 class ProceduralSource:
     """A shell's ``Definition``: the Gaussians of regions are generated from the shell cells
     within one cell of them (a kernel reaches at most one cell from its impulse, docs/MODEL.md
@@ -231,6 +266,22 @@ class ProceduralSource:
         # impulses lie within reach + sqrt(3)/2 h of the surface, supports within h of them
         self.margin = hmax + np.sqrt(3.0) * self.h + self.h
         self.generated = {"cells": 0, "impulses": 0, "gaussians": 0}
+
+    @property
+    def one_colour(self) -> bool:
+        """Every Gaussian the same colour (the kernel's are, and the colour field is a
+        constant)."""
+        c = np.asarray(self.d.kernel.colour)
+        f = self.d.field_defs.get("colour")
+        return bool(np.all(c == c[:1]) and (f is None or f.kind == "constant"))
+
+    @property
+    def has_sheets(self) -> bool:
+        return bool(np.any(np.asarray(self.d.kernel.scale)[:, 2] == 0))
+
+    @property
+    def truncation(self) -> float:
+        return float(self.d.params.truncation)
 
     def _world_box(self, lo, hi):
         """Local-space boxes of mesh-space boxes (the bounds of their mapped corners)."""
@@ -281,6 +332,13 @@ class ProceduralSource:
         parts = [self._cells_gaussians(self.mesh.cells_in(c, c))[0] for c in ijk]
         parts = [p for p in parts if len(p)]
         return GaussianSet.concat(parts) if parts else _no_gaussians(self.d.params.truncation)
+
+    def all_gaussians(self) -> GaussianSet:
+        """Every Gaussian of the shell at once (what render-time generation avoids; for
+        renderers that need them all, such as ``volpath``)."""
+        p = self.d.params
+        cells = cells_mod.shell_cells(self.d.mesh, self.h, p.height)
+        return self._cells_gaussians(cells)[0]
 
     def _cells_gaussians(self, cells):
         """(Gaussians in local coordinates, uid (n, 2) uint32) of the impulses of ``cells``."""

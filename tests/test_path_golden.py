@@ -150,7 +150,10 @@ def render_shot(name) -> np.ndarray:
         from mi_shellnoise.mitsuba.reference import Reference
         from mi_shellnoise.scene import example_scene, load
         res = SCENES[name][0]
-        r = Reference(load(example_scene(name)).with_camera(resolution=(res, res)), "auto")
+        # the noise expanded up front: these pin the integrators' kernels (render-time
+        # generation draws other lattices: tests/test_render_time_generation.py)
+        r = Reference(load(example_scene(name)).with_camera(resolution=(res, res)), "auto",
+                      generation="upfront")
         return np.asarray(r.render(SPP, 7), np.float32)
     return np.array(mi.render(sc, integrator=integ, spp=SPP, seed=7), np.float32)[..., :3]
 

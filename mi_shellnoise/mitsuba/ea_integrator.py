@@ -77,6 +77,21 @@ class ShellNoiseEA(mi.SamplingIntegrator):
                          cell_factor)
         return self
 
+    def set_source(self, source, budget: int | None = None, cell_factor=None):
+        """Render-time generation: trace the regions of ``source`` (``mi_shellnoise.regions``)
+        generated when a walk first reaches them, in a pool of at most ``budget`` bytes
+        (default: the memory budget)."""
+        from .. import resources
+        from .pool import paged_tracer
+        budget = resources.budget()[0] if budget is None else budget
+        cf = self.cell_factor if cell_factor is None else cell_factor
+        phase = getattr(self, "phase", None)
+        self.tracer = paged_tracer(source, budget, cf,
+                                   with_axis=bool(phase is not None and phase.needs_axis))
+        self.empty = len(self.tracer.grid.pool.occupied) == 0
+        self.sheet = None
+        return self
+
     def background_radiance(self, scene, ray, active):
         """(radiance at the ray's end, tmax): a surface's emission, or environment + background."""
         si = scene.ray_intersect(mi.Ray3f(ray), active)

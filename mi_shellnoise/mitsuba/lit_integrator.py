@@ -109,7 +109,7 @@ class ShellNoiseLit(ShellNoiseEA):
         return self.tracer.axis(gid, active) if self.phase.needs_axis else None
 
     def _skip(self, gid, active):
-        return dr.select(active & dr.gather(mi.Bool, self.sheet, gid, active), gid, NO_SKIP)
+        return dr.select(active & self.tracer.is_sheet(gid, active), gid, NO_SKIP)
 
     def _sheet_factor(self, gid, o, d, x, wl, active):
         """Exact sheet limit of single scattering: an event inside a thin slab sees the light
@@ -118,7 +118,7 @@ class ShellNoiseLit(ShellNoiseEA):
         front-lit  tau_c (1 - e^-(tau_c + tau_l)) / ((tau_c + tau_l)(1 - e^-tau_c)),
         back-lit   tau_c (e^-tau_l - e^-tau_c) / ((tau_c - tau_l)(1 - e^-tau_c))
         (the limit of a slab of thickness -> 0 at fixed optical depth). 1 for volumes."""
-        sheet = active & dr.gather(mi.Bool, self.sheet, gid, active)
+        sheet = active & self.tracer.is_sheet(gid, active)
         tc = self.tracer.line_depth(gid, o, d, sheet)
         tl = self.tracer.line_depth(gid, x, wl, sheet)
         W = self.tracer.rec.frame(gid, sheet)
@@ -151,12 +151,13 @@ class ShellNoiseLit(ShellNoiseEA):
         dist = dr.select(far, dr.inf, ds.dist)
         shadow = mi.Ray3f(x, ds.d, dist * (1 - 1e-4), mi.Float(0.0), it.wavelengths)
         vis = ~scene.ray_test(shadow, ok) if self._has_shapes(scene) else mi.Bool(True)
-        T = dr.exp(-self.tracer.depth(x, ds.d, dist, ok, self._skip(gid, ok)))
+        A, fault = self.tracer.depth(x, ds.d, dist, ok, self._skip(gid, ok), checked=True)
+        T = dr.exp(-A)
         if o is not None:
             T *= self._sheet_factor(gid, o, d, x, ds.d, ok)
         # light travels along -ds.d into the event and leaves along -d (towards the viewer)
         ph = self.phase.eval(-ds.d, -d, self._axis(gid, ok), h)
-        return dr.select(ok & vis, w_em * T * ph, 0.0)
+        return dr.select(ok & vis, w_em * T * ph, 0.0), fault
 
     @staticmethod
     def _has_shapes(scene):
@@ -164,7 +165,6 @@ class ShellNoiseLit(ShellNoiseEA):
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         lights = self._lights(scene)
-        albedo = mi.Color3f(self.albedo)
         scatter = bool(lights) and max(self.albedo) > 0 and self.max_depth >= 2
         emission = self.emission if self.emission >= 0 else (0.0 if lights else 1.0)
         if self.empty or (not scatter and emission == 1.0):
@@ -172,18 +172,43 @@ class ShellNoiseLit(ShellNoiseEA):
         active = mi.Bool(active)
         Lb, tmax = self.background_radiance(scene, ray, active)
         key = lane_key(sampler, active)
-        A, ev, t, col, gid = self.tracer.first_event(ray.o, ray.d, tmax, key, active)
+        if not self.tracer.grid.paged:
+            L, _ = self._radiance(scene, ray.o, ray.d, tmax, Lb, key, active, scatter,
+                                  emission)
+            return dr.select(active, L, 0.0), active, []
+        from .pager import gather_lanes, run_lanes      # regions generated on demand
+        o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+        n = dr.width(o)
+        act = dr.full(mi.Bool, True, n) & active
+        tmax, Lb = mi.Float(tmax) + dr.zeros(mi.Float, n), mi.Color3f(Lb)
+        dr.eval(o, d, tmax, Lb, key, act)
+
+        def run(idx):
+            oo, dd, tm, lb, kk, aa = gather_lanes(idx, o, d, tmax, Lb, key, act)
+            L, fault = self._radiance(scene, oo, dd, tm, lb, kk, aa, scatter, emission)
+            return (L,), fault
+        L, = run_lanes([self.tracer.grid.pool], n, run)
+        return dr.select(act, L, 0.0), active, []
+
+    def _radiance(self, scene, o, d, tmax, Lb, key, active, scatter, emission):
+        """(radiance along rays o + t d ending at tmax on Lb, the lanes whose walks met a
+        region not resident)."""
+        albedo = mi.Color3f(self.albedo)
+        A, ev, t, col, gid, fault = self.tracer.first_event(o, d, tmax, key, active,
+                                                            checked=True)
         w = one_minus_exp(A)
         L = dr.exp(-A) * Lb + dr.select(ev, w * emission * col, 0.0)
         if scatter:
-            x = ray.o + t * ray.d
+            x = o + t * d
             beta = dr.select(ev, w * albedo * col, 0.0)
             h = self._offset(key, streams.LIT_OFFSET)
-            L += beta * self._direct(scene, x, ray.d, gid, key, streams.LIGHT, ev, ray.o, h)
+            Ld, f = self._direct(scene, x, d, gid, key, streams.LIGHT, ev, o, h)
+            L, fault = L + beta * Ld, fault | f
             if self.max_depth > 2:
-                L = self._bounces(scene, x, mi.Vector3f(ray.d), gid, beta, L, key, ev,
-                                  albedo, emission, h)
-        return dr.select(active, L, 0.0), active, []
+                L, f = self._bounces(scene, x, mi.Vector3f(d), gid, beta, L, key, ev & ~fault,
+                                     albedo, emission, h)
+                fault |= f
+        return L, fault
 
     def _bounces(self, scene, x, d, gid, beta, L, key, active, albedo, emission, h=None):
         """Multiple scattering: events 2 .. max_depth - 1 (phase sampled exactly; a hair
@@ -191,29 +216,32 @@ class ShellNoiseLit(ShellNoiseEA):
         tr = self.tracer
         h = mi.Float(0.0) if h is None else h
 
-        def body(depth, x, d, gid, beta, L, act, h):
+        def body(depth, x, d, gid, beta, L, act, h, fault):
             k = streams.vertex_key(key, depth)
             t_axis = self._axis(gid, act)
             n = streams.PHASE
             wo, wgt, _ = self.phase.sample(d, uniform(k, n), uniform(k, n + 1), t_axis,
                                            uniform(k, n + 2), uniform(k, n + 3), h)
             beta = beta * wgt
-            A, ev, t, col, g2 = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
-                                               self._skip(gid, act))
-            ev &= act
+            A, ev, t, col, g2, f = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
+                                                  self._skip(gid, act), checked=True)
+            fault |= f
+            ev &= act & ~f
             w = one_minus_exp(A)
             L += dr.select(ev, beta * w * emission * col, 0.0)
             beta = dr.select(ev, beta * w * albedo * col, 0.0)
             x_prev = x
             x = dr.select(ev, x + t * wo, x)
             h2 = self._offset(k, streams.LIT_OFFSET)
-            L += beta * self._direct(scene, x, wo, g2, k, streams.LIGHT, ev, x_prev, h2)
-            act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1)
-            return depth + 1, x, wo, g2, beta, L, act, (h if h2 is None else h2)
-        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active), h),
-                              lambda depth, x, d, gid, beta, L, act, h: act, body,
-                              label="bounces")
-        return state[5]
+            Ld, f = self._direct(scene, x, wo, g2, k, streams.LIGHT, ev, x_prev, h2)
+            L += beta * Ld
+            fault |= f
+            act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1) & ~f
+            return depth + 1, x, wo, g2, beta, L, act, (h if h2 is None else h2), fault
+        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active), h,
+                               mi.Bool(False)), lambda depth, x, d, gid, beta, L, act, *_: act,
+                              body, label="bounces")
+        return state[5], state[8]
 
     def to_string(self):
         return (f"ShellNoiseLit[albedo={self.albedo}, phase={self.phase.kind}, "

@@ -234,6 +234,35 @@ class ShellNoiseMedium(mi.Medium):
         self._apply_look()
         return self
 
+    def set_source(self, source, budget: int | None = None, cell_factor=None):
+        """Render-time generation: trace the regions of ``source`` (a
+        ``mi_shellnoise.regions`` source, in this scene's coordinates) generated when a
+        walk of ``shellnoise_path`` first reaches them, into a pool of at most ``budget``
+        bytes (default: the memory budget, ``resources.budget``). ``volpath`` has no such
+        walks: it gets the explicit Gaussians when it first asks (``majorant``)."""
+        from .. import resources
+        from .pool import paged_tracer
+        if budget is None:
+            budget = resources.budget()[0]
+        cf = self.cell_factor if cell_factor is None else cell_factor
+        self.source = source
+        self.tracer = paged_tracer(source, budget, cf, with_axis=self.phase.needs_axis)
+        self.empty = len(self.tracer.grid.pool.occupied) == 0
+        self.flat_count = 1 if source.has_sheets else 0
+        self.count = 0
+        self.sheet = None
+        lat = self.tracer.grid.pool.lattice
+        lo = np.asarray(lat.origin, float)
+        self.bbox_lo, self.bbox_hi = lo.tolist(), (lo + lat.res * lat.cell).tolist()
+        self._majorant = None
+        self._apply_look()
+        return self
+
+    @property
+    def paged(self) -> bool:
+        """Regions generated at render time (``set_source``)."""
+        return self.tracer is not None and self.tracer.grid.paged
+
     def set_noise(self, sn):
         """For volpath: evaluate n_a from the procedural ``ShellNoise`` ``sn``, generating the
         impulses of the 27 neighbour cells at each lookup (no density_scale / tint). The
@@ -252,6 +281,11 @@ class ShellNoiseMedium(mi.Medium):
         if self.tracer is None:
             return
         rec = self.tracer.rec
+        if self.paged:               # applied as the records are read
+            rec.density_scale = dr.maximum(mi.Float(self.density_scale), 0.0)
+            rec.tint = dr.maximum(mi.Color3f(self.tint), 0.0)
+            self._majorant = None
+            return
         rec.pref = self._pref0 * dr.maximum(self.density_scale, 0.0)
         n = self.count
         tint = dr.maximum(self.tint, 0.0)
@@ -266,8 +300,18 @@ class ShellNoiseMedium(mi.Medium):
     def check_volumetric(self):
         check_volumetric(self.gaussians)
 
+    def _explicit_for_volpath(self):
+        """A paged medium asked for point densities (``volpath``): the explicit Gaussians
+        of its whole source (``volpath`` samples anywhere in one megakernel)."""
+        gs = self.source.all_gaussians()
+        look = (self.density_scale, self.tint)
+        self.to_world, self.density_scale, self.tint = None, look[0], look[1]
+        self.set_gaussians(gs)
+
     @property
     def majorant(self) -> float:
+        if self.paged:
+            self._explicit_for_volpath()
         if self._majorant is None:
             self._majorant = 0.0 if self.tracer is None else majorant_bound(self.tracer)
         if self.tracer is None and self.shell is None:

@@ -217,18 +217,42 @@ class ShellNoisePath(mi.SamplingIntegrator):
             ray = mi.Ray3f(dr.gather(mi.Point3f, ro, order), dr.gather(mi.Vector3f, rd, order))
             key0 = dr.gather(mi.UInt32, key0, order)
             active = dr.gather(mi.Bool, active, order)
-        queue = None
-        if noises and has_em and self.defer_shadows:
-            max_depth = self.max_depth if self.max_depth >= 0 else 2 ** 31 - 1
-            queue = ShadowQueue.of_wavefront(dr.width(ray.o), max_depth)
-        loop = PathLoop(scene, noises, self.max_depth, self.rr_depth, self.background,
-                        self.tracking, self.rr_transmittance, key0, queue)
-        L = dr.select(active, loop.run(ray, active), 0.0)
+        pools = [n.tracer.grid.pool for n in noises if n.tracer.grid.paged]
+        if pools:                  # regions generated as the paths reach them
+            L = self._paged(scene, noises, ray, key0, active, pools)
+        else:
+            L = self._loop(scene, noises, key0, dr.width(ray.o)).run(ray, active)[0]
+        L = dr.select(active, L, 0.0)
         if order is not None:      # back to the wavefront's order
             out = dr.empty(mi.Float, 3 * dr.width(order))
             dr.scatter(out, L, order)
             L = dr.gather(mi.Color3f, out, dr.arange(mi.UInt32, dr.width(order)))
         return L, active_in, []
+
+    def _loop(self, scene, noises, key0, n):
+        """The ``PathLoop`` of a wavefront of n paths with keys ``key0`` (and its shadow
+        queue)."""
+        queue = None
+        if noises and len(scene.emitters()) > 0 and self.defer_shadows:
+            max_depth = self.max_depth if self.max_depth >= 0 else 2 ** 31 - 1
+            queue = ShadowQueue.of_wavefront(n, max_depth)
+        return PathLoop(scene, noises, self.max_depth, self.rr_depth, self.background,
+                        self.tracking, self.rr_transmittance, key0, queue)
+
+    def _paged(self, scene, noises, ray, key0, active, pools):
+        """The loop over regions generated on demand (``pager.run_lanes``): paths that
+        met a region not resident run again, from their camera ray, once it is."""
+        from .pager import gather_lanes, run_lanes
+        n = dr.width(ray.o)
+        o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+        act = dr.full(mi.Bool, True, n) & mi.Bool(active)
+        dr.eval(o, d, key0, act)
+
+        def run(idx):
+            oo, dd, kk, aa = gather_lanes(idx, o, d, key0, act)
+            L, fault = self._loop(scene, noises, kk, dr.width(idx)).run(mi.Ray3f(oo, dd), aa)
+            return (L,), fault
+        return run_lanes(pools, n, run)[0]
 
     _orders = {}
 

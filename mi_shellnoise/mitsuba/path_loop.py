@@ -72,6 +72,7 @@ class PathState:
     sheet_n: mi.Vector3f     # ... its normal
     sheet_col: mi.Color3f    # ... its colour
     active: mi.Bool
+    fault: mi.Bool           # a walk met a region not resident: the path is to run again
 
     @classmethod
     def camera(cls, ray, n_noises, active):
@@ -79,7 +80,8 @@ class PathState:
         return cls(mi.UInt32(0), mi.Point3f(ray.o), mi.Vector3f(ray.d), mi.Color3f(1.0),
                    mi.Float(1.0), mi.Color3f(0.0), mi.Point3f(ray.o), mi.Float(1.0),
                    mi.Bool(True), mi.UInt32(0), mi.UInt32(n_noises), mi.Bool(False), z, z,
-                   mi.Vector3f(0.0, 0.0, 1.0), mi.Color3f(0.0), mi.Bool(active))
+                   mi.Vector3f(0.0, 0.0, 1.0), mi.Color3f(0.0), mi.Bool(active),
+                   mi.Bool(False))
 
 
 @dataclass
@@ -100,6 +102,7 @@ class Segment:
     col: mi.Color3f          # ... its colour
     gid: mi.UInt32           # ... its record
     owner: mi.UInt32         # ... its noise
+    fault: mi.Bool           # a walk met a region not resident
 
 
 @dataclass
@@ -195,20 +198,23 @@ class PathLoop:
         self.ctx = mi.BSDFContext()
 
     def run(self, ray, active):
-        """The radiance of each camera ray (the deferred walks included)."""
+        """(The radiance of each camera ray, the deferred walks included; the paths whose
+        walks met a region not resident: to run again once it is, ``pager``)."""
         state = PathState.camera(ray, self.nv, active)
         state, = dr.while_loop((state,), lambda s: s.active, self.step,
                                label="shellnoise_path")
-        L = state.L
+        L, fault = state.L, state.fault
         if self.queue is not None:        # the loop's image and its queue in one kernel
-            dr.eval(L, *self.queue.fields())
-            L += self.queue.walk(self.noises, self.log_rr is not None)
-        return L
+            dr.eval(L, fault, *self.queue.fields())
+            L_q, fault_q = self.queue.walk(self.noises, self.log_rr is not None)
+            L, fault = L + L_q, fault | fault_q
+        return L, fault
 
     def step(self, s: PathState):
         """One vertex of every path."""
         k = streams.vertex_key(self.key0, s.depth)
         seg = self.segment(s, k)
+        self.fault = seg.fault            # (shadow walks in the loop add theirs)
         L = self.segment_light(s, seg, k)
         ch = self.choose_vertex(s, seg, k)
         nxt = self._carry(s)
@@ -220,7 +226,8 @@ class PathLoop:
             L += self.light_sample(s, seg, ch, nz, sv, k)
         nxt.L = L
         nxt.depth = s.depth + 1
-        nxt.active = self.roulette(s, ch, nxt, k)
+        nxt.fault = s.fault | self.fault
+        nxt.active = self.roulette(s, ch, nxt, k) & ~self.fault
         return (nxt,)
 
     def _carry(self, s):
@@ -229,7 +236,7 @@ class PathLoop:
         return PathState(s.depth, mi.Point3f(s.o), mi.Vector3f(s.d), s.beta, s.eta, s.L,
                          s.prev_p, mi.Float(s.prev_pdf), mi.Bool(s.prev_delta), mi.UInt32(0),
                          mi.UInt32(self.nv), mi.Bool(False), s.sheet_z, s.sheet_tau,
-                         s.sheet_n, s.sheet_col, s.active)
+                         s.sheet_n, s.sheet_col, s.active, s.fault)
 
     def of_owner(self, owner, fn, init):
         """fn(j, noise) of the noise that owns a vertex (a Python loop; one noise: no
@@ -271,11 +278,13 @@ class PathLoop:
         w_ex = s.active & ~last & ~w_an
         A_ext, T_ext = mi.Float(0.0), mi.Float(1.0)
         ev, t_ev, col = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
-        gid, owner = mi.UInt32(0), mi.UInt32(0)
+        gid, owner, fault = mi.UInt32(0), mi.UInt32(0), mi.Bool(False)
         for j, v in enumerate(self.noises):
             skip = dr.select(s.skip_owner == j, s.skip_gid, NO_SKIP)
             kj = streams.walk_key(k, j)
-            A, pick = v.tracer.segment_event(s.o, s.d, tmax, kj, w_ex, w_an, skip)
+            A, pick, f_j = v.tracer.segment_event(s.o, s.d, tmax, kj, w_ex, w_an, skip,
+                                                  checked=True)
+            fault |= f_j
             e_j, t_j, c_j, g_j = v.tracer.event_in(pick, s.o, s.d, kj, w_ex | w_an, skip)
             # (a last segment's T: ``shadow`` below, for every noise at once)
             T_j = dr.select(w_T, 1.0, dr.select(w_an, dr.select(e_j, 0.0, 1.0), dr.exp(-A)))
@@ -292,7 +301,7 @@ class PathLoop:
             T_ext *= T_j
         T_int = dr.exp(-rem)
         return Segment(si, hit, tmax, rem, D, w_T, w_an, A_ext, T_int, T_int * T_ext, ev, t_ev,
-                       col, gid, owner)
+                       col, gid, owner, fault)
 
     def delivered(self, s, si, hit):
         """The emitter at the segment's end (an area light, or the environment on escape)
@@ -343,13 +352,15 @@ class PathLoop:
         Deferring is exact: nothing on the path depends on this transmittance, it only
         scales a light contribution; one of zero (a light below a surface's horizon) is not
         walked."""
-        ray.ok = ray.ok & dr.any(ray.C != 0)
+        ray.ok = ray.ok & dr.any(ray.C != 0) & ~self.fault
         if self.queue is not None:
             self.queue.put(depth, ray)
             if self.queue.all_slots:
                 return mi.Color3f(0.0)
             ray.ok = ray.ok & (depth >= self.queue.depths)
-        return dr.select(ray.ok, ray.C * transmittance(self.noises, ray), 0.0)
+        T, fault = transmittance(self.noises, ray, checked=True)
+        self.fault = self.fault | fault
+        return dr.select(ray.ok, ray.C * T, 0.0)
 
     # ------------------------------------------------------------------ 2. the next vertex
     def choose_vertex(self, s, seg, k):
@@ -421,8 +432,8 @@ class PathLoop:
         """Where in a sheet's thin slab the vertex lies (sets ``nz.in_sheet, z, tau, n``):
         an event entering a sheet at its normal depth drawn exactly; one inside the sheet
         the ray was in at the next internal event."""
-        sheet_ev = ch.at_ev & self.of_owner(seg.owner, lambda j, v: dr.gather(
-            mi.Bool, v.sheet, seg.gid, ch.at_ev), mi.Bool(False))
+        sheet_ev = ch.at_ev & self.of_owner(seg.owner, lambda j, v: v.tracer.is_sheet(
+            seg.gid, ch.at_ev), mi.Bool(False))
         W = self.of_owner(seg.owner, lambda j, v: v.tracer.rec.frame(seg.gid, sheet_ev),
                           mi.Matrix3f(0.0))
         nrm = dr.normalize(mi.Vector3f(W[2, 0], W[2, 1], W[2, 2]))

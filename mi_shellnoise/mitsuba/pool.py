@@ -419,13 +419,13 @@ class PoolRecords(GaussianRecords):
 
 
 def paged_tracer(source, budget: int, cell_factor: float | None = None,
-                 with_axis: bool = False, one_colour: bool = False, lattice=None,
+                 with_axis: bool = False, one_colour: bool | None = None, lattice=None,
                  track: bool = True):
     """A ``tracer.Tracer`` over a ``RegionPool`` of ``source`` in ``budget`` bytes (the
     lattice of ``regions.choose_lattice`` unless given)."""
     from .tracer import Tracer
+    one_colour = source.one_colour if one_colour is None else one_colour
     lat = lattice or regions_mod.choose_lattice(
         source, regions_mod.DEFAULT_CELL_FACTOR if cell_factor is None else cell_factor)
     pool = RegionPool(source, lat, budget, with_axis)
-    trunc = source.gs.truncation if hasattr(source, "gs") else source.d.params.truncation
-    return Tracer(PoolRecords(pool, trunc, one_colour), PagedGrid(pool, track))
+    return Tracer(PoolRecords(pool, source.truncation, one_colour), PagedGrid(pool, track))

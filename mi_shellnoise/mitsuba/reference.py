@@ -40,6 +40,7 @@ import numpy as np
 from .. import imageio
 
 REFERENCE_METHODS = ("auto", "path", "ea", "lit", "volprim", "medium")
+GENERATIONS = ("render", "upfront")   # the noise generated as rays reach it, or all first
 VERSION = "1"
 
 
@@ -114,7 +115,8 @@ class Reference:
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
 
     def __init__(self, scene, method: str = "auto", variant: str | None = None,
-                 camera=None, gaussians=None, cell_factor=None, noise_only: bool = False):
+                 camera=None, gaussians=None, cell_factor=None, noise_only: bool = False,
+                 generation: str = "render", budget: int | None = None):
         import mitsuba as mi
         # a variant the user already set is kept; none set: the LLVM one (or the one asked for)
         variant = variant or mi.variant() or "llvm_ad_rgb"
@@ -131,9 +133,22 @@ class Reference:
         self.method = choose_method(scene, method, noise_only)
         self.kernel = self.method
         self.camera = camera or scene.camera
-        gs = scene.noise().gaussians() if gaussians is None else gaussians
+        self.source = None
+        if generation not in GENERATIONS:
+            raise ValueError(f"generation: expected one of {', '.join(GENERATIONS)}, got "
+                             f"{generation!r}")
+        if generation == "render" and gaussians is None and not scene.explicit and \
+                self.method in ("path", "ea", "lit"):
+            from .. import regions
+            d = regions.definition(scene)
+            V = np.asarray(d.mesh.vertices, np.float64)
+            self.shift = 0.5 * (V.min(0) + V.max(0))
+            self.source = regions.ProceduralSource(d, self.shift)
+            gs = local = None
+        else:
+            gs = scene.noise().gaussians() if gaussians is None else gaussians
+            local, self.shift = centred(gs)
         self.gaussians = gs
-        local, self.shift = centred(gs)
         bg = [float(v) for v in scene.background]
         extra = {}
         shot = {} if noise_only else None
@@ -147,7 +162,10 @@ class Reference:
             p = Phase.from_scene(ph)
             self.noise = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(alb),
                                        **p.props()})
-            self.noise.set_gaussians(local, cell_factor)
+            if self.source is not None:
+                self.noise.set_source(self.source, budget, cell_factor)
+            else:
+                self.noise.set_gaussians(local, cell_factor)
             extra = dict(shot, noise=self.noise)
             md = int(scene.render.get("max_depth", -1))
             self.integrator = mi.load_dict({"type": "shellnoise_path", "max_depth": md,
@@ -166,7 +184,10 @@ class Reference:
                 from .shot import shot_entries
                 extra = shot_entries(scene, self.shift, lights=False, environment=False)
             self.integrator = mi.load_dict(props)
-            self.integrator.set_gaussians(local, cell_factor)
+            if self.source is not None:
+                self.integrator.set_source(self.source, budget, cell_factor)
+            else:
+                self.integrator.set_gaussians(local, cell_factor)
         elif self.method == "volprim" and len(gs) == 0:      # `ellipsoids` refuses 0 shapes
             self.bg = np.asarray(bg, np.float32)
             self.integrator = mi.load_dict({"type": "volprim_rf_basic", "max_depth": 256,

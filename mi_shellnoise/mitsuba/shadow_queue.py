@@ -41,19 +41,23 @@ class ShadowRay:
     lrr: mi.Float | None
 
 
-def transmittance(noises, ray: ShadowRay):
+def transmittance(noises, ray: ShadowRay, checked=False):
     """The noises' transmittance along ``ray``: the product of their closed forms
     (``ray.lrr`` None) or of their unbiased roulette estimates (``Tracer.transmittance``:
-    exact where T >= exp(lrr)). ``noises``: objects with a ``tracer``."""
-    T = mi.Float(1.0)
+    exact where T >= exp(lrr)). ``noises``: objects with a ``tracer``. With ``checked``,
+    also the lanes whose walks met a region not resident."""
+    T, fault = mi.Float(1.0), mi.Bool(False)
     for j, v in enumerate(noises):
         skip = dr.select(ray.skip_owner == j, ray.skip_gid, NO_SKIP)
         if ray.lrr is None:
-            T *= dr.exp(-v.tracer.depth(ray.o, ray.d, ray.dist, ray.ok, skip))
+            A, f = v.tracer.depth(ray.o, ray.d, ray.dist, ray.ok, skip, checked=True)
+            T *= dr.exp(-A)
         else:
-            T *= v.tracer.transmittance(ray.o, ray.d, ray.dist, walk_key(ray.key, j), ray.ok,
-                                        skip, ray.lrr)
-    return T
+            T_j, f = v.tracer.transmittance(ray.o, ray.d, ray.dist, walk_key(ray.key, j),
+                                            ray.ok, skip, ray.lrr, checked=True)
+            T *= T_j
+        fault |= f
+    return (T, fault) if checked else T
 
 
 class ShadowQueue:
@@ -106,21 +110,26 @@ class ShadowQueue:
 
     def walk(self, noises, roulette):
         """Walk the queued rays with each noise's ``Tracer.transmittance_queue`` (with
-        Russian roulette where ``roulette``); returns each path's sum of C x T over its
-        depths."""
+        Russian roulette where ``roulette``); returns (each path's sum of C x T over its
+        depths, the paths one of whose rays met a region not resident)."""
         idx = dr.compress(self.on)
         out = dr.zeros(mi.Color3f, self.n)
+        fault = dr.zeros(mi.Bool, self.n)
         if dr.width(idx) == 0:
-            return out
+            return out, fault
         o, d = dr.gather(mi.Point3f, self.o, idx), dr.gather(mi.Vector3f, self.d, idx)
         dist, key = dr.gather(mi.Float, self.dist, idx), dr.gather(mi.UInt32, self.key, idx)
         gid, owner = dr.gather(mi.UInt32, self.gid, idx), dr.gather(mi.UInt32, self.owner, idx)
         lrr = dr.gather(mi.Float, self.lrr, idx) if roulette else None
         dr.eval(o, d, dist, key, gid, owner, lrr)         # one kernel, not one per field
-        T = mi.Float(1.0)
+        T, ray_fault = mi.Float(1.0), mi.Bool(False)
         for j, v in enumerate(noises):
             skip = dr.select(owner == j, gid, NO_SKIP)
-            T *= v.tracer.transmittance_queue(o, d, dist, walk_key(key, j), skip, lrr)
+            T_j, f_j = v.tracer.transmittance_queue(o, d, dist, walk_key(key, j), skip, lrr,
+                                                    checked=True)
+            T, ray_fault = T * T_j, ray_fault | f_j
+        if any(v.tracer.grid.paged for v in noises):       # the path of slot i: i mod n
+            dr.scatter(fault, True, idx % self.n_opaque, ray_fault)
         # back to the slots, then each path's depths summed in order (not scatter_reduce:
         # atomics would add them in a varying order, renders not repeatable to the last bit)
         res = dr.empty(mi.Float, 3 * self.n * self.depths)
@@ -128,4 +137,4 @@ class ShadowQueue:
         for k in range(self.depths):
             slot = k * self.n_opaque + self.lane
             out += dr.gather(mi.Color3f, res, slot, dr.gather(mi.Bool, self.on, slot))
-        return out
+        return out, fault

@@ -32,8 +32,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .gaussian import (INV_SQRT_2PI, SQRT2, TAU_MAX, GaussianRecords, _line_form, _whitened,
-                       along_ray, neg_log_one_minus, one_minus_exp, segment_depth)
+from .gaussian import (INV_SQRT_2PI, ROW, SQRT2, TAU_MAX, GaussianRecords, _line_form,
+                       _whitened, along_ray, neg_log_one_minus, one_minus_exp, segment_depth)
 from .grid import CandidateGrid
 from .streams import IN_CELL, lane_key, uniform, walk_key  # noqa: F401 (lane_key: importers)
 
@@ -488,6 +488,10 @@ class Tracer:
         return (*out, flt) if checked else out
 
     # ---------------------------------------------------------------- one record
+    def is_sheet(self, gid, active=True):
+        """Whether record ``gid`` is a sheet (sz = 0)."""
+        return dr.gather(mi.Float, self.rec.geom, mi.UInt32(gid) * ROW + 12, active) == 0
+
     def axis(self, gid, active=True):
         """Long axis of record ``gid`` (the records must hold axes: ``with_axis``)."""
         return dr.gather(mi.Vector3f, self.rec.axis, gid, active)
