@@ -67,9 +67,13 @@ def measured_defaults() -> str:
 
 def configure(p):
     p.epilog = measured_defaults()
-    p.add_argument("scene", help="scene TOML")
+    p.add_argument("scene", help="scene TOML file, or a packaged scene's name (shellnoise "
+                   "scenes)")
     p.add_argument("-o", "--output", required=True, help="output image (.exr linear, .png sRGB)")
-    p.add_argument("--method", choices=METHODS, default="hybrid")
+    p.add_argument("--method", choices=METHODS, default="hybrid",
+                   help="realtime method (default hybrid): instancing (opaque shapes), oit "
+                   "(weighted blended EWA splats), hybrid (closest kernel + oit), sorted "
+                   "(back-to-front EWA splats), raymarch (the candidate grid, exact per step)")
     p.add_argument("--ns", type=int, help="samples per kernel ray, Eq. 10 (0: analytic)")
     p.add_argument("--weight", type=int, choices=(0, 7, 8, 9, 10),
                    help="OIT depth weight: 0 constant, 7-10 McGuire-Bavoil 2013 Eq. 7-10")
@@ -99,7 +103,8 @@ def configure(p):
                    help="raymarch: stop below this transmittance (default 1e-4)")
     p.add_argument("--sort", choices=("auto", "cpu", "gpu"),
                    help="sorted: where to sort (default auto: CPU on llvmpipe, else GPU)")
-    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
+    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"),
+                   help="image width and height in pixels (default: the scene's camera.resolution)")
     p.add_argument("--numpy-impulses", action="store_true",
                    help="generate impulses with numpy and upload them (fallback path)")
     p.add_argument("--unlit", action="store_true",
@@ -119,11 +124,9 @@ def configure(p):
 
 def run(args) -> int:
     from mi_shellnoise import scene as scene_mod
-    from mi_shellnoise.imageio import write_exr, write_png
+    from mi_shellnoise.imageio import image_format, write_image, write_png
     from .renderer import Renderer
-    ext = os.path.splitext(args.output)[1].lower()
-    if ext not in (".exr", ".png"):
-        raise scene_mod.SceneError(f"--output: expected a .exr or .png file name, got {args.output!r}")
+    ext = "." + image_format(args.output, "--output")
     import moderngl
 
     from mi_shellnoise import files
@@ -173,12 +176,9 @@ def run(args) -> int:
     st = r.last_stats
     hdr = {"method": args.method, "knobs": json.dumps(knobs), "scene": sc.path,
            "scene_hash": sc.content_hash(), "kernels": st["kernels"]}
-    if ext == ".exr":
-        write_exr(args.output, img, hdr)
-        if png:
-            write_png(png, img)
-    else:
-        write_png(args.output, img)
+    write_image(args.output, img, hdr)
+    if png:
+        write_png(png, img)
     if args.json:
         print(json.dumps(st, default=str))
     else:

@@ -24,13 +24,18 @@ from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
-from mitsuba.ad.integrators.common import mis_weight
 
 from . import streams
 from .gaussian import neg_log_one_minus, one_minus_exp
 from .lit_integrator import NO_SKIP
+from .params import host
 from .shadow_queue import ShadowRay, transmittance
 from .streams import uniform
+
+# Mitsuba's power heuristic (``mitsuba/python/ad/integrators/common.py``), reached through
+# the module Mitsuba loaded: importing ``mitsuba.ad.integrators`` by that name would run
+# Mitsuba's integrator modules a second time and register second copies of their plugins
+mis_weight = mi.ad.integrators.common.mis_weight
 
 
 @dataclass
@@ -183,8 +188,8 @@ class PathLoop:
         self.has_sheets = any(n.has_sheets for n in noises)
         self.need_axis = any(v.phase.needs_axis for v in noises)
         self.need_offset = any(v.phase.needs_offset for v in noises)
-        self.bg = mi.Color3f(background)
-        self.bg_on = max(background) > 0
+        self.bg = background if isinstance(background, mi.Color3f) else mi.Color3f(background)
+        self.bg_on = max(host(self.bg)[:3]) > 0     # (traced only where some backdrop shows)
         self.max_depth = max_depth if max_depth >= 0 else 2 ** 31 - 1
         if not self.has_em:            # nothing lights the scene: emission-absorption only
             self.max_depth = 1

@@ -32,8 +32,9 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .gaussian import (INV_SQRT_2PI, ROW, SQRT2, TAU_MAX, GaussianRecords, _line_form,
-                       _whitened, along_ray, neg_log_one_minus, one_minus_exp, segment_depth)
+from .gaussian import (INV_SQRT_2PI, NESTED_MODE, ROW, SQRT2, TAU_MAX, GaussianRecords,
+                       _line_form, _whitened, along_ray, neg_log_one_minus, one_minus_exp,
+                       segment_depth)
 from .grid import CandidateGrid
 from .streams import IN_CELL, lane_key, uniform, walk_key  # noqa: F401 (lane_key: importers)
 
@@ -149,7 +150,7 @@ class Tracer:
                 return i, dr.minimum(S + tau, TAU_MAX), Wsum, t_min, col, gid
             _, S, Wsum, t_min, col, gid = dr.if_stmt(
                 (i, S, Wsum, t_min, col, gid, g_i, pref, *wh), act & (wh[2] < rc2),
-                meets, lambda *s: s[:6], label="sample_in_cell_meets")
+                meets, lambda *s: s[:6], label="sample_in_cell_meets", mode=NESTED_MODE)
             return i + 1, S, Wsum, t_min, col, gid
         state = dr.while_loop((mi.UInt32(dr.select(active, start, end)), mi.Float(0.0),
                                mi.Float(0.0), mi.Float(dr.inf), mi.Color3f(0.0), mi.UInt32(0)),
@@ -311,7 +312,7 @@ class Tracer:
             # when some lane of the packet needs them
             t, t_out, i, end, cell_n, t_next, _, _, _, miss = dr.if_stmt(
                 (t, t_out, i, end, cell_n, t_next, t_step, step, t_exit), mv, move,
-                lambda *s: (*s, mi.Bool(False)), label="queue_move")
+                lambda *s: (*s, mi.Bool(False)), label="queue_move", mode=NESTED_MODE)
             miss &= mv
             flt |= miss
             live &= ~miss
@@ -324,7 +325,8 @@ class Tracer:
                 dr.scatter(faults, flt, idx, done & (idx < M))
             state = (ok, idx, live, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step, step, i,
                      end, tau, logT, n, k, sk, lrr, flt)
-            return dr.if_stmt(state, done, fetch, lambda *s: s, label="queue_fetch")
+            return dr.if_stmt(state, done, fetch, lambda *s: s, label="queue_fetch",
+                              mode=NESTED_MODE)
         # every lane starts without a ray (idx = M): its first iteration fetches one
         z3f, z3i = mi.Vector3f(0.0), mi.Vector3i(0)
         init = (dr.full(mi.Bool, True, lanes), dr.zeros(mi.UInt32, lanes) + M,
@@ -375,7 +377,7 @@ class Tracer:
                 return to2, s3, e3, to3, cn3, tn3, n + 1, m3
             t, s2, e2, to2, cn2, tn2, n, m2 = dr.while_loop(
                 (t_out, s2, e2, to2, cn2, tn2, n, m2), empty, past,
-                label="segment_event_skip")
+                label="segment_event_skip", mode=NESTED_MODE)
             return t, to2, s2, e2, cn2, tn2, n, m2
 
         def body(act, t, t_out, cell_n, t_next, start, i, end, tau, A, Wsum, n, chosen, s0,
@@ -398,7 +400,7 @@ class Tracer:
             mv = fin & act
             t, t_out, start, end, cell_n, t_next, n, miss = dr.if_stmt(
                 (t, t_out, start, end, cell_n, t_next, n), mv, move,
-                lambda *s: (*s, mi.Bool(False)), label="segment_event_move")
+                lambda *s: (*s, mi.Bool(False)), label="segment_event_move", mode=NESTED_MODE)
             miss &= mv
             flt |= miss
             act &= ~miss
