@@ -370,13 +370,10 @@ class ProceduralSource:
         """The Gaussians whose padded boxes reach the regions: generated from the shell cells
         within one cell of each region (each cell once)."""
         lo, hi = lattice.region_box(np.asarray(regions, np.int64))
-        parts = []
-        for a, b in zip(lo, hi):
-            mlo, mhi = self._mesh_box(a - lattice.pad, b + lattice.pad)
-            c0 = np.floor(mlo / self.h).astype(np.int64) - 1
-            c1 = np.floor(mhi / self.h).astype(np.int64) + 1
-            parts.append(self.mesh.cells_in(c0, c1))
-        cells = _union(parts, self.h)
+        boxes = [self._mesh_box(a - lattice.pad, b + lattice.pad) for a, b in zip(lo, hi)]
+        c0 = np.array([np.floor(m0 / self.h).astype(np.int64) - 1 for m0, _ in boxes])
+        c1 = np.array([np.floor(m1 / self.h).astype(np.int64) + 1 for _, m1 in boxes])
+        cells = self.mesh.cells_in_boxes(c0.reshape(-1, 3), c1.reshape(-1, 3))
         gs, uid = self._cells_gaussians(cells)
         return Found(gs, uid)
 

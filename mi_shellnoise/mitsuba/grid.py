@@ -68,6 +68,11 @@ class GridWalk:
 
     paged = False
 
+    @staticmethod
+    def go_on(missing):
+        """Whether a walk goes on past a missing brick (here: no brick is ever missing)."""
+        return mi.Bool(True)
+
     # ------------------------------------------------------------------ traced helpers
 
     def dda_start(self, o, d, tmax):

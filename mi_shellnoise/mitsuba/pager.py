@@ -65,6 +65,8 @@ def run_lanes(pools, n: int, run, log=None):
         if log is not None:
             log(rounds, dr.width(now), dr.width(bad), served)
         if not fits:
+            for p in pools:            # short of room: each walk asks for its nearest only
+                p.grid.lookahead = False
             if chunk == 1 and served == 0:
                 raise BudgetError("the memory budget cannot hold the regions one path needs "
                                   "(raise --max-memory)")

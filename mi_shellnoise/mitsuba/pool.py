@@ -116,7 +116,7 @@ class RegionPool:
         self.axis = dr.zeros(mi.Float, 3) if with_axis else None
         self.items, self.cells = dr.zeros(mi.UInt32, 1), dr.zeros(mi.UInt32, CELL_WORDS)
         self.stats = {"regions generated": 0, "gaussians generated": 0, "evicted": 0,
-                      "peak bytes": 0, "batches": 0}
+                      "peak bytes": 0, "batches": 0, "grown": 0}
 
     # ------------------------------------------------------------------ capacity
     @property
@@ -139,23 +139,57 @@ class RegionPool:
                 + 4 * CELL_WORDS * n_b)
 
     def _allocate(self, batch, total_regions):
-        """Capacities from the first batch's proportions: what every occupied region would
-        need at that rate (x 1.25), or the budget, whichever is less."""
+        """First capacities, from the first batch's proportions: what every occupied region
+        would need at that rate (x 1.25), or the budget, whichever is less (an array that
+        fills first grows while the budget allows: ``_grow``)."""
         nr = max(len(batch.regions), 1)
         per = np.array([max(len(batch.gs), 1), max(len(batch.items), 1),
                         max(len(batch.cells), 1)], np.float64) / nr
-        unit = per @ np.array([self.record_bytes, 4, 4 * CELL_WORDS], np.float64)
+        unit = per @ self._unit_bytes()
         avail = max(self.budget - self.meta_bytes, 0)
         regions = min(1.25 * total_regions + 1, avail / max(unit, 1.0))
-        self.cap = tuple(int(v) for v in np.floor(per * regions).astype(np.int64))
+        self.cap = tuple(int(v) for v in np.maximum(np.floor(per * regions), 1))
         r, i, b = self.cap
         self.geom = dr.zeros(mi.Float, r * ROW)
         self.colour = dr.zeros(mi.Float, 3 * r)
         self.axis = dr.zeros(mi.Float, 3 * r) if self.with_axis else None
-        self.items = dr.zeros(mi.UInt32, max(i, 1))
-        self.cells = dr.zeros(mi.UInt32, max(b, 1) * CELL_WORDS)
+        self.items = dr.zeros(mi.UInt32, i)
+        self.cells = dr.zeros(mi.UInt32, b * CELL_WORDS)
         self.rec_free, self.item_free = Extents(r), Extents(i)
         self.slot_free = list(range(b - 1, -1, -1))
+
+    def _unit_bytes(self) -> np.ndarray:
+        """Bytes of one record, one list item, one brick slot."""
+        return np.array([self.record_bytes, 4, 4 * CELL_WORDS], np.float64)
+
+    def _grow(self, kind: int, need: int) -> bool:
+        """Grow array ``kind`` (0 records, 1 items, 2 brick slots) to hold ``need`` more, to
+        twice its size where the budget allows (the old array is copied: both count while
+        the copy lasts); False where the budget does not allow ``need`` more."""
+        cap = list(self.cap)
+        unit = self._unit_bytes()
+        total = self.meta_bytes + float(np.dot(cap, unit))
+        room = (self.budget - total - cap[kind] * unit[kind]) / unit[kind]
+        add = int(min(max(cap[kind], need), room))
+        if add < need:
+            return False
+        old = cap[kind]
+        cap[kind] += add
+        self.cap = tuple(cap)
+        if kind == 0:
+            self.geom = _grown(self.geom, cap[0] * ROW)
+            self.colour = _grown(self.colour, cap[0] * 3)
+            if self.axis is not None:
+                self.axis = _grown(self.axis, cap[0] * 3)
+            self.rec_free.release(old, add)
+        elif kind == 1:
+            self.items = _grown(self.items, cap[1])
+            self.item_free.release(old, add)
+        else:
+            self.cells = _grown(self.cells, cap[2] * CELL_WORDS)
+            self.slot_free[:0] = list(range(cap[2] - 1, old - 1, -1))
+        self.stats["grown"] = self.stats.get("grown", 0) + 1
+        return True
 
     # ------------------------------------------------------------------ walks' requests
     def begin_pass(self):
@@ -184,8 +218,13 @@ class RegionPool:
         """Generate the regions ``want`` and make them resident, evicting the least recently
         used regions not in ``protect`` (nor in ``want``) where space runs out. Returns the
         regions that did not fit (empty: all did)."""
+        asked = len(want)
         want = np.asarray([r for r in want if r not in self.resident and
                            r not in self.empty_regions], np.int64)
+        if asked and len(want) == 0:
+            raise RuntimeError("render-time generation: walks asked for regions that are "
+                               "resident (a brick of a resident region read as missing): this "
+                               "is a bug, please report it")
         if len(want) == 0:
             return want
         batch = regions_mod.build(self.source, self.lattice, want)
@@ -224,11 +263,13 @@ class RegionPool:
             item = self.item_free.alloc(n_item) if rec is not None else None
             if rec is not None and item is not None and len(self.slot_free) >= len(bricks):
                 break
+            short = 0 if rec is None else 1 if item is None else 2
             if rec is not None:
                 self.rec_free.release(rec, n_rec)
             if item is not None:
                 self.item_free.release(item, n_item)
-            if not self._evict_one(keep):
+            if not self._grow(short, (n_rec, n_item, len(bricks))[short]) and \
+                    not self._evict_one(keep):
                 return None
         slots = [self.slot_free.pop() for _ in bricks]
         res = Resident(rec, n_rec, item, n_item, slots, bricks)
@@ -285,9 +326,22 @@ class RegionPool:
                                   np.concatenate(items))
         self.cells = _scatter_rows(self.cells, np.concatenate(cell_rows).reshape(-1, CELL_WORDS),
                                    np.concatenate(cell_dst), CELL_WORDS, mi.UInt32)
+        # a resident region's bricks: EMPTY where it lists nothing, else their slots
+        self.brick_slot = _scatter_u32(
+            self.brick_slot, _bricks_of(self.lattice, [int(batch.regions[k]) for k, _ in
+                                                       placed]).ravel(), EMPTY)
+        dr.eval(self.brick_slot)
         self.brick_slot = _scatter_u32(self.brick_slot, np.concatenate(bidx),
                                        np.concatenate(bval))
         dr.eval(self.geom, self.colour, self.items, self.cells, self.brick_slot)
+
+
+def _grown(array, n):
+    """A copy of ``array`` at length ``n`` (>= its own; the rest zeros)."""
+    out = dr.zeros(type(array), n)
+    dr.scatter(out, array, dr.arange(mi.UInt32, dr.width(array)))
+    dr.eval(out)
+    return out
 
 
 def _bricks_of(lattice, regions) -> np.ndarray:
@@ -336,9 +390,10 @@ class PagedGrid(GridWalk):
 
     paged = True
 
-    def __init__(self, pool: RegionPool, track: bool = True):
+    def __init__(self, pool: RegionPool, track: bool = True, lookahead: bool = True):
         lat = pool.lattice
-        self.pool, self.track = pool, track
+        self.pool, self.track, self.lookahead = pool, track, lookahead
+        pool.grid = self
         self.cell, self.res, self.lo = lat.cell, lat.res, np.asarray(lat.origin)
         self.d_rb = mi.Vector3i(*[dr.opaque(mi.Int32, int(v)) for v in lat.brick_res])
         self.d_lo = mi.Point3f(*[dr.opaque(mi.Float, float(v)) for v in lat.origin])
@@ -350,6 +405,13 @@ class PagedGrid(GridWalk):
     @property
     def items(self):
         return self.pool.items
+
+    def go_on(self, missing):
+        """Whether a walk goes on past a missing brick: with ``lookahead``, yes (reading it
+        as empty: every missing region the rest of its ray crosses is asked for at once);
+        without, it stops (its nearest missing region is all it asks for: where the pool
+        cannot take them all)."""
+        return mi.Bool(True) if self.lookahead else ~missing
 
     def lookup(self, cell, active=True):
         """(start, end) of the cell's list, whether its brick holds any, whether its brick

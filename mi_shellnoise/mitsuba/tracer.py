@@ -198,7 +198,10 @@ class Tracer:
     # Every walk takes ``skip`` as a record index (``NO_SKIP``: none) and compares uids
     # (``skip_id``). With ``checked``, a walk also returns the lanes that met a brick that
     # is not resident (``pool.PagedGrid``): their values are to be thrown away and the walk
-    # run again once the brick is there; a lane stops at the first such brick.
+    # run again once the brick is there. Such a lane walks on, reading missing bricks as
+    # empty, so that every region the rest of its ray crosses is asked for in one pass, or
+    # stops there where the pool is short of room (``PagedGrid.lookahead``: its nearest
+    # missing region is then the one it asks for).
     def depth(self, o, d, tmax, active=True, skip=None, checked=False):
         """Total optical depth A(tmax) of rays (shadow rays, absorption-only images)."""
         g = self.grid
@@ -210,7 +213,7 @@ class Tracer:
             start, end, t_out, cell_n, t_next, miss = g.enter_checked(
                 cell, t_next, t_step, step, t_exit, act)
             flt |= miss
-            act &= ~miss
+            act &= self.grid.go_on(miss)
             A = dr.minimum(A + self.segment_depth(start, end, o, d, t, t_out, act, skip),
                            TAU_MAX)
             cell = cell_n
@@ -240,7 +243,7 @@ class Tracer:
             start, end, t_out, cell_n, t_next, miss = g.enter_checked(
                 cell, t_next, t_step, step, t_exit, act)
             flt |= miss
-            act &= ~miss
+            act &= self.grid.go_on(miss)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             logT = past_cell(logT, tau, lrr, key, n, act)
             act &= (t_out < t_exit) & (logT > -A_STOP) & g.in_grid(cell_n)
@@ -288,9 +291,10 @@ class Tracer:
             start, end, t_out, cell_n, t_next, miss = g.enter_checked(
                 cell, t_next, t_step, step, t_exit, live)
             sk = self.skip_id(dr.gather(mi.UInt32, skip, idx, ok), ok)
-            return (ok, idx, live & ~miss, oo, dd, t, t_exit, t_out, cell_n, t_next, t_step,
-                    step, start, end, zero_f, zero_f, zero_u, dr.gather(mi.UInt32, key, idx, ok),
-                    sk, dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f, miss)
+            return (ok, idx, live & g.go_on(miss), oo, dd, t, t_exit, t_out, cell_n, t_next,
+                    t_step, step, start, end, zero_f, zero_f, zero_u,
+                    dr.gather(mi.UInt32, key, idx, ok), sk,
+                    dr.gather(mi.Float, log_rr, idx, ok) if rr else zero_f, miss)
 
         def move(t, t_out, i, end, cell_n, t_next, t_step, step, t_exit):
             """On to the next cell (traced in the branch of the lanes that step)."""
@@ -313,9 +317,8 @@ class Tracer:
             t, t_out, i, end, cell_n, t_next, _, _, _, miss = dr.if_stmt(
                 (t, t_out, i, end, cell_n, t_next, t_step, step, t_exit), mv, move,
                 lambda *s: (*s, mi.Bool(False)), label="queue_move", mode=NESTED_MODE)
-            miss &= mv
-            flt |= miss
-            live &= ~miss
+            flt |= miss & mv
+            live &= self.grid.go_on(miss & mv)
             has = live & (i < end)
             tau = dr.select(has, tau + self._segment(i, oo, dd, t, t_out, has, sk), tau)
             i = dr.select(has, i + 1, i)
@@ -364,17 +367,17 @@ class Tracer:
         def move(t, t_out, start, end, cell_n, t_next, n):
             """On to the next cell with candidates: an empty cell on the way would only count
             (its depth is 0: no event, no pick, A unchanged), so it is passed here, counted
-            in n, unless the walk ends in it (or the cell's brick is missing)."""
+            in n, unless the walk ends in it (missing bricks on the way are reported)."""
             s2, e2, to2, cn2, tn2, m2 = g.enter_checked(cell_n, t_next, t_step, step, t_exit,
                                                         True)
 
             def empty(t, s2, e2, to2, cn2, tn2, n, m2):
-                return (s2 == e2) & (to2 < t_exit) & g.in_grid(cn2) & ~m2
+                return (s2 == e2) & (to2 < t_exit) & g.in_grid(cn2)
 
             def past(t, s2, e2, to2, cn2, tn2, n, m2):
                 s3, e3, to3, cn3, tn3, m3 = g.enter_checked(cn2, tn2, t_step, step, t_exit,
                                                             True)
-                return to2, s3, e3, to3, cn3, tn3, n + 1, m3
+                return to2, s3, e3, to3, cn3, tn3, n + 1, m2 | m3
             t, s2, e2, to2, cn2, tn2, n, m2 = dr.while_loop(
                 (t_out, s2, e2, to2, cn2, tn2, n, m2), empty, past,
                 label="segment_event_skip", mode=NESTED_MODE)
@@ -401,16 +404,16 @@ class Tracer:
             t, t_out, start, end, cell_n, t_next, n, miss = dr.if_stmt(
                 (t, t_out, start, end, cell_n, t_next, n), mv, move,
                 lambda *s: (*s, mi.Bool(False)), label="segment_event_move", mode=NESTED_MODE)
-            miss &= mv
-            flt |= miss
-            act &= ~miss
+            flt |= miss & mv
+            act &= g.go_on(miss & mv)
             i = dr.select(mv, start, i)
             has = act & (i < end)
             tau = dr.select(has, tau + self._segment(i, o, d, t, t_out, has, skip), tau)
             i = dr.select(has, i + 1, i)
             return (act, t, t_out, cell_n, t_next, start, i, end, tau, A, Wsum, n, chosen, s0,
                     s1, ta, tb, flt)
-        state = dr.while_loop((act & ~miss0, t, t_out, cell_n, t_next, start, mi.UInt32(start),
+        state = dr.while_loop((act & g.go_on(miss0), t, t_out, cell_n, t_next, start,
+                               mi.UInt32(start),
                                end, z, z, z, zu, mi.Bool(False), zu, zu, z, z, miss0),
                               lambda act, *_: act, body, label="segment_event")
         if checked:
@@ -433,7 +436,7 @@ class Tracer:
             start, end, t_out, cell_n, t_next_n, miss = g.enter_checked(
                 cell, t_next, t_step, step, t_exit, act)
             flt |= miss
-            act &= ~miss
+            act &= self.grid.go_on(miss)
             tau = self.segment_depth(start, end, o, d, t, t_out, act, skip)
             w = dr.exp(-A) * one_minus_exp(tau)
             Wsum += w

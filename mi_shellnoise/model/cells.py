@@ -249,20 +249,40 @@ class ShellMesh:
 
     def cells_in(self, lo, hi) -> Cells:
         """The shell's records of the cells in [lo, hi] (inclusive integer cell ranges)."""
-        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
-        tris = self.triangles_near(lo, hi)
+        return self.cells_in_boxes(np.asarray(lo, np.int64)[None], np.asarray(hi, np.int64)[None])
+
+    def cells_in_boxes(self, lo, hi) -> Cells:
+        """The shell's records of the cells of boxes [lo[b], hi[b]] (B, 3), each (cell,
+        layer) once, lexicographic: the triangles near any box split once, the records made
+        box by box in groups of at most about ``PAIR_CHUNK`` (piece, cell) pairs (a cell is
+        then complete in each group that holds it, and kept once)."""
+        lo, hi = np.asarray(lo, np.int64).reshape(-1, 3), np.asarray(hi, np.int64).reshape(-1, 3)
+        near = [self.triangles_near(a, b) for a, b in zip(lo, hi)]
+        tris = np.unique(np.concatenate(near)) if near else np.zeros(0, np.int64)
         pv, pf = _split(self.V, self.F[tris], SPLIT * self.h)
         pf = tris[pf] if len(tris) else pf
         plo, phi = _box(pv, self.h, self.reach + LINK_TOL * self.h)
-        clo, chi = np.maximum(plo, lo), np.minimum(phi, hi)
-        cnt = np.prod(np.maximum(chi - clo + 1, 0), 1) if len(pv) else np.zeros(0, np.int64)
-        keep = np.nonzero(cnt > 0)[0]
+        # (piece, box) rows: the pieces of each box's triangles that reach into the box
+        pos = np.searchsorted(tris, np.concatenate(near)) if near else np.zeros(0, np.int64)
+        box_of = np.repeat(np.arange(len(lo)), [len(t) for t in near])
+        tri_pieces = _csr_of(pf, tris)
+        rows_p, rows_b = _expand(tri_pieces, pos, box_of)
+        clo, chi = np.maximum(plo[rows_p], lo[rows_b]), np.minimum(phi[rows_p], hi[rows_b])
+        cnt = np.prod(np.maximum(chi - clo + 1, 0), 1) if len(rows_p) else \
+            np.zeros(0, np.int64)
+        keep = cnt > 0
+        rows_p, rows_b, cnt = rows_p[keep], rows_b[keep], cnt[keep]
         parts, dropped = [], 0
-        if len(keep):
-            part, dropped = self.records(keep, np.broadcast_to(lo, (len(keep), 3)),
-                                         np.broadcast_to(hi, (len(keep), 3)), cnt[keep], pv, pf)
+        per_box = np.bincount(rows_b, weights=cnt, minlength=len(lo))
+        for group in _box_groups(per_box, PAIR_CHUNK):
+            sel = np.isin(rows_b, group)
+            if not np.any(sel):
+                continue
+            part, drop = self.records(rows_p[sel], lo[rows_b[sel]], hi[rows_b[sel]], cnt[sel],
+                                      pv, pf)
             parts.append(part)
-        return _cells_of(parts, self.h, dropped)
+            dropped += drop
+        return _dedupe(_cells_of(parts, self.h, dropped))
 
     def records(self, piece, blo, bhi, cnt, pv, pf):
         """Records of the cells of pieces' boxes within boxes [blo, bhi] (one box per row; a
@@ -270,6 +290,52 @@ class ShellMesh:
         the number of layers dropped beyond MAX_LAYERS."""
         return _chunk(piece, blo, bhi, cnt, self.h, self.reach, self.V, self.F, self.vn,
                       self.fn, self.topo, pv, pf, self.fp, self.fd)
+
+
+def _csr_of(pf, tris):
+    """(start, pieces): the pieces of each triangle of the sorted ``tris`` (CSR over the
+    positions of ``tris``), from each piece's triangle ``pf``."""
+    pos = np.searchsorted(tris, pf)
+    order = np.argsort(pos, kind="stable")
+    start = np.searchsorted(pos[order], np.arange(len(tris) + 1))
+    return start, order
+
+
+def _expand(csr, pos, box_of):
+    """(piece, box) rows: every piece of triangle position ``pos[i]``, with ``box_of[i]``."""
+    start, pieces = csr
+    n = start[pos + 1] - start[pos]
+    rows_b = np.repeat(box_of, n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    return pieces[np.repeat(start[pos], n) + k], rows_b
+
+
+def _box_groups(weight, limit):
+    """Lists of box indices whose weights sum to at most ``limit`` (one box at least)."""
+    groups, cur, acc = [], [], 0.0
+    for b, w in enumerate(weight):
+        if cur and acc + w > limit:
+            groups.append(cur)
+            cur, acc = [], 0.0
+        cur.append(b)
+        acc += w
+    if cur:
+        groups.append(cur)
+    return groups
+
+
+def _dedupe(c: Cells) -> Cells:
+    """``c`` with each (cell, layer) once (the rows are sorted: duplicates are adjacent and
+    equal, a cell's records being the same in every group that made them)."""
+    if len(c) < 2:
+        return c
+    key = np.concatenate([c.ijk, c.slot[:, None]], 1)
+    keep = np.ones(len(c), bool)
+    keep[1:] = np.any(key[1:] != key[:-1], axis=1)
+    if keep.all():
+        return c
+    return Cells(c.h, c.ijk[keep], c.P_local[keep], c.N[keep], c.face[keep], c.bary[keep],
+                 c.distance[keep], c.cut[keep], c.slot[keep], c.dropped)
 
 
 def _brick_key(b) -> np.ndarray:
