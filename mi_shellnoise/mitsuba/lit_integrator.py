@@ -199,7 +199,7 @@ class ShellNoiseLit(ShellNoiseEA):
             L, _ = self._radiance(scene, ray.o, ray.d, tmax, Lb, key, active, scatter,
                                   emission)
             return dr.select(active, L, 0.0), active, []
-        from .pager import gather_lanes, run_lanes      # regions generated on demand
+        from . import pager      # regions generated on demand
         o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
         n = dr.width(o)
         act = dr.full(mi.Bool, True, n) & active
@@ -207,10 +207,10 @@ class ShellNoiseLit(ShellNoiseEA):
         dr.eval(o, d, tmax, Lb, key, act)
 
         def run(idx):
-            oo, dd, tm, lb, kk, aa = gather_lanes(idx, o, d, tmax, Lb, key, act)
+            oo, dd, tm, lb, kk, aa = pager.gather_lanes(idx, o, d, tmax, Lb, key, act)
             L, fault = self._radiance(scene, oo, dd, tm, lb, kk, aa, scatter, emission)
             return (L,), fault
-        L, = run_lanes([self.tracer.grid.pool], n, run)
+        L, = pager.run_lanes([self.tracer.grid.pool], n, run)
         return dr.select(act, L, 0.0), active, []
 
     def _radiance(self, scene, o, d, tmax, Lb, key, active, scatter, emission):
@@ -225,7 +225,7 @@ class ShellNoiseLit(ShellNoiseEA):
             x = o + t * d
             beta = dr.select(ev, w * albedo * col, 0.0)
             h = self._offset(key, streams.LIT_OFFSET)
-            Ld, f = self._direct(scene, x, d, gid, key, streams.LIGHT, ev, o, h)
+            Ld, f = self._direct(scene, x, d, gid, key, streams.LIGHT, ev & ~fault, o, h)
             L, fault = L + beta * Ld, fault | f
             if self.max_depth > 2:
                 L, f = self._bounces(scene, x, mi.Vector3f(d), gid, beta, L, key, ev & ~fault,

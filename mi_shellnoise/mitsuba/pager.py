@@ -7,11 +7,14 @@ counter-based, ``streams``) and on the lists it walks (a function of the lattice
 would have given with every region resident from the start: the image is the same, bit for
 bit, whatever the pool's size and whatever was resident when.
 
-Rounds: run the pending lanes (at most ``chunk`` of them), keep the values of those that did
-not fault, generate the regions the faulted ones wanted, evicting the least recently used
-regions the round did not use. Where the wanted regions do not fit beside the ones the round
-used, the next round runs half as many lanes (their working set is smaller); a round that
-fits lets the chunk grow back.
+Lanes go in chunks (consecutive lanes: the wavefront is in Morton pixel order, so a chunk is
+a block of the image). A chunk's lanes run in rounds until all are through: after a round,
+the regions its faulted lanes asked for are generated, evicting the least recently used
+regions that no lane of the chunk has used since the chunk began. Where they do not fit
+beside those, the record of use starts again with the lanes still running (those through
+free theirs), and if that was so already the chunk is halved (the first half goes on, the
+rest waits); a chunk that gets through lets the next one be twice as large. One lane whose
+regions cannot all be resident at once is a ``BudgetError``.
 """
 from __future__ import annotations
 
@@ -27,56 +30,106 @@ def run_lanes(pools, n: int, run, log=None):
     """``run(idx) -> (values, faulted)`` over lanes ``idx`` (mi.UInt32) until no lane faults;
     returns the values of every lane 0..n-1 (a tuple of device arrays of width n, each
     value from a round in which its lane did not fault). ``pools``: the ``RegionPool`` of
-    every noise the lanes walk."""
-    pending = dr.arange(mi.UInt32, n)
-    out = None
-    chunk = n
-    rounds = 0
-    while dr.width(pending) > 0:
-        rounds += 1
-        for p in pools:
-            p.begin_pass()
-        now = pending if dr.width(pending) <= chunk else \
-            dr.gather(mi.UInt32, pending, dr.arange(mi.UInt32, chunk))
-        rest = None if dr.width(pending) <= chunk else \
-            dr.gather(mi.UInt32, pending, dr.arange(mi.UInt32, chunk, dr.width(pending)))
-        values, faulted = run(now)
-        values = tuple(values)
-        dr.eval(*values, faulted)
-        if out is None:
-            out = tuple(dr.zeros(type(v), n) for v in values)
-        good = dr.compress(~faulted)
-        if dr.width(good):
-            dst = dr.gather(mi.UInt32, now, good)
-            for o, v in zip(out, values):
-                dr.scatter(o, dr.gather(type(v), v, good), dst)
-        bad = dr.gather(mi.UInt32, now, dr.compress(faulted))
-        pending = bad if rest is None else _concat(bad, rest)
-        dr.eval(pending, *out)
-        if dr.width(pending) == 0:
-            break
-        fits, served = True, 0
-        for p in pools:
-            want = p.wanted()
-            used = [r for r, t in p.last_use.items() if t == p.now]
-            left = p.serve(want, protect=used)
-            served += len(want) - len(left)
-            fits &= len(left) == 0
-        if log is not None:
-            log(rounds, dr.width(now), dr.width(bad), served)
-        if not fits:
+    every noise the lanes walk; ``log(round, lanes run, faulted, regions generated)``."""
+    state = _Lanes(n)
+    chunk, rounds = n, 0
+    while state.pending_count:
+        lanes = state.take(chunk)
+        epoch = [p.now + 1 for p in pools]           # use is counted from the next pass
+        epoch_lanes = dr.width(lanes)
+        while dr.width(lanes):
+            rounds += 1
+            for p in pools:
+                p.begin_pass()
+            values, faulted = run(lanes)
+            lanes = state.keep(lanes, values, faulted)
+            if not dr.width(lanes):
+                break
+            fits, served = _serve(pools, epoch)
+            if log is not None:
+                log(rounds, state.last_run, dr.width(lanes), served)
+            if fits:
+                if served == 0:
+                    raise RuntimeError("render-time generation made no progress (lanes "
+                                       "faulted but asked for nothing new): this is a bug, "
+                                       "please report it")
+                continue
             for p in pools:            # short of room: each walk asks for its nearest only
                 p.grid.lookahead = False
-            if chunk == 1 and served == 0:
+            if epoch_lanes > dr.width(lanes):    # what lanes now through used is free again
+                pass
+            elif dr.width(lanes) > 1:
+                lanes = state.split(lanes)
+                chunk = dr.width(lanes)
+            elif served == 0:
                 raise BudgetError("the memory budget cannot hold the regions one path needs "
                                   "(raise --max-memory)")
-            chunk = max(1, min(chunk, dr.width(now)) // 2)
-        elif served == 0 and dr.width(bad) > 0:
-            raise RuntimeError("render-time generation made no progress (a walk wanted a "
-                               "region it cannot get): this is a bug, please report it")
-        else:
-            chunk = min(n, chunk * 2)
-    return out if out is not None else ()
+            epoch = [p.now + 1 for p in pools]
+            epoch_lanes = dr.width(lanes)
+        chunk = min(n, 2 * chunk)
+    return state.out
+
+
+def _serve(pools, epoch):
+    """Generate what the last round's walks asked for, protecting what the chunk used since
+    its epoch: (everything fitted, regions generated)."""
+    fits, served = True, 0
+    for p, e in zip(pools, epoch):
+        want = p.wanted()
+        used = [r for r, t in p.last_use.items() if t >= e]
+        before = p.stats["regions generated"] + len(p.empty_regions)
+        left = p.serve(want, protect=used)
+        served += p.stats["regions generated"] + len(p.empty_regions) - before
+        fits &= len(left) == 0
+    return fits, served
+
+
+class _Lanes:
+    """The lanes of a ``run_lanes`` call: the values of those through (``out``) and the
+    pending ones (a queue of lane indices, in order)."""
+
+    def __init__(self, n):
+        self.n, self.out = n, None
+        self.queue = dr.arange(mi.UInt32, n)
+        self.last_run = 0
+
+    @property
+    def pending_count(self) -> int:
+        return dr.width(self.queue)
+
+    def take(self, k):
+        """The next ``k`` pending lanes (removed from the queue)."""
+        m = dr.width(self.queue)
+        k = min(k, m)
+        lanes = dr.gather(mi.UInt32, self.queue, dr.arange(mi.UInt32, k))
+        self.queue = dr.gather(mi.UInt32, self.queue, dr.arange(mi.UInt32, k, m)) if k < m \
+            else dr.zeros(mi.UInt32, 0)
+        return lanes
+
+    def keep(self, lanes, values, faulted):
+        """Store the values of the lanes that did not fault; returns the faulted ones."""
+        values = tuple(values)
+        dr.eval(*values, faulted)
+        self.last_run = dr.width(lanes)
+        if self.out is None:
+            self.out = tuple(dr.zeros(type(v), self.n) for v in values)
+        good = dr.compress(~faulted)
+        if dr.width(good):
+            dst = dr.gather(mi.UInt32, lanes, good)
+            for o, v in zip(self.out, values):
+                dr.scatter(o, dr.gather(type(v), v, good), dst)
+        bad = dr.gather(mi.UInt32, lanes, dr.compress(faulted))
+        dr.eval(bad, *self.out)
+        return bad
+
+    def split(self, lanes):
+        """The first half of ``lanes``; the second half back to the front of the queue."""
+        m = dr.width(lanes)
+        h = max(1, m // 2)
+        rest = dr.gather(mi.UInt32, lanes, dr.arange(mi.UInt32, h, m)) if h < m else None
+        if rest is not None:
+            self.queue = _concat(rest, self.queue)
+        return dr.gather(mi.UInt32, lanes, dr.arange(mi.UInt32, h))
 
 
 def _concat(a, b):

@@ -425,8 +425,8 @@ class PagedGrid(GridWalk):
         rr = b >> self.shift
         rid = mi.UInt32(rr.x + self.d_regions.x * (rr.y + self.d_regions.y * rr.z))
         dr.scatter(p.want, mi.UInt32(1), rid, miss)
-        if self.track:
-            dr.scatter(p.stamp, p.d_now, rid, occ)
+        if self.track:                # (an empty brick of a resident region counts: a walk
+            dr.scatter(p.stamp, p.d_now, rid, mi.Bool(active) & ~miss)   # needs it resident)
         loc = cell & 7
         base = slot * CELL_WORDS + 2 * mi.UInt32(loc.x + 8 * (loc.y + 8 * loc.z))
         start = dr.gather(mi.UInt32, p.cells, base, occ)
