@@ -345,7 +345,7 @@ class ProceduralSource:
         d, p = self.d, self.d.params
         if len(cells) == 0:
             return _no_gaussians(p.truncation), np.zeros((0, 2), np.uint32)
-        fields, T = bake_fields(d.field_defs, cells, d.mesh, d.time)
+        fields, T = bake_fields(d.field_defs, cells, d.mesh, d.time, p, d.kernel)
         check_cell_size(p, d.kernel, float(np.max(fields["scale"])))
         imp = imp_mod.generate(cells.ijk, self.h, cells.P_local, cells.N, T, fields, p,
                                d.profile, cut=cells.cut, slot=cells.slot)

@@ -6,8 +6,9 @@ height range and the density, in a few milliseconds:
 
     mesh        the triangles (procedural: 20 4^s for a sphere of s subdivisions, 2 d^2 for
                 a plane of d divisions, 2 a b for a torus of a x b sections)
-    pieces      the triangles split until their edges are at most 2 h (cells.SPLIT), and the
-                (piece, brick) rows that cut the enumeration into bricks
+    pieces      the triangles split until their edges are at most max(2 h, 4 reach)
+                (cells.split_length), and the (piece, brick) rows that cut the enumeration
+                into bricks
     cells       the cell records: (2 reach + 0.27 h) area / h^3 (the volume within reach of
                 the surface, every layer of a layered mesh counted, up to the 2 cell layers a
                 surface on a grid plane straddles; a half cylinder around open boundaries),
@@ -20,19 +21,20 @@ height range and the density, in a few milliseconds:
 
 The bytes per item are measured on this code (numpy float64 arrays and their transients;
 ``tests/test_resources.py`` holds them to the measured peaks). ``check`` compares a stage's
-peak with the budget: ``--max-memory`` (``set_budget``), else ``FRACTION`` of the memory
-available when the check runs (``/proc/meminfo`` MemAvailable), and raises ``ResourceError``
-with one line naming the estimate, the budget and the scene key to change. Cell coordinates
-must also fit the ports' 32-bit integers, and the records the cap ``cells.MAX_CELLS``.
+peak with the budget (``memory.budget``: ``--max-memory``, else a fraction of what the
+process's limits leave) and raises ``ResourceError`` with one line naming the estimate, the
+budget and the scene key to change. Cell coordinates must also fit the ports' 32-bit
+integers, and the records the cap ``cells.MAX_CELLS``.
 """
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-FRACTION = 0.5               # default budget: half the memory available at the check
+from .memory import (FRACTION, ResourceError, budget, check_mesh_file, check_need,  # noqa: F401
+                     fmt, parse_bytes, process_limits, set_budget)
+
 # bytes per item (measured, rounded up): see the module docstring and tests/test_resources.py
 MESH_BYTES_PER_FACE = 400    # trimesh arrays, cleaning (vertex merge), normals
 PIECE_BYTES = 80             # a piece kept: corners and triangle
@@ -48,74 +50,12 @@ GPU_IMPULSE_BYTES = 96       # realtime/gpu_impulses.py records
 GPU_GAUSSIAN_BYTES = 80
 INT32_LIMIT = 2 ** 31 - 2    # cell coordinates are int32 in the ports
 
-_budget: int | None = None
-
-
-class ResourceError(ValueError):
-    """Work refused before it starts: the message names the estimate, the budget, the key."""
-
-
-def parse_bytes(text) -> int:
-    """'4G', '512M', '1.5e9', '800k' (binary units: k = 2^10, M = 2^20, G = 2^30, T = 2^40)."""
-    s = str(text).strip()
-    mult = {"k": 2 ** 10, "m": 2 ** 20, "g": 2 ** 30, "t": 2 ** 40}
-    unit = s[-1:].lower()
-    num = s[:-1] if unit in mult else s
-    if s[-2:].lower() in ("kb", "mb", "gb", "tb"):
-        unit, num = s[-2].lower(), s[:-2]
-    try:
-        v = float(num) * mult.get(unit, 1)
-    except ValueError:
-        raise ValueError(f"--max-memory: expected a size such as 4G or 512M, got {text!r}") \
-            from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"--max-memory: expected a positive size, got {text!r}")
-    return int(v)
-
-
-def set_budget(value) -> None:
-    """The budget of this process (bytes, or a string for ``parse_bytes``); None: the default."""
-    global _budget
-    _budget = None if value is None else (parse_bytes(value) if isinstance(value, str)
-                                          else int(value))
-
-
-def available() -> int:
-    """Memory available to new allocations (Linux MemAvailable; else the physical memory)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return 8 * 2 ** 30
-
-
-def budget() -> tuple[int, str]:
-    """(bytes, how it was set)."""
-    if _budget is not None:
-        return _budget, "--max-memory"
-    a = available()
-    return int(FRACTION * a), f"{FRACTION:.0%} of the {fmt(a)} available; --max-memory to change"
-
-
-def fmt(n) -> str:
-    n = float(n)
-    for unit, v in (("TB", 2 ** 40), ("GB", 2 ** 30), ("MB", 2 ** 20), ("kB", 2 ** 10)):
-        if n >= v:
-            return f"{n / v:.3g} {unit}"
-    return f"{n:.0f} B"
-
-
 def add_option(p) -> None:
     p.add_argument("--max-memory", dest="max_memory", default=None, metavar="SIZE",
-                   help=f"memory budget for building shells, e.g. 8G (default: "
-                        f"{FRACTION * 100:.0f}%% of the memory available); work estimated "
-                        "over it is refused up front")
+                   help=f"memory budget for building shells and reading files, e.g. 8G "
+                        f"(default: {FRACTION * 100:.0f}%% of what the process may still use: "
+                        "the free memory, ulimit -v, the cgroup's limit); work estimated over "
+                        "it is refused up front")
 
 
 def procedural_faces(shape: str, args: dict) -> float:
@@ -130,11 +70,11 @@ def procedural_faces(shape: str, args: dict) -> float:
     return 0.0
 
 
-def check_procedural(shape: str, args: dict, where: str = "") -> None:
+def check_procedural(shape: str, args: dict, where: str = "", settings=None) -> None:
     """Refuse a procedural mesh too large to build, before building it."""
     faces = procedural_faces(shape, args)
     need = faces * MESH_BYTES_PER_FACE
-    b, how = budget()
+    b, how = budget(settings)
     if need > b:
         key = {"sphere": "mesh.subdivisions", "plane": "mesh.divisions"}.get(shape, "mesh")
         raise ResourceError(f"{_at(where)}{key}: a {shape} of {faces:.3g} triangles needs about "
@@ -161,10 +101,10 @@ def estimate(mesh, params, kernel_gaussians: int = 1, density: float = 1.0) -> E
     est = Estimate(h=h, reach=reach, area=area, extent=ext)
     mesh_b = len(F) * MESH_BYTES_PER_FACE
     est["mesh"] = (len(F), mesh_b)
-    # pieces: a triangle is halved L times, L the least with edge / 2^L <= SPLIT h
-    from .model.cells import BRICK, SPLIT
+    # pieces: a triangle is halved L times, L the least with edge / 2^L <= the split length
+    from .model.cells import BRICK, split_length
     with np.errstate(divide="ignore", invalid="ignore"):
-        L = np.ceil(np.log2(np.maximum(edge / (SPLIT * h), 1.0)))
+        L = np.ceil(np.log2(np.maximum(edge / split_length(h, reach), 1.0)))
     L = np.where(np.isfinite(L), np.minimum(L, 40), 40)
     pieces_f = 4.0 ** L
     side = (edge / 2.0 ** L + 2 * reach) / h + 1               # a piece's box, in cells
@@ -208,9 +148,9 @@ def _at(where):
     return f"{where}: " if where else ""
 
 
-def check_count(stage: str, n: float, need: float, where: str = "") -> None:
+def check_count(stage: str, n: float, need: float, where: str = "", settings=None) -> None:
     """Refuse ``n`` items of ``stage`` needing ``need`` bytes (a count known exactly)."""
-    b, how = budget()
+    b, how = budget(settings)
     if need > b:
         raise ResourceError(f"{_at(where)}shell.impulses_per_cell (or shell.cell_size): {n:.3g} "
                             f"impulses need about {fmt(need)} for the {stage}, over the memory "
@@ -219,15 +159,16 @@ def check_count(stage: str, n: float, need: float, where: str = "") -> None:
 
 
 def check(est: Estimate, stage: str, scaled: bool = False, translated: bool = False,
-          where: str = "") -> None:
-    """Raise ResourceError when ``stage`` (or its coordinates, or the cell cap) cannot fit."""
+          where: str = "", settings=None) -> None:
+    """Raise ResourceError when ``stage`` (or its coordinates, or the cell cap) cannot fit
+    the budget of ``settings`` (default: the current settings)."""
     try:
-        _check(est, stage, scaled, translated)
+        _check(est, stage, scaled, translated, settings)
     except ResourceError as e:
         raise ResourceError(f"{_at(where)}{e}") from None
 
 
-def _check(est, stage, scaled, translated):
+def _check(est, stage, scaled, translated, settings=None):
     from .model.cells import MAX_CELLS
     h = est["h"]
     if not (math.isfinite(est["extent"]) and (est["extent"] + est["reach"]) / h < INT32_LIMIT):
@@ -241,7 +182,7 @@ def _check(est, stage, scaled, translated):
                             "or raise shell.cell_size")
     n, need = est[stage if stage != "gpu" else "gpu"]
     records = est["cells"][0]
-    b, how = budget()
+    b, how = budget(settings)
     detail = (f"{records:.3g} cells of side {h:g} within reach {est['reach']:.3g} of a "
               f"surface of area {est['area']:.3g}")
     key = _cell_key(est, scaled)

@@ -102,6 +102,7 @@ def scene(tmp, text, name="s.toml"):
 
 
 def plane(tmp, old=None, new=None, extra="", name="s.toml"):
+    """The PLANE scene with ``old`` replaced by ``new`` and ``extra`` appended."""
     text = PLANE if old is None else PLANE.replace(old, new)
     assert old is None or old in PLANE
     return scene(tmp, text + extra, name)
@@ -468,6 +469,145 @@ def c_allow_path_not_a_folder(t):
     return ["impulses", plane(t), "-o", t / "o.npz", "--allow-path", t / "nope"], ["--allow-path"]
 
 
+IMPULSE = textwrap.dedent("""
+    [[impulse]]
+    position = [0, 0, 0]
+    [[shell.kernel]]
+    scales = [0.1, 0.1, 0.1]
+    mass = 0.5
+    [camera]
+    origin = [0.0, 0.0, 1.0]
+    resolution = [16, 16]
+""")
+
+
+def impulse(t, old, new):
+    assert old in IMPULSE
+    return scene(t, IMPULSE.replace(old, new))
+
+
+# shapes and derived ranges: the key and the expected shape or range,
+# never numpy's words; the range checks apply to what the fields make, not only the literals
+
+def c_impulse_position_2(t):
+    return ["impulses", impulse(t, "position = [0, 0, 0]", "position = [0, 0]"), "-o", t / "o.npz"], \
+        ["s.toml", "impulse[0].position", "expected 3 numbers"]
+
+
+def c_impulse_axes_ragged(t):
+    return ["impulses", impulse(t, "position = [0, 0, 0]", "position = [0, 0, 0]\n"
+                                "axes = [[1, 0, 0], [0, 1], [0, 0, 1]]"), "-o", t / "o.npz"], \
+        ["s.toml", "impulse[0].axes", "3 column vectors of 3 numbers"]
+
+
+def c_impulse_scale_2(t):
+    return ["impulses", impulse(t, "position = [0, 0, 0]", "position = [0, 0, 0]\nscale = [1, 2]"),
+            "-o", t / "o.npz"], ["s.toml", "impulse[0].scale", "a number or 3 numbers"]
+
+
+def c_impulse_scale_times_kernel_tiny(t):
+    # 1e-9 is in range alone, but makes the kernel's sigmas 1e-10
+    return ["impulses", impulse(t, "position = [0, 0, 0]", "position = [0, 0, 0]\nscale = 1e-9"),
+            "-o", t / "o.npz"], ["s.toml", "impulse[0].scale", "sigmas", "[1e-09, 1e+09]"]
+
+
+def c_fields_scale_tiny_expression(t):
+    return ["impulses", plane(t, extra='\n[fields]\nscale = "1e-300"\n'), "-o", t / "o.npz"], \
+        ["s.toml", "fields.scale", "sigmas", "[1e-09, 1e+09]"]
+
+
+def c_fields_scale_tiny_constant(t):
+    return ["impulses", plane(t, extra="\n[fields]\nscale = 1e-300\n"), "-o", t / "o.npz"], \
+        ["s.toml", "fields.scale", "sigmas"]
+
+
+def c_fields_scale_mass_overflow(t):
+    return ["impulses", plane(t, extra='\n[fields]\nscale = "1e7"\n', old="mass = 1e-4",
+                              new="mass = 1e5"), "-o", t / "o.npz"], \
+        ["s.toml", "fields.scale", "mass"]
+
+
+def c_fields_colour_overflow(t):
+    return ["impulses", plane(t, extra='\n[fields]\ncolour = "1e9"\n'), "-o", t / "o.npz"], \
+        ["s.toml", "fields.colour", "1e+06"]
+
+
+def c_mesh_scale_tiny(t):
+    return ["impulses", plane(t, "size = [1.0, 1.0]", "size = [1.0, 1.0]\nscale = 1e-300"),
+            "-o", t / "o.npz"], ["s.toml", "mesh.scale", "spans"]
+
+
+def c_light_nan_irradiance(t):
+    # the range stated is the one enforced: negative values are refused too
+    return ["impulses", plane(t, extra="\n[[light]]\nirradiance = [nan, 1, 1]\n"), "-o", t / "o.npz"], \
+        ["s.toml", "light[0].irradiance", "in [0, 1e+06]"]
+
+
+# envmaps: the header checked before decoding, the values at load, one
+# line naming environment.file, for both renderers
+
+def envmap(t, pixels=None, claim=None, raw=None):
+    """The PLANE scene under an envmap sky.exr: ``pixels`` (H, W, 3), or a small file whose
+    header ``claim``s (W, H) pixels, or ``raw`` bytes."""
+    p = t / "sky.exr"
+    if raw is not None:
+        p.write_bytes(raw)
+    else:
+        import OpenEXR
+        img = np.ones((4, 8, 3), np.float32) if pixels is None else pixels
+        with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                          {"RGB": np.asarray(img, np.float32)}) as f:
+            f.write(str(p))
+    if claim is not None:                     # a data window of claim pixels: 2 kB of file
+        b = bytearray(p.read_bytes())
+        for name in (b"dataWindow\0box2i\0", b"displayWindow\0box2i\0"):
+            i = b.index(name) + len(name) + 4
+            b[i:i + 16] = struct.pack("<iiii", 0, 0, claim[0] - 1, claim[1] - 1)
+        p.write_bytes(bytes(b))
+    return plane(t, extra='\n[environment]\nfile = "sky.exr"\n')
+
+
+def c_envmap_header_claims_100000x50000_realtime(t):
+    return ["realtime", envmap(t, claim=(100000, 50000)), "-o", t / "o.exr"], \
+        ["s.toml", "environment.file", "100000x50000", "16384"]
+
+
+def c_envmap_header_claims_100000x50000_reference(t):
+    return ["reference", envmap(t, claim=(100000, 50000)), "-o", t / "o.exr", "--quiet"], \
+        ["s.toml", "environment.file", "100000x50000"]
+
+
+def c_envmap_over_the_budget(t):
+    return ["realtime", envmap(t, claim=(16000, 8000)), "-o", t / "o.exr", "--max-memory", "1G"], \
+        ["s.toml", "environment.file", "budget"]
+
+
+def c_envmap_all_negative(t):
+    return ["reference", envmap(t, -np.ones((4, 8, 3))), "-o", t / "o.exr", "--quiet"], \
+        ["s.toml", "environment.file", "negative"]
+
+
+def c_envmap_all_nan(t):
+    return ["realtime", envmap(t, np.full((4, 8, 3), np.nan)), "-o", t / "o.exr"], \
+        ["s.toml", "environment.file", "non-finite"]
+
+
+def c_envmap_all_zero(t):
+    return ["realtime", envmap(t, np.zeros((4, 8, 3))), "-o", t / "o.exr"], \
+        ["s.toml", "environment.file", "every pixel is 0"]
+
+
+def c_envmap_overflow_with_scale(t):
+    s = envmap(t, np.full((4, 8, 3), 10.0))
+    s.write_text(s.read_text() + "scale = 1e6\n")
+    return ["reference", s, "-o", t / "o.exr", "--quiet"], ["s.toml", "environment.file", "1e+06"]
+
+
+def c_envmap_not_an_exr(t):
+    return ["reference", envmap(t, raw=b"v\x2f1\x01" + b"\0" * 2000), "-o", t / "o.exr", "--quiet"], \
+        ["s.toml", "environment.file", "not a readable OpenEXR"]
+
+
 CORPUS = {k[2:]: v for k, v in sorted(globals().items()) if k.startswith("c_")}
 
 
@@ -515,6 +655,13 @@ def test_allow_path_lets_a_scene_read_another_folder(tmp_path):
     assert (work / "o.npz").is_file()
 
 
+def test_a_kernel_colour_may_be_one_number(tmp_path):
+    s = plane(tmp_path, "mass = 1e-4", "mass = 1e-4\ncolour = 0.5")
+    rc, lines, _, _ = run_cli(["impulses", s, "-o", tmp_path / "o.npz"])
+    assert rc == 0, lines
+    assert np.allclose(np.load(tmp_path / "o.npz")["colours"], 0.5)
+
+
 def test_obj_with_a_latin1_comment_reads_without_charset_detection(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "charset_normalizer", None)    # as if not installed
     (tmp_path / "m.obj").write_bytes("# caf\xe9 cr\xe8me\n".encode("latin-1") +
@@ -541,6 +688,82 @@ def test_outputs_get_the_umask_mode_and_keep_a_mode(tmp_path):
     finally:
         os.umask(old)
     assert not [f for f in os.listdir(tmp_path) if files.TMP_TAG in f]
+
+
+# --------------------------------------------------------------------------- full disks
+
+def _enospc(_f):
+    raise OSError(28, "No space left on device")
+
+
+def _exr_text(tmp):
+    def write(_f):      # what OpenEXR raises: its own text, naming the file it writes
+        raise RuntimeError(f'Failed to write pixel data to image file "{tmp}". No space left '
+                           "on device.")
+    return write
+
+
+def test_a_full_disk_names_the_output_not_the_temporary_file(tmp_path, monkeypatch):
+    out = tmp_path / "o.bin"
+    with pytest.raises(files.FileError) as e:
+        files.atomic_write(out, _enospc)
+    assert str(e.value) == f"{out}: cannot write it: no space left on the device of {tmp_path}"
+    tmp = files.temp_prefix(str(out)) + files._host() + f"-{os.getpid()}"
+    with pytest.raises(files.FileError) as e:
+        files.atomic_write(out, _exr_text(tmp))
+    assert files.TMP_TAG not in str(e.value) and "no space left" in str(e.value)
+    assert not os.listdir(tmp_path)
+    real_open = os.open
+
+    def refuse(p, *a, **k):              # a folder one may not write in (as a non-root user)
+        if files.TMP_TAG in str(p):
+            raise PermissionError(13, "Permission denied", p)
+        return real_open(p, *a, **k)
+    monkeypatch.setattr(files.os, "open", refuse)
+    with pytest.raises(files.FileError, match=f"{out}: cannot write it: {tmp_path} is not "
+                                              "writable"):
+        files.atomic_write(out, b"x")
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="not an I/O error"):     # other errors pass through
+        files.atomic_write(out, lambda f: (_ for _ in ()).throw(ValueError("not an I/O error")))
+    assert not os.listdir(tmp_path)
+
+
+@pytest.fixture
+def tiny_tmpfs(tmp_path):
+    """A 64 kB tmpfs (root only: skipped elsewhere)."""
+    d = tmp_path / "tiny"
+    d.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs",
+                                            str(d)], capture_output=True).returncode:
+        pytest.skip("mounting a tmpfs needs root")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", str(d)], capture_output=True)
+
+
+def test_disk_full_and_read_only_on_a_real_file_system(tiny_tmpfs, tmp_path):
+    """A real ENOSPC and EROFS (a small tmpfs): exit 2, one line naming the output, nothing
+    left behind, for the .npz writer and the EXR / PNG writers (OpenEXR's own error)."""
+    s = plane(tmp_path, "size = [1.0, 1.0]", "size = [4.0, 4.0]")     # 3600 Gaussians
+    out = tiny_tmpfs / "o.npz"
+    filler = tmp_path / "filler"                   # the disk all but full: 8 kB left
+    filler.write_bytes(b"\0" * (56 << 10))
+    subprocess.run(["mv", str(filler), str(tiny_tmpfs)], check=True)
+    rc, lines, _, _ = run_cli(["impulses", s, "-o", out])
+    assert rc == 2 and lines == [f"error: {out}: cannot write it: no space left on the device "
+                                 f"of {tiny_tmpfs}"], lines
+    img = np.random.default_rng(0).random((256, 256, 3)).astype(np.float32)
+    for name, write in (("a.exr", imageio.write_exr), ("a.png", imageio.write_png)):
+        with pytest.raises(files.FileError, match=f"{tiny_tmpfs / name}: cannot write it: no "
+                                                  "space left"):
+            write(tiny_tmpfs / name, img)
+    assert os.listdir(tiny_tmpfs) == ["filler"]
+    subprocess.run(["mount", "-o", "remount,ro", str(tiny_tmpfs)], check=True)
+    rc, lines, _, _ = run_cli(["impulses", s, "-o", out])
+    assert rc == 2 and lines == [f"error: {out}: cannot write it: {tiny_tmpfs} is on a "
+                                 "read-only file system"], lines
 
 
 WRITER = textwrap.dedent("""

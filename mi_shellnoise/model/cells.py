@@ -22,22 +22,24 @@ are one piece and the cell holds its nearest point only. At most ``MAX_LAYERS`` 
 nearest; the others are counted in ``Cells.dropped``).
 
 Construction is exact and vectorized: triangles are split (for enumeration only) until their
-edges are at most ``SPLIT`` h, each piece enumerates the cells of its bounding box grown by
-``reach``, and the closest point of each (piece, cell) pair is computed exactly (Ericson,
-Real-Time Collision Detection 5.1.5). The true nearest triangle of a cell centre within
-``reach`` always has the centre in its grown box, so the records equal brute-force
-closest-point queries. Memory: pairs are processed in chunks of whole bricks of
+edges are at most ``split_length`` (2 h, or 4 reach for a tall shell), each piece enumerates
+the cells of its bounding box grown by ``reach``, and the closest point of each (piece, cell)
+pair is computed exactly (Ericson, Real-Time Collision Detection 5.1.5). The true nearest
+triangle of a cell centre within ``reach`` always has the centre in its grown box, whatever
+the split, so the records equal brute-force closest-point queries. Memory: pairs are processed in chunks of whole bricks of
 ``BRICK``^3 cells (a cell's pairs are all in one chunk) of at most about ``PAIR_CHUNK`` pairs,
 so the working set is bounded and the peak is the records plus one chunk.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
 SPLIT = 2.0
+SPLIT_REACH = 4.0          # a piece's edges: at most max(SPLIT h, SPLIT_REACH reach)
 MAX_CELLS = 1 << 23        # records of one shell
 MAX_LAYERS = 4             # records (layers) per cell, the nearest
 PAIR_CHUNK = 1 << 19       # (piece, cell) pairs per chunk: the working set
@@ -116,12 +118,14 @@ def _dot(u, v):
     return np.einsum("ij,ij->i", u, v)
 
 
-def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
+def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0), progress=None) -> Cells:
     """The sparse cells of a shell of cell size ``h`` and height range ``height`` over ``mesh``:
-    one record per (cell, layer), see the module docstring."""
+    one record per (cell, layer), see the module docstring. ``progress``: a function
+    ``(description, total) -> context manager of update(n)`` (``mi_shellnoise.progress.bar``)
+    told of the (piece, cell) pairs done."""
     sm = ShellMesh(mesh, h, height, index=False)
     # pieces, for enumeration only (closest points are taken on whole triangles)
-    pv, pf = _split(sm.V, sm.F, SPLIT * h)
+    pv, pf = _split(sm.V, sm.F, split_length(h, sm.reach))
     lo, hi = _box(pv, h, sm.reach + LINK_TOL * h)
     if np.prod(hi - lo + 1, 1).sum() > 64 * MAX_CELLS:
         raise ValueError(f"cell size {h} is too small for this mesh (over {MAX_CELLS} cells)")
@@ -154,18 +158,21 @@ def shell_cells(mesh: trimesh.Trimesh, h: float, height=(0.0, 0.0)) -> Cells:
     cum = np.cumsum(np.add.reduceat(cnt, bstart[:-1])) if len(cnt) else np.zeros(0, np.int64)
     parts, dropped, n_rec = [], 0, 0
     b0 = 0
-    while b0 < len(cum):
-        b1 = max(int(np.searchsorted(cum, (cum[b0 - 1] if b0 else 0) + PAIR_CHUNK, "right")),
-                 b0 + 1)
-        rows = slice(bstart[b0], bstart[b1])
-        b0 = b1
-        b = brick[rows].astype(np.int64) * BRICK
-        part, drop = sm.records(piece[rows], b, b + BRICK - 1, cnt[rows], pv, pf)
-        dropped += drop
-        n_rec += len(part[0])
-        if n_rec > MAX_CELLS:
-            raise ValueError(f"over {MAX_CELLS} shell cells (the cap); raise shell.cell_size")
-        parts.append(part)
+    with (progress or _quiet)("shell cells", int(cum[-1]) if len(cum) else 0) as update:
+        while b0 < len(cum):
+            b1 = max(int(np.searchsorted(cum, (cum[b0 - 1] if b0 else 0) + PAIR_CHUNK,
+                                         "right")), b0 + 1)
+            rows = slice(bstart[b0], bstart[b1])
+            update(int(cum[b1 - 1] - (cum[b0 - 1] if b0 else 0)))
+            b0 = b1
+            b = brick[rows].astype(np.int64) * BRICK
+            part, drop = sm.records(piece[rows], b, b + BRICK - 1, cnt[rows], pv, pf)
+            dropped += drop
+            n_rec += len(part[0])
+            if n_rec > MAX_CELLS:
+                raise ValueError(f"over {MAX_CELLS} shell cells (the cap); raise "
+                                 "shell.cell_size")
+            parts.append(part)
     if n_rec == 0:
         raise ValueError("the shell has no cells (is the mesh empty?)")
     return _cells_of(parts, h, dropped)
@@ -259,7 +266,7 @@ class ShellMesh:
         lo, hi = np.asarray(lo, np.int64).reshape(-1, 3), np.asarray(hi, np.int64).reshape(-1, 3)
         near = [self.triangles_near(a, b) for a, b in zip(lo, hi)]
         tris = np.unique(np.concatenate(near)) if near else np.zeros(0, np.int64)
-        pv, pf = _split(self.V, self.F[tris], SPLIT * self.h)
+        pv, pf = _split(self.V, self.F[tris], split_length(self.h, self.reach))
         pf = tris[pf] if len(tris) else pf
         plo, phi = _box(pv, self.h, self.reach + LINK_TOL * self.h)
         # (piece, box) rows: the pieces of each box's triangles that reach into the box
@@ -342,6 +349,19 @@ def _brick_key(b) -> np.ndarray:
     """One int64 per brick coordinate triple (bricks within +-2^20 on each axis)."""
     b = np.asarray(b, np.int64) + (1 << 20)
     return (b[..., 0] << 42) | (b[..., 1] << 21) | b[..., 2]
+
+
+@contextlib.contextmanager
+def _quiet(desc, total):
+    """No progress shown (the default of ``progress`` arguments)."""
+    yield lambda n=1: None
+
+
+def split_length(h: float, reach: float) -> float:
+    """The longest edge of a piece: ``SPLIT`` h, or ``SPLIT_REACH`` reach for a tall shell (a
+    piece's grown box holds (L + 2 reach)^3 / h^3 cells for L^2 / 2 of surface: least near
+    L = 4 reach; the records do not depend on it, only the work of enumerating them)."""
+    return max(SPLIT * h, SPLIT_REACH * reach)
 
 
 def unique_rows(ijk):
