@@ -200,8 +200,7 @@ def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, 
     if defs["scale"].kind == "constant":      # fail before paying for the cells
         check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
         if defs["colour"].kind == "constant":
-            probe = ShellNoise(params, kernel, profile)
-            probe._check_derived(defs["scale"].value[None], defs["colour"].value[None], None)
+            check_derived(params, kernel, defs["scale"].value[None], defs["colour"].value[None])
     sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs, settings=settings,
                     progress=progress)
     sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height, progress) \
