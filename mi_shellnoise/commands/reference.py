@@ -7,7 +7,7 @@ import os
 import sys
 import time
 
-from ..mitsuba.reference import (REFERENCE_METHODS, MethodError, Reference,
+from ..mitsuba.reference import (GENERATIONS, REFERENCE_METHODS, MethodError, Reference,
                                  check_resume_format, choose_method, header_of, resume_state,
                                  run_passes)
 
@@ -37,6 +37,10 @@ def configure(p):
                    "CUDA device)")
     p.add_argument("--png", default=None, metavar="FILE.png",
                    help="also write a PNG for viewing (8-bit sRGB) when the render ends")
+    p.add_argument("--generation", choices=GENERATIONS, default="render",
+                   help="render: the noise generated region by region as rays reach it, into "
+                   "a pool within the memory budget (--max-memory); upfront: every Gaussian "
+                   "expanded first (the images differ by noise only)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     from .. import farm
     farm.add_arguments(p, "passes")
@@ -68,6 +72,12 @@ def check_options(args) -> None:
                          f"{' '.join(map(str, args.resolution))}")
 
 
+def suffix(args) -> str:
+    """What the header's method adds for the options that change the image's numbers."""
+    return (("/noise-only" if getattr(args, "noise_only", False) else "")
+            + ("/upfront" if getattr(args, "generation", "render") == "upfront" else ""))
+
+
 def run(args) -> int:
     from .. import files, scene as scene_mod
     sc = scene_mod.load(args.scene)
@@ -79,15 +89,15 @@ def run(args) -> int:
     seed = int(args.seed if args.seed is not None else sc.render.get("seed", 0))
     if args.resume and os.path.exists(args.output):      # a mismatch is refused before setup
         method = choose_method(sc, args.method, args.noise_only)
-        resume_state(args.output, header_of(
-            sc, method + ("/noise-only" if args.noise_only else ""), seed, args.pass_spp,
-            sc.camera))
+        resume_state(args.output, header_of(sc, method + suffix(args), seed, args.pass_spp,
+                                            sc.camera))
     if args.farm is not None:
         return run_farm(args, sc, spp, seed)
     t = time.perf_counter()
     from ..mitsuba import FlatKernelError
     try:
-        r = Reference(sc, args.method, args.variant, noise_only=args.noise_only)
+        r = Reference(sc, args.method, args.variant, noise_only=args.noise_only,
+                      generation=args.generation)
     except FlatKernelError as e:
         print(f"error: {args.scene}: --method medium: {e}", file=sys.stderr)
         return 2
@@ -97,14 +107,17 @@ def run(args) -> int:
     kernel = f" (kernel {r.kernel})" if r.kernel != r.method else ""
     print(f"{args.scene}: method {r.method}{kernel}", file=sys.stderr)
     prep = time.perf_counter() - t
-    hdr = header_of(sc, r.method + ("/noise-only" if args.noise_only else ""), seed,
-                    args.pass_spp, r.camera)
+    hdr = header_of(sc, r.method + suffix(args), seed, args.pass_spp, r.camera)
     res = run_passes(r, args.output, spp, args.pass_spp, seed, hdr, args.resume, args.quiet,
                      png=args.png)
     per = res["seconds"] / max(res["spp"], 1)
-    print(f"{args.output}: {res['spp']} spp, method {r.method}{kernel}, {len(r.gaussians)} "
-          "Gaussians, "
+    what = f"{len(r.gaussians)} Gaussians" if r.gaussians is not None else \
+        "noise generated at render time"
+    print(f"{args.output}: {res['spp']} spp, method {r.method}{kernel}, {what}, "
           f"setup {prep:.2f} s, {per * 1e3:.1f} ms/spp")
+    log = r.generation_log()
+    if log:
+        print(f"{args.output}: {log}")
     return 0
 
 
@@ -117,14 +130,13 @@ def run_farm(args, sc, spp: int, seed: int) -> int:
     noise_only = bool(getattr(args, "noise_only", False))
     method = choose_method(sc, args.method, noise_only)
     # the header of the one-process command, so that either can --resume the other
-    hdr = header_of(sc, method + ("/noise-only" if noise_only else ""), seed, args.pass_spp,
-                    sc.camera)
+    hdr = header_of(sc, method + suffix(args), seed, args.pass_spp, sc.camera)
     t = time.perf_counter()
     with farm.session(args.farm, args.farm_workers, args.task_cpus,
                       getattr(args, "settings", None)) as f:
         res = run_farm_passes(f, sc, method, args.variant, args.output, spp, args.pass_spp,
                               seed, hdr, args.resume, args.quiet, png=args.png,
-                              noise_only=noise_only)
+                              noise_only=noise_only, generation=args.generation)
         summary = f.summary()
     wall = time.perf_counter() - t
     print(f"{args.output}: {res['spp']} spp in {res['passes']} passes, method {method}: "

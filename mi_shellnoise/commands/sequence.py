@@ -94,7 +94,7 @@ def render_frame(scene_h, i: int, t: float, method: str, variant: str, threads: 
         mean = merge_pass(mean, done, img, n)
         done += n
     return {"i": i, "t": t, "image": mean, "spp": done, "passes": len(plan),
-            "seconds": seconds, "setup_s": setup, "gaussians": len(r.gaussians),
+            "seconds": seconds, "setup_s": setup, "gaussians": r.gaussian_count,
             "worker": farm_mod.worker_id()}
 
 

@@ -224,6 +224,33 @@ class Reference:
             raise ValueError(f"unknown method {self.method!r}")
         self.mi_scene = mi.load_dict(mrender.scene_dict(self.camera, 1, self.shift, extra))
 
+    @property
+    def pools(self) -> list:
+        """The region pools of the noise this renderer generates as rays reach it."""
+        tracers = [getattr(getattr(self, "noise", None), "tracer", None),
+                   getattr(self.integrator, "tracer", None)]
+        return [t.grid.pool for t in tracers if t is not None and t.grid.paged]
+
+    @property
+    def gaussian_count(self) -> int:
+        """The Gaussians this renderer holds: all of them (expanded up front), or those
+        generated so far (render-time generation: each Gaussian once per region it reaches)."""
+        if self.gaussians is not None:
+            return len(self.gaussians)
+        return sum(p.stats["gaussians generated"] for p in self.pools)
+
+    def generation_log(self) -> str | None:
+        """What render-time generation made so far, in one line (None: the noise was
+        expanded up front)."""
+        if not self.pools:
+            return None
+        p = self.pools[0]
+        st = p.stats
+        return (f"generated {st['regions generated']} regions of the {len(p.occupied)} the "
+                f"mesh may reach ({st['gaussians generated']} Gaussians, "
+                f"{len(p.empty_regions)} found empty), {st['evicted']} evicted; pool peak "
+                f"{st['peak bytes'] / 2**20:.1f} MB of a {p.budget / 2**20:.0f} MB budget")
+
     def render(self, spp: int, seed: int) -> np.ndarray:
         img = self.mi.render(self.mi_scene, integrator=self.integrator, spp=int(spp),
                              seed=int(seed))

@@ -81,14 +81,16 @@ def load_sidecar(side: str, header: dict, plan: dict) -> dict:
 
 
 def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int,
-                k: int, n: int, seed: int, noise_only: bool = False) -> dict:
+                k: int, n: int, seed: int, noise_only: bool = False,
+                generation: str = "render") -> dict:
     """Task: pass k (n spp) on this worker's tracer, built on its first pass."""
     set_threads(threads)
 
     def build():
         from .reference import Reference
-        return Reference(farm_mod.get(scene_h), method, variant, gaussians=farm_mod.get(gs_h),
-                         noise_only=noise_only)
+        gs = None if gs_h is None else farm_mod.get(gs_h)
+        return Reference(farm_mod.get(scene_h), method, variant, gaussians=gs,
+                         noise_only=noise_only, generation=generation)
 
     t0 = time.perf_counter()
     r, built = farm_mod.worker_cache(key, build)
@@ -101,7 +103,7 @@ def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int
 def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, pass_spp: int,
                     seed: int, header: dict, resume: bool = False, quiet: bool = False,
                     png: str | None = None, write_every: float = 5.0,
-                    noise_only: bool = False) -> dict:
+                    noise_only: bool = False, generation: str = "render") -> dict:
     """``run_passes`` on a farm (``method``: resolved, not ``auto``); see the module doc."""
     import copy
     from tqdm import tqdm
@@ -143,15 +145,19 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
 
     next_k, mean, done, seconds = advance(k0, mean, done, seconds)
     if todo:
-        gs = scene.noise().gaussians()
+        # a procedural noise is generated on each worker as its walks reach it (the same
+        # image: regions' lists do not depend on what is resident); explicit Gaussians travel
+        procedural = not scene.explicit and method in ("path", "ea", "lit") and \
+            generation == "render"
+        gs = None if procedural else scene.noise().gaussians()
         bare = copy.copy(scene)
         bare._noise = None                          # the Gaussians travel on their own
         if bare.path != "<memory>":                 # workers may run in another folder
             bare.path = os.path.abspath(bare.path)
-        scene_h, gs_h = farm.put(bare), farm.put(gs)
+        scene_h, gs_h = farm.put(bare), (None if gs is None else farm.put(gs))
         key = f"{header['scene_hash']}/{header['method']}/{variant}/{header['resolution']}"
-        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed, noise_only)
-                for k, n in todo]
+        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed, noise_only,
+                 generation) for k, n in todo]
         bar = tqdm(total=total, initial=total - len(todo), unit="pass", disable=quiet,
                    file=sys.stderr, desc=os.path.basename(out))
         try:
