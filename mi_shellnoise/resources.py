@@ -62,7 +62,7 @@ def procedural_faces(shape: str, args: dict) -> float:
     """Triangles of a procedural mesh from its parameters (meshes.PROCEDURAL)."""
     if shape == "sphere":
         return 20.0 * 4.0 ** float(args.get("subdivisions", 4))
-    if shape == "plane":
+    if shape in ("plane", "terrain"):
         return 2.0 * float(args.get("divisions", 1)) ** 2
     if shape == "torus":
         a, b = args.get("sections", (64, 32))
@@ -76,7 +76,8 @@ def check_procedural(shape: str, args: dict, where: str = "", settings=None) -> 
     need = faces * MESH_BYTES_PER_FACE
     b, how = budget(settings)
     if need > b:
-        key = {"sphere": "mesh.subdivisions", "plane": "mesh.divisions"}.get(shape, "mesh")
+        key = {"sphere": "mesh.subdivisions", "plane": "mesh.divisions",
+               "terrain": "mesh.divisions"}.get(shape, "mesh")
         raise ResourceError(f"{_at(where)}{key}: a {shape} of {faces:.3g} triangles needs about "
                             f"{fmt(need)} to build, over the memory budget of {fmt(b)} ({how}); "
                             f"lower {key}")

@@ -67,7 +67,7 @@ MAX_SCENE_BYTES = 64 << 20   # a scene file (TOML text)
 SCHEMA = {
     "scene": {"name", "description"},
     "mesh": {"file", "shape", "size", "divisions", "radius", "subdivisions", "major_radius",
-             "minor_radius", "scale", "rotate", "translate"},
+             "minor_radius", "height", "scale", "rotate", "translate"},
     "shell": {"cell_size", "impulses_per_cell", "seed", "height", "weight", "spin_jitter",
               "bend_jitter", "scale_jitter", "truncation", "profile", "profile_tiles", "kernel"},
     "fields": {"density", "orientation", "bend", "spin", "scale", "colour"},
@@ -206,7 +206,10 @@ class Scene:
                     raise SceneError(f"{self.path}: mesh.shape: expected one of "
                                      f"{sorted(meshes.PROCEDURAL)}, got {shape!r}")
                 args = {k: m[k] for k in ("size", "divisions", "radius", "subdivisions",
-                                          "major_radius", "minor_radius") if k in m}
+                                          "major_radius", "minor_radius", "height") if k in m}
+                if "height" in args and shape != "terrain":
+                    raise SceneError(f"{self.path}: mesh.height: only a shape = \"terrain\" "
+                                     f"has a height (a formula of x and z), not a {shape}")
                 try:                                   # before building it
                     resources.check_procedural(shape, args, self.path, self.settings)
                 except resources.ResourceError as e:   # names the file and the key

@@ -1,4 +1,4 @@
-"""Surface meshes of a shell: files trimesh reads, procedural plane/sphere/torus, the bunny asset.
+"""Surface meshes of a shell: files trimesh reads, procedural plane/terrain/sphere/torus, the bunny asset.
 
 A mesh is cleaned once on load (duplicated vertices merged so that normals are smooth across
 seams, degenerate triangles dropped, a triangle given twice in either winding kept once); an empty or unreadable mesh raises ``MeshError`` naming
@@ -192,6 +192,25 @@ def plane(size=(2.0, 2.0), divisions: int = 1) -> trimesh.Trimesh:
     return clean(trimesh.Trimesh(v, f, process=False), "plane")
 
 
+def terrain(size=(2.0, 2.0), divisions: int = 1, height="0") -> trimesh.Trimesh:
+    """A plane of ``divisions`` x ``divisions`` quads in xz (``plane``) lifted to
+    y = ``height``(x, z), a formula of the grammar of ``expr`` (x, z the vertex's position;
+    y, the normals and t read as 0, 1 and 0): rolling ground, an open mesh."""
+    from .expr import Expression
+    m = plane(size, divisions)
+    v = np.asarray(m.vertices, np.float64).copy()
+    n = len(v)
+    zero = np.zeros(n)
+    y = np.asarray(Expression(str(height))(x=v[:, 0], y=zero, z=v[:, 2], nx=zero,
+                                           ny=np.ones(n), nz=zero, t=zero), np.float64)
+    y = np.broadcast_to(y, (n,))
+    if not np.all(np.isfinite(y)):
+        raise ValueError(f"height: {height!r} is not finite at x, z = "
+                         f"{v[np.argmin(np.isfinite(y)), [0, 2]].tolist()}")
+    v[:, 1] = y
+    return clean(trimesh.Trimesh(v, np.asarray(m.faces), process=False), "terrain")
+
+
 def sphere(radius: float = 1.0, subdivisions: int = 4) -> trimesh.Trimesh:
     return clean(trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=radius),
                  "sphere")
@@ -202,4 +221,4 @@ def torus(major_radius: float = 1.0, minor_radius: float = 0.35, sections=(64, 3
                                         minor_sections=sections[1]), "torus")
 
 
-PROCEDURAL = {"plane": plane, "sphere": sphere, "torus": torus}
+PROCEDURAL = {"plane": plane, "terrain": terrain, "sphere": sphere, "torus": torus}
