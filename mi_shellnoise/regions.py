@@ -305,20 +305,30 @@ class ProceduralSource:
         return self._world_box(V.min(0) - self.margin, V.max(0) + self.margin)
 
     def occupied(self, lattice) -> np.ndarray:
-        """Regions that may hold Gaussians: those the triangles' boxes, grown by the margin,
-        reach (a superset; a generated region may turn out empty)."""
+        """Regions that may hold Gaussians (a superset; a generated region may turn out
+        empty): those within the margin of a triangle, by the triangle's bounding box grown
+        by the margin and by its plane (a region whose box lies farther than the margin from
+        the triangle's plane, on either side, holds none of its Gaussians)."""
         tri = self.mesh.V[self.mesh.F]
         out = []
-        for a in range(0, len(tri), 1 << 16):
-            t = tri[a:a + (1 << 16)]
+        for a in range(0, len(tri), 1 << 15):
+            t = tri[a:a + (1 << 15)]
             lo, hi = t.min(1) - self.margin, t.max(1) + self.margin
             if self.to_world is not None:
                 lo, hi = zip(*[self._world_box(l, h) for l, h in zip(lo, hi)])
                 lo, hi = np.asarray(lo), np.asarray(hi)
+                n = None                   # (the plane test in the mesh's space: skipped)
             else:
                 lo, hi = lo - self.centre, hi - self.centre
+                n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
             r0, r1 = lattice.region_ranges(lo, hi)
-            _, rijk = candidates.pairs(r0, r1)
+            k, rijk = candidates.pairs(r0, r1)
+            if n is not None:
+                c = np.asarray(lattice.origin) + (rijk + 0.5) * lattice.side
+                dist = np.abs(np.einsum("ij,ij->i", n[k], c - (t[k, 0] - self.centre)))
+                near = dist <= self.margin + 0.5 * lattice.side * np.abs(n[k]).sum(1)
+                rijk = rijk[near]
             out.append(np.unique(lattice.region_id(rijk)))
         return np.unique(np.concatenate(out)) if out else np.zeros(0, np.int64)
 

@@ -22,6 +22,9 @@ import drjit as dr
 import mitsuba as mi
 
 
+MAX_CHUNK = 1 << 18           # lanes at most in a chunk (the first round asks for all it meets)
+
+
 class BudgetError(MemoryError):
     """The pool cannot hold what one lane needs."""
 
@@ -32,7 +35,7 @@ def run_lanes(pools, n: int, run, log=None):
     value from a round in which its lane did not fault). ``pools``: the ``RegionPool`` of
     every noise the lanes walk; ``log(round, lanes run, faulted, regions generated)``."""
     state = _Lanes(n)
-    chunk, rounds = n, 0
+    chunk, rounds = min(n, MAX_CHUNK), 0
     while state.pending_count:
         lanes = state.take(chunk)
         epoch = [p.now + 1 for p in pools]           # use is counted from the next pass
@@ -66,7 +69,7 @@ def run_lanes(pools, n: int, run, log=None):
                                   "(raise --max-memory)")
             epoch = [p.now + 1 for p in pools]
             epoch_lanes = dr.width(lanes)
-        chunk = min(n, 2 * chunk)
+        chunk = min(n, MAX_CHUNK, 2 * chunk)
     return state.out
 
 

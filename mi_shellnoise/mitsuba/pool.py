@@ -34,6 +34,7 @@ from .grid import GridWalk
 EMPTY = 0xFFFFFFFF               # a brick with nothing in it (known)
 MISSING = 0xFFFFFFFE             # a brick of a region that is not resident
 CELL_WORDS = 2 * regions_mod.CELLS
+BATCH_REGIONS = 1024             # regions built together (bounds the numpy working set)
 
 
 class Extents:
@@ -227,11 +228,22 @@ class RegionPool:
                                "is a bug, please report it")
         if len(want) == 0:
             return want
-        batch = regions_mod.build(self.source, self.lattice, want)
+        keep = set(int(r) for r in protect) | set(int(r) for r in want)
+        left = []
+        for a in range(0, len(want), BATCH_REGIONS):     # bounded numpy work at a time
+            part = want[a:a + BATCH_REGIONS]
+            if left:                   # the pool is full: the rest is not even built
+                left.extend(int(r) for r in part)
+                continue
+            left = self._serve_batch(regions_mod.build(self.source, self.lattice, part), keep)
+        self.stats["peak bytes"] = max(self.stats["peak bytes"], self.used_bytes())
+        return np.asarray(left, np.int64)
+
+    def _serve_batch(self, batch, keep) -> list:
+        """Place and upload a built batch; returns the regions that did not fit."""
         self.stats["batches"] += 1
         if self.cap is None:
             self._allocate(batch, len(self.occupied))
-        keep = set(int(r) for r in protect) | set(int(r) for r in want)
         placed, left = [], []
         for k, r in enumerate(batch.regions):
             res = self._place(batch, k, keep)
@@ -243,8 +255,7 @@ class RegionPool:
         self.stats["regions generated"] += len(placed)
         self.stats["gaussians generated"] += int(sum(batch.rec_start[k + 1] - batch.rec_start[k]
                                                      for k, _ in placed))
-        self.stats["peak bytes"] = max(self.stats["peak bytes"], self.used_bytes())
-        return np.asarray(left, np.int64)
+        return left
 
     def _place(self, batch, k, keep):
         """Extents and slots for region k of ``batch`` (evicting as needed): a ``Resident``,
@@ -346,18 +357,16 @@ def _grown(array, n):
 
 def _bricks_of(lattice, regions) -> np.ndarray:
     """(R, rb^3) linear brick indices of regions (bricks x fastest within a region)."""
-    rb = lattice.rb
-    loc = np.arange(rb ** 3)
-    return np.stack([_brick_ids(lattice, int(r), loc) for r in regions]) if len(regions) else \
-        np.zeros((0, rb ** 3), np.int64)
+    regions = np.asarray(regions, np.int64).reshape(-1)
+    return _brick_ids(lattice, regions[:, None], np.arange(lattice.rb ** 3)[None, :])
 
 
 def _brick_ids(lattice, region, local) -> np.ndarray:
-    """Linear brick indices of bricks ``local`` (0..rb^3 - 1) of ``region``."""
+    """Linear brick indices of bricks ``local`` (0..rb^3 - 1) of ``region`` (broadcast)."""
     rb = lattice.rb
     local = np.asarray(local, np.int64)
-    b = lattice.region_ijk([region])[0] * rb + np.stack(
-        [local % rb, (local // rb) % rb, local // (rb * rb)], -1)
+    r = lattice.region_ijk(region)
+    b = r * rb + np.stack([local % rb, (local // rb) % rb, local // (rb * rb)], -1)
     bx, by, _ = lattice.brick_res
     return b[..., 0] + bx * (b[..., 1] + by * b[..., 2])
 
