@@ -101,7 +101,10 @@ def _ours(sc):
     from ..mitsuba.data import memory
     holder = getattr(r, "noise", None) or r.integrator      # the scene object, else the plugin
     tracer = getattr(holder, "tracer", None)
-    data = int(memory(tracer)["total_bytes"]) if tracer is not None else 0
+
+    def data():
+        """The render data (regions generated at render time: their peak so far)."""
+        return int(memory(tracer)["total_bytes"]) if tracer is not None else 0
     return (lambda spp, seed: r.render(spp, seed)), setup, data, r.method
 
 
@@ -113,7 +116,7 @@ def _curves(sc, curve_file):
     setup = time.perf_counter() - t
     with open(curve_file) as f:
         points = sum(1 for ln in f if ln.strip())
-    data = 16 * points                             # float32 x, y, z, radius per control point
+    data = lambda: 16 * points          # noqa: E731 (float32 x, y, z, radius a point)
 
     def render(spp, seed):
         return np.array(mi.render(scene, spp=int(spp), seed=int(seed)), np.float32)[..., :3]
@@ -152,19 +155,19 @@ def worker(args):
     res = args.worker_res
     sc = load(req["scene"]).with_camera(resolution=(res, res))
     names = RENDERERS if args.worker == "pair" else (args.worker,)
-    r, out = {}, {}
+    r, out, datas = {}, {}, {}
     for n in names:
         render, setup, data, method = _ours(sc) if n == "ours" else _curves(sc, req["curve_file"])
         t = time.perf_counter()
         render(req["timing_spp"] if args.worker == "pair" else 1, 999)   # compile / warm-up
         r[n] = render
-        out[n] = {"setup_s": setup, "warmup_s": time.perf_counter() - t, "data_bytes": data,
-                  "method": method}
+        datas[n] = data
+        out[n] = {"setup_s": setup, "warmup_s": time.perf_counter() - t, "method": method}
     if args.worker != "pair":
         n = args.worker
         ref, sec = _converged(r[n], req["converged_file"][n], req["converged_spp"])
         out[n].update(converged_s=sec, finite=bool(np.all(np.isfinite(ref))),
-                      mean=float(ref.mean()),
+                      mean=float(ref.mean()), data_bytes=datas[n](),
                       peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
         print("RESULT " + json.dumps(out[n]))
         return 0
@@ -284,7 +287,7 @@ def run(args):
         files.write_text(os.path.join(args.out, f"results-{res}.json"), json.dumps(
             {"pair": pair, "ours": single["ours"], "curves": single["curves"]}))
         bar.write(f"{res}x{res}: done (ours {single['ours']['s_per_spp']:.3f} s/spp, curves "
-              f"{single['curves']['s_per_spp']:.3f})", flush=True)
+              f"{single['curves']['s_per_spp']:.3f})")
         a, b = (imageio.read_exr(conv[n])[0][..., :3] for n in RENDERERS)
         imageio.write_png(os.path.join(args.out, f"side-by-side-{res}.png"),
                           np.concatenate([a, b], axis=1))

@@ -25,7 +25,15 @@ def build_tracer(gs: GaussianSet, cell_factor: float | None = None, centre=(0.0,
 
 
 def memory(tracer: Tracer) -> dict:
-    """Device bytes of a tracer: records, grid, and per Gaussian."""
+    """Device bytes of a tracer: records, grid, and per Gaussian (a tracer over regions
+    generated at render time: the bytes its resident regions take, at their peak so far)."""
+    if tracer.grid.paged:
+        p = tracer.grid.pool
+        n = max(p.stats["gaussians generated"], 1)
+        return {"gaussians": p.stats["gaussians generated"], "record_bytes": 0,
+                "grid_bytes": p.stats["peak bytes"], "entries_per_gaussian": 0.0,
+                "bytes_per_gaussian": p.stats["peak bytes"] / n,
+                "total_bytes": p.stats["peak bytes"]}
     n = max(tracer.rec.count, 1)
     total = tracer.rec.nbytes + tracer.grid.nbytes
     return {"gaussians": tracer.rec.count, "record_bytes": tracer.rec.nbytes,
