@@ -29,6 +29,7 @@ LAYERS = {
                    "mi_shellnoise.progress"],
     "model": ["mi_shellnoise.model.*", "mi_shellnoise.resources"],
     "scene": ["mi_shellnoise.checks", "mi_shellnoise.scene", "mi_shellnoise.catalog",
+              "mi_shellnoise.regions",
               "mi_shellnoise.shot",
               "mi_shellnoise.gaussian_file", "mi_shellnoise.kernel_preview",
               "mi_shellnoise.curves"],

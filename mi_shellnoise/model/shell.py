@@ -105,43 +105,54 @@ class ShellNoise:
 
     def bake(self, time: float | None = None):
         """(Re)evaluate the fields at every cell's surface point, e.g. a wind field at ``time``."""
-        c, m = self.cells, self.mesh
-        P, N = c.P, c.N
-        faces = np.asarray(m.faces) if m is not None else None
-        ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in self.field_defs.items()}
-        d = ev["density"][:, 0]
-        self.fields = {
-            "density": np.clip(d, 0.0, 1.0),
-            "bend": np.radians(ev["bend"][:, 0]),
-            "spin": np.radians(ev["spin"][:, 0]),
-            "scale": ev["scale"],
-            "tint": ev["colour"],
-        }
-        if np.any(ev["scale"] <= 0):
-            bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
-            raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
-                             f"x = {P[bad].tolist()}")
-        if np.any(ev["colour"] < 0):
-            raise FieldError("fields.colour: must be >= 0")
-        self._check_derived(ev["scale"], ev["colour"], P)
-        orient = ev.get("orientation")
-        self.T = cells_mod.tangent_frame(N, orient)
+        self.fields, self.T = bake_fields(self.field_defs, self.cells, self.mesh, time,
+                                          self.params, self.kernel)
         return self
-
-    def _check_derived(self, scale, colour, P):
-        """The Gaussians the fields make must stay in range (``impulses.derived_fault``):
-        refused here, at load, rather than rendered as nothing or as NaN."""
-        w = max(abs(float(v)) for v in self.params.weight)
-        fault = imp_mod.derived_fault(self.kernel, scale, w, colour, self.params.scale_jitter)
-        if fault is not None:
-            i, name, msg = fault
-            key = "fields.scale" if name == "scale" else "fields.colour"
-            val = (scale if name == "scale" else colour)[i]
-            at = "" if P is None else f" at x = {_short(P[i])}"
-            raise FieldError(f"{key}: {_short(val)}{at} {msg}")
 
     def check_cell_size(self):
         check_cell_size(self.params, self.kernel, float(np.max(self.fields["scale"])))
+
+
+def check_derived(params, kernel, scale, colour, P=None):
+    """The Gaussians the fields make must stay in range (``impulses.derived_fault``):
+    refused (``FieldError`` naming the field) rather than rendered as nothing or as NaN."""
+    w = max(abs(float(v)) for v in params.weight)
+    fault = imp_mod.derived_fault(kernel, scale, w, colour, params.scale_jitter)
+    if fault is not None:
+        i, name, msg = fault
+        key = "fields.scale" if name == "scale" else "fields.colour"
+        val = (scale if name == "scale" else colour)[i]
+        at = "" if P is None else f" at x = {_short(P[i])}"
+        raise FieldError(f"{key}: {_short(val)}{at} {msg}")
+
+
+def bake_fields(field_defs: dict, cells, mesh, time: float | None = None, params=None,
+                kernel=None):
+    """(fields, T): the control fields evaluated at the cells' surface points (density in
+    [0, 1], bend and spin in radians, scale, tint; per-cell arrays) and the tangent frames
+    (docs/MODEL.md s7); the same values for any subset of a shell's cells. With ``params``
+    and ``kernel``, the Gaussians they make are checked in range (``check_derived``)."""
+    c, m = cells, mesh
+    P, N = c.P, c.N
+    faces = np.asarray(m.faces) if m is not None else None
+    ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in field_defs.items()}
+    d = ev["density"][:, 0]
+    fields = {
+        "density": np.clip(d, 0.0, 1.0),
+        "bend": np.radians(ev["bend"][:, 0]),
+        "spin": np.radians(ev["spin"][:, 0]),
+        "scale": ev["scale"],
+        "tint": ev["colour"],
+    }
+    if np.any(ev["scale"] <= 0):
+        bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
+        raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
+                         f"x = {P[bad].tolist()}")
+    if np.any(ev["colour"] < 0):
+        raise FieldError("fields.colour: must be >= 0")
+    if params is not None and kernel is not None:
+        check_derived(params, kernel, ev["scale"], ev["colour"], P)
+    return fields, cells_mod.tangent_frame(N, ev.get("orientation"))
 
 
 def check_cell_size(params, kernel: Kernel, max_scale: float):
@@ -189,8 +200,7 @@ def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, 
     if defs["scale"].kind == "constant":      # fail before paying for the cells
         check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
         if defs["colour"].kind == "constant":
-            probe = ShellNoise(params, kernel, profile)
-            probe._check_derived(defs["scale"].value[None], defs["colour"].value[None], None)
+            check_derived(params, kernel, defs["scale"].value[None], defs["colour"].value[None])
     sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs, settings=settings,
                     progress=progress)
     sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height, progress) \
