@@ -52,6 +52,7 @@ from .model.fields import FieldError
 from .model.gaussian import GaussianSet
 from .model.kernel import Kernel, euler_xyz_deg
 from .model.shell import CellSizeError, ShellNoise, build, parse_fields
+from . import guests as guests_mod
 from . import shot
 from .shot import Light  # noqa: F401  (re-exported: scene.Light)
 
@@ -81,8 +82,9 @@ SCHEMA = {
     "body": shot.BODY_KEYS,
     "object": shot.OBJECT_KEYS,
     "environment": shot.ENVIRONMENT_KEYS,
+    "noise": guests_mod.KEYS,
 }
-LIST_TABLES = ("impulse", "light", "object")      # [[name]] arrays of tables
+LIST_TABLES = ("impulse", "light", "object", "noise")      # [[name]] arrays of tables
 GAUSSIAN_KEYS = {"offset", "rotation", "scales", "mass", "colour"}
 
 
@@ -109,6 +111,7 @@ class Scene:
     lights: list = field(default_factory=list)
     material: Material = field(default_factory=Material)
     objects: list = field(default_factory=list)       # shot.Surface of [[object]]
+    guests: list = field(default_factory=list)        # guests.Guest of [[noise]]
     environment: "shot.Environment | None" = None
     name: str = ""
     _body_visible: bool | None = field(default=None, repr=False)   # None: closed meshes
@@ -150,8 +153,10 @@ class Scene:
         return self._body
 
     def surfaces(self) -> list:
-        """Every opaque surface a renderer draws: the body (if drawn), then [[object]]s."""
-        return ([self.body] if self.body is not None else []) + list(self.objects)
+        """Every opaque surface a renderer draws: the body (if drawn), then [[object]]s, then
+        the bodies of placed noises ([[noise]])."""
+        bodies = [b for b in (g.body() for g in self.guests) if b is not None]
+        return ([self.body] if self.body is not None else []) + list(self.objects) + bodies
 
     @property
     def has_emitters(self) -> bool:
@@ -272,6 +277,8 @@ class Scene:
                 if not (missing_ok and isinstance(f, str) and not os.path.lexists(
                         os.path.join(self.base_dir, f))):
                     raise
+        for g in self.guests:
+            out += g.scene.input_files(missing_ok)
         return out
     def check_resources(self, mesh, params, n_gaussians: int, stage: str = "cells"):
         """Refuse (ResourceError, one line) a shell whose ``stage`` cannot fit the budget."""
@@ -383,6 +390,8 @@ class Scene:
         h = hashlib.sha256()
         h.update(MODEL_VERSION.encode())
         h.update(json.dumps(self.raw, sort_keys=True, default=str).encode())
+        for g in self.guests:
+            h.update(g.scene.content_hash().encode())
         for key, f in _file_keys(self.raw):
             try:                 # only what the sandbox lets the scene read, never a FIFO
                 p = files.input_path(self.base_dir, f, key, settings=self.settings)
@@ -663,7 +672,38 @@ def from_dict(raw: dict, path: str = "<memory>", settings: Settings | None = Non
         except ValueError as e:
             raise SceneError(f"{path}: material.phase.{e}") from None
     sc.material = Material(alb, phase)
+    sc.guests = _parse_guests(raw, path, sc)
     return sc
+
+
+_GUEST_DEPTH = 0     # > 0 while a [[noise]] guest loads (guests of guests are refused)
+
+
+def _parse_guests(raw, path, sc) -> list:
+    """[[noise]]: other scenes' shells placed in this one (module ``guests``)."""
+    global _GUEST_DEPTH
+    out = []
+    if raw.get("noise") and _GUEST_DEPTH:
+        raise SceneError(f"{path}: noise: a placed scene places noises of its own ([[noise]]);"
+                         " guests cannot be nested")
+    for i, entry in enumerate(raw.get("noise", [])):
+        where = f"noise[{i}]"
+        name = guests_mod.scene_name(path, where, entry)
+        scale, M = guests_mod.placement(path, where, entry)
+        packaged = example_scene(name)
+        if os.sep not in name and "/" not in name and not name.endswith(".toml") and \
+                os.path.isfile(packaged):
+            file = packaged
+        else:
+            file = sc.input_path(name, f"{where}.scene")
+        _GUEST_DEPTH += 1
+        try:
+            g = load(file, sc.settings)
+        finally:
+            _GUEST_DEPTH -= 1
+        guests_mod.check_guest(path, where, g)
+        out.append(guests_mod.Guest(g, scale, M, where))
+    return out
 
 
 def _parse_shot(raw, path, sc):

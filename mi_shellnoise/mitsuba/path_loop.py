@@ -244,13 +244,15 @@ class PathLoop:
                          s.sheet_n, s.sheet_col, s.active, s.fault)
 
     def of_owner(self, owner, fn, init):
-        """fn(j, noise) of the noise that owns a vertex (a Python loop; one noise: no
-        select)."""
+        """fn(j, noise, mine) of the noise that owns a vertex (a Python loop; one noise: no
+        select). ``mine`` (owner == j) must mask every gather fn makes: a Gaussian index
+        of one noise is out of another noise's arrays."""
         if self.single:
-            return fn(0, self.noises[0])
+            return fn(0, self.noises[0], mi.Bool(True))
         out = init
         for j, v in enumerate(self.noises):
-            out = dr.select(owner == j, fn(j, v), out)
+            mine = owner == j
+            out = dr.select(mine, fn(j, v, mine), out)
         return out
 
     # ------------------------------------------------------------------ 1. the segment
@@ -400,11 +402,11 @@ class PathLoop:
         owner = dr.select(ch.at_int, s.skip_owner, seg.owner)
         gid = dr.select(ch.at_int, s.skip_gid, seg.gid)
         col = dr.select(ch.at_int, s.sheet_col, seg.col)
-        alb = self.of_owner(owner, lambda j, v: v.albedo, mi.Color3f(0.0))
+        alb = self.of_owner(owner, lambda j, v, mine: v.albedo, mi.Color3f(0.0))
         beta = s.beta * ch.w_noise * alb * col
         axis = mi.Vector3f(0.0)
         if self.need_axis:
-            axis = self.of_owner(owner, lambda j, v: v.tracer.axis(gid, at_nz) if
+            axis = self.of_owner(owner, lambda j, v, mine: v.tracer.axis(gid, at_nz & mine) if
                                  v.phase.needs_axis else mi.Vector3f(0.0), axis)
         # a hair event's offset across the strand: one per event, for its light sample and
         # its scattered direction alike
@@ -437,13 +439,13 @@ class PathLoop:
         """Where in a sheet's thin slab the vertex lies (sets ``nz.in_sheet, z, tau, n``):
         an event entering a sheet at its normal depth drawn exactly; one inside the sheet
         the ray was in at the next internal event."""
-        sheet_ev = ch.at_ev & self.of_owner(seg.owner, lambda j, v: v.tracer.is_sheet(
-            seg.gid, ch.at_ev), mi.Bool(False))
-        W = self.of_owner(seg.owner, lambda j, v: v.tracer.rec.frame(seg.gid, sheet_ev),
+        sheet_ev = ch.at_ev & self.of_owner(seg.owner, lambda j, v, mine: v.tracer.is_sheet(
+            seg.gid, ch.at_ev & mine), mi.Bool(False))
+        W = self.of_owner(seg.owner, lambda j, v, mine: v.tracer.rec.frame(seg.gid, sheet_ev & mine),
                           mi.Matrix3f(0.0))
         nrm = dr.normalize(mi.Vector3f(W[2, 0], W[2, 1], W[2, 2]))
-        tc = self.of_owner(seg.owner, lambda j, v: v.tracer.line_depth(seg.gid, s.o, s.d,
-                                                                      sheet_ev), mi.Float(0.0))
+        tc = self.of_owner(seg.owner, lambda j, v, mine: v.tracer.line_depth(
+            seg.gid, s.o, s.d, sheet_ev & mine), mi.Float(0.0))
         mu0 = dr.dot(s.d, nrm)
         tau_perp = tc * dr.abs(mu0)
         u0 = neg_log_one_minus(uniform(k, streams.SHEET_ENTRY) * one_minus_exp(tc))
@@ -491,9 +493,9 @@ class PathLoop:
             Tl = mi.Float(1.0)
             if self.has_sheets:       # through the rest of the sheet the vertex is in
                 Tl = dr.select(nz.in_sheet, dr.exp(-slab_rem(nz.z, nz.tau, nz.n, ls.ds.d)), 1.0)
-            f = self.of_owner(nz.owner, lambda j, v: mi.Color3f(v.phase.eval(
+            f = self.of_owner(nz.owner, lambda j, v, mine: mi.Color3f(v.phase.eval(
                 -ls.ds.d, -s.d, nz.axis, nz.h)), mi.Color3f(0.0))
-            pdf_ph = self.of_owner(nz.owner, lambda j, v: v.phase.pdf(s.d, ls.ds.d, nz.axis,
+            pdf_ph = self.of_owner(nz.owner, lambda j, v, mine: v.phase.pdf(s.d, ls.ds.d, nz.axis,
                                                                     nz.h), mi.Float(0.0))
             mis = dr.select(ls.ds.delta, 1.0, mis_weight(ls.ds.pdf, pdf_ph))
             C = dr.select(nz.light, nz.beta * ls.w_em * Tl * f * mis, C)

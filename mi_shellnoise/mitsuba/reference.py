@@ -98,8 +98,14 @@ def choose_method(scene, method: str, noise_only: bool = False) -> str:
     env = None if noise_only else scene.environment
     surfaces = [] if noise_only else scene.surfaces()
     if method == "auto":
-        return "path" if (lights or env is not None) else "ea"
+        method = "path" if (lights or env is not None) else "ea"
     name = scene.path
+    if scene.guests and (method != "path" or noise_only):
+        n = len(scene.guests)
+        raise MethodError(f"{name}: noise: {n} placed noise{'s' if n > 1 else ''} "
+                          f"([[noise]]): --method {method}{' --noise-only' if noise_only else ''}"
+                          " renders one noise only; the production path tracer (method path, "
+                          "the scene lit) renders them all")
     if method == "ea" and (lights or env is not None):
         raise MethodError(f"{name}: --method ea ignores the scene's "
                           f"{'environment' if env is not None else 'lights'} (emission-"
@@ -171,15 +177,17 @@ class Reference:
             p = Phase.from_scene(ph)
             self.noise = mi.load_dict({"type": "shellnoise", "albedo": mi.ScalarColor3f(alb),
                                        **p.props()})
+            self.guest_noises, budget = self._guests(scene, generation, budget, cell_factor)
             if self.source is not None:
                 self.noise.set_source(self.source, budget, cell_factor)
             else:
                 self.noise.set_gaussians(local, cell_factor)
             extra = dict(shot, noise=self.noise)
+            extra.update({f"noise_{i + 1}": g for i, g in enumerate(self.guest_noises)})
             md = int(scene.render.get("max_depth", -1))
             self.integrator = mi.load_dict({"type": "shellnoise_path", "max_depth": md,
                                             "background": mi.ScalarColor3f(bg)})
-            self.kernel = choose_kernel(0 if self.noise.empty else 1, bool(
+            self.kernel = choose_kernel(int(not self.noise.empty) + len(self.guest_noises), bool(
                 scene.lights or scene.environment is not None), self.noise.emission, bool(
                 scene.surfaces() or any(L.type == "area" for L in scene.lights)),
                 scene.environment is not None, md)
@@ -224,11 +232,38 @@ class Reference:
             raise ValueError(f"unknown method {self.method!r}")
         self.mi_scene = mi.load_dict(mrender.scene_dict(self.camera, 1, self.shift, extra))
 
+    def _guests(self, scene, generation: str, budget, cell_factor) -> tuple[list, int | None]:
+        """(the ``shellnoise`` objects of the scene's placed noises (``guests.Guest``) in
+        this renderer's frame, the host noise's budget): render-time generation gives each
+        guest a pool with an equal share of the budget, the host's noise keeps the rest."""
+        if not scene.guests:
+            return [], budget
+        from .. import regions, resources
+        from .phase import Phase
+        total = budget if budget is not None else resources.budget()[0]
+        share = int(total) // (len(scene.guests) + 1)
+        out = []
+        for g in scene.guests:
+            gs = g.scene
+            n = self.mi.load_dict({"type": "shellnoise", "albedo": self.mi.ScalarColor3f(
+                [float(v) for v in gs.material.albedo]), "density_scale": g.density_scale,
+                **Phase.from_scene(gs.material.phase).props()})
+            if generation == "render":
+                src = regions.ProceduralSource(regions.definition(gs), self.shift, g.to_world)
+                n.set_source(src, share, cell_factor)
+            else:
+                local = gs.noise().gaussians().transformed(g.to_world)
+                local.mean = local.mean - self.shift
+                n.set_gaussians(local, cell_factor)
+            out.append(n)
+        return out, int(total) - share * len(scene.guests)
+
     @property
     def pools(self) -> list:
-        """The region pools of the noise this renderer generates as rays reach it."""
+        """The region pools of the noises this renderer generates as rays reach them."""
         tracers = [getattr(getattr(self, "noise", None), "tracer", None),
-                   getattr(self.integrator, "tracer", None)]
+                   getattr(self.integrator, "tracer", None)] + [
+                       getattr(n, "tracer", None) for n in getattr(self, "guest_noises", [])]
         return [t.grid.pool for t in tracers if t is not None and t.grid.paged]
 
     @property
@@ -242,14 +277,15 @@ class Reference:
     def generation_log(self) -> str | None:
         """What render-time generation made so far, in one line (None: the noise was
         expanded up front)."""
-        if not self.pools:
-            return None
-        p = self.pools[0]
-        st = p.stats
-        return (f"generated {st['regions generated']} regions of the {len(p.occupied)} the "
-                f"mesh may reach ({st['gaussians generated']} Gaussians, "
-                f"{len(p.empty_regions)} found empty), {st['evicted']} evicted; pool peak "
-                f"{st['peak bytes'] / 2**20:.1f} MB of a {p.budget / 2**20:.0f} MB budget")
+        lines = []
+        for p in self.pools:
+            st = p.stats
+            lines.append(f"generated {st['regions generated']} regions of the "
+                         f"{len(p.occupied)} the mesh may reach ({st['gaussians generated']} "
+                         f"Gaussians, {len(p.empty_regions)} found empty), {st['evicted']} "
+                         f"evicted; pool peak {st['peak bytes'] / 2**20:.1f} MB of a "
+                         f"{p.budget / 2**20:.0f} MB budget")
+        return "; ".join(lines) if lines else None
 
     def render(self, spp: int, seed: int) -> np.ndarray:
         img = self.mi.render(self.mi_scene, integrator=self.integrator, spp=int(spp),
