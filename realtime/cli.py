@@ -124,8 +124,9 @@ def run(args) -> int:
     ext = "." + image_format(args.output, "--output")
     import moderngl
 
-    from mi_shellnoise import files
+    from mi_shellnoise import files, guests
     sc = scene_mod.load(args.scene)
+    guests.refuse(sc, "the realtime renderer")
     png = os.path.splitext(args.output)[0] + ".png" if ext == ".exr" and args.png else None
     files.check_outputs([args.output, png], sc.input_files())
     knobs = {k: getattr(args, k) for k in KNOBS if getattr(args, k) is not None}
