@@ -37,9 +37,16 @@ def estimate_lines(sc) -> list[str]:
         mesh, params = sc.load_mesh(), sc.params()
         est = resources.estimate(mesh, params, len(sc.kernel()))
         cells, imp, n = est["cells"][0], est["impulses"][0], est["gaussians"][0]
+    placed = []
+    for g in sc.guests:          # [[noise]]: each placed shell's own estimate, added
+        e = resources.estimate(g.scene.load_mesh(), g.scene.params(), len(g.scene.kernel()))
+        placed.append(f"{g.where} ({g.scene.name}): at most {e['cells'][0]:.3g} cells, "
+                      f"{e['gaussians'][0]:.3g} Gaussians (in the figures below)")
+        cells, imp, n = cells + e["cells"][0], imp + e["impulses"][0], n + e["gaussians"][0]
     b, how = resources.budget(getattr(sc, "settings", None))
     ex, rend = explicit_bytes(int(n)), int(n) * RENDER_BYTES_PER_GAUSSIAN
-    return [f"{sc.path}: at most {cells:.3g} cells, {imp:.3g} impulses, {n:.3g} Gaussians",
+    return placed + [
+            f"{sc.path}: at most {cells:.3g} cells, {imp:.3g} impulses, {n:.3g} Gaussians",
             f"explicit: {resources.fmt(ex)} as a list (13 float32 a Gaussian), about "
             f"{resources.fmt(rend)} as renderer records and lists",
             f"memory budget: {resources.fmt(b)} ({how}): the explicit Gaussians "
@@ -72,7 +79,10 @@ def run(args):
     if not args.output:
         from ..scene import SceneError
         raise SceneError("--output: expected an .npz file to write (or --estimate)")
-    st, _ = export(load(args.scene), args.output)
+    from .. import guests
+    sc = load(args.scene)
+    guests.refuse(sc, "impulses (one .npz of Gaussians)")
+    st, _ = export(sc, args.output)
     print(f"{args.output}: {st['cells']} cells, {st['impulses']} impulses, {st['gaussians']} "
           f"Gaussians")
     print(f"memory: definition {st['definition_bytes'] / 1e6:.3f} MB (cells + tables) versus "
