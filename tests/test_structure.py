@@ -30,7 +30,7 @@ LAYERS = {
     "model": ["mi_shellnoise.model.*", "mi_shellnoise.resources"],
     "scene": ["mi_shellnoise.checks", "mi_shellnoise.scene", "mi_shellnoise.catalog",
               "mi_shellnoise.regions",
-              "mi_shellnoise.shot",
+              "mi_shellnoise.shot", "mi_shellnoise.guests",
               "mi_shellnoise.gaussian_file", "mi_shellnoise.kernel_preview",
               "mi_shellnoise.curves"],
     "renderers": ["mi_shellnoise.mitsuba.*", "realtime.*"],
