@@ -125,6 +125,10 @@ def choose_method(scene, method: str, noise_only: bool = False) -> str:
     return method
 
 
+GUEST_BYTES_PER_GAUSSIAN = 160   # a resident Gaussian's pool bytes, lists included (the fur
+                                 # bunny: 125 MB for 822k)
+
+
 class Reference:
     """A prepared Mitsuba scene + integrator for one scene and method; ``render(spp, seed)``
     returns the (H, W, 3) mean of ``spp`` samples (the reference adapter validation uses)."""
@@ -235,14 +239,16 @@ class Reference:
     def _guests(self, scene, generation: str, budget, cell_factor) -> tuple[list, int | None]:
         """(the ``shellnoise`` objects of the scene's placed noises (``guests.Guest``) in
         this renderer's frame, the host noise's budget): render-time generation gives each
-        guest a pool with an equal share of the budget, the host's noise keeps the rest."""
+        guest a pool of an equal share of the budget or, if less, twice what its estimated
+        Gaussians take resident (``GUEST_BYTES_PER_GAUSSIAN``); the host's noise keeps the
+        rest."""
         if not scene.guests:
             return [], budget
         from .. import regions, resources
         from .phase import Phase
         total = budget if budget is not None else resources.budget()[0]
-        share = int(total) // (len(scene.guests) + 1)
-        out = []
+        equal = int(total) // (len(scene.guests) + 1)
+        out, shares = [], []
         for g in scene.guests:
             gs = g.scene
             n = self.mi.load_dict({"type": "shellnoise", "albedo": self.mi.ScalarColor3f(
@@ -250,13 +256,16 @@ class Reference:
                 **Phase.from_scene(gs.material.phase).props()})
             if generation == "render":
                 src = regions.ProceduralSource(regions.definition(gs), self.shift, g.to_world)
-                n.set_source(src, share, cell_factor)
+                est = resources.estimate(gs.load_mesh(), gs.params(), len(gs.kernel()))
+                shares.append(min(equal, int(2 * GUEST_BYTES_PER_GAUSSIAN *
+                                             est["gaussians"][0])))
+                n.set_source(src, shares[-1], cell_factor)
             else:
                 local = gs.noise().gaussians().transformed(g.to_world)
                 local.mean = local.mean - self.shift
                 n.set_gaussians(local, cell_factor)
             out.append(n)
-        return out, int(total) - share * len(scene.guests)
+        return out, int(total) - sum(shares)
 
     @property
     def pools(self) -> list:
