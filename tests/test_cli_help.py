@@ -69,3 +69,27 @@ def test_debug_on_shows_the_traceback(tmp_path, monkeypatch, value):
     from mi_shellnoise.scene import SceneError
     with pytest.raises(SceneError):             # raised: Python prints the traceback
         cli.main(["impulses", str(tmp_path / "none.toml"), "-o", str(tmp_path / "x.npz")])
+
+
+@pytest.mark.parametrize("inner, expected", [
+    (MemoryError("cannot allocate"), "out of memory"),
+    (ValueError("the budget cannot hold the regions one path needs"), "cannot hold the regions"),
+])
+def test_errors_inside_a_render_are_named(monkeypatch, capsys, inner, expected):
+    """mi.render runs the integrator inside drjit.custom, which wraps its errors in "error
+    while performing a custom differentiable operation (see above)": the command names the
+    error itself."""
+    import mi_shellnoise.commands.scenes as scenes_cmd
+
+    def run(args):
+        try:
+            raise inner
+        except Exception as e:
+            raise RuntimeError("drjit.custom(<mitsuba.python.util._RenderOp>): error while "
+                               "performing a custom differentiable operation. (see above).") \
+                from e
+    monkeypatch.setattr(scenes_cmd, "run", run)
+    monkeypatch.delenv("SHELLNOISE_DEBUG", raising=False)
+    assert cli.main(["scenes"]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "custom differentiable" not in err, err

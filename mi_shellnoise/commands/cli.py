@@ -107,7 +107,13 @@ def main(argv=None) -> int:
             args.scene = catalog.resolve(args.scene)
         args.settings = command_settings(args)
         with settings_mod.use(args.settings):      # the loaders' and farm tasks' settings
-            return int(importlib.import_module(args._module).run(args) or 0)
+            try:
+                return int(importlib.import_module(args._module).run(args) or 0)
+            except Exception as e:   # Dr.Jit's wrapper of an error inside a render: the error
+                root = _unwrapped(e)
+                if root is e:
+                    raise
+                raise root from None
     except (ValueError, RuntimeError, OSError) as e:
         # bad input (SceneError, model errors, a missing libLLVM): one clear line, exit 2;
         # SHELLNOISE_DEBUG=1 shows the traceback
@@ -134,6 +140,14 @@ def main(argv=None) -> int:
         if debug:
             raise
         return _internal_error(e)
+
+
+def _unwrapped(e: BaseException) -> BaseException:
+    """The error a ``drjit.custom`` operation (``mi.render``'s) wraps as "error while
+    performing a custom differentiable operation (see above)", else ``e``."""
+    while "custom differentiable operation" in str(e) and e.__cause__ is not None:
+        e = e.__cause__
+    return e
 
 
 def _internal_error(e) -> int:
