@@ -35,6 +35,7 @@ EMPTY = 0xFFFFFFFF               # a brick with nothing in it (known)
 MISSING = 0xFFFFFFFE             # a brick of a region that is not resident
 CELL_WORDS = 2 * regions_mod.CELLS
 BATCH_REGIONS = 1024             # regions built together (bounds the numpy working set)
+FIRST_BYTES = 64 << 20           # a pool's first arrays at most (then it grows by doubling)
 
 
 class Extents:
@@ -141,14 +142,16 @@ class RegionPool:
 
     def _allocate(self, batch, total_regions):
         """First capacities, from the first batch's proportions: what every occupied region
-        would need at that rate (x 1.25), or the budget, whichever is less (an array that
-        fills first grows while the budget allows: ``_grow``)."""
+        would need at that rate (x 1.25), or the budget, or ``FIRST_BYTES`` (at least the
+        first batch), whichever is least; an array that fills grows while the budget
+        allows (``_grow``), so a pool takes the memory its renders use, not its budget."""
         nr = max(len(batch.regions), 1)
         per = np.array([max(len(batch.gs), 1), max(len(batch.items), 1),
                         max(len(batch.cells), 1)], np.float64) / nr
         unit = per @ self._unit_bytes()
         avail = max(self.budget - self.meta_bytes, 0)
-        regions = min(1.25 * total_regions + 1, avail / max(unit, 1.0))
+        regions = min(1.25 * total_regions + 1, avail / max(unit, 1.0),
+                      max(nr, FIRST_BYTES / max(unit, 1.0)))
         self.cap = tuple(int(v) for v in np.maximum(np.floor(per * regions), 1))
         r, i, b = self.cap
         self.geom = dr.zeros(mi.Float, r * ROW)
@@ -190,6 +193,7 @@ class RegionPool:
             self.cells = _grown(self.cells, cap[2] * CELL_WORDS)
             self.slot_free[:0] = list(range(cap[2] - 1, old - 1, -1))
         self.stats["grown"] = self.stats.get("grown", 0) + 1
+        dr.flush_malloc_cache()      # the old array: back to the system, not kept for reuse
         return True
 
     # ------------------------------------------------------------------ walks' requests
