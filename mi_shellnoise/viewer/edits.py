@@ -58,6 +58,8 @@ class Document(DocumentFiles):
         self._stroke = None                         # (field, state before, array) while painting
         self.merging, self._merge_label = False, None
         self.scene = self._validate()               # the file as loaded must itself be valid
+        from .. import guests
+        guests.refuse(self.scene, "the viewer")      # it edits and draws one noise
         self._saved = self._key()
         self.version = 0                            # bumped by every change (the app rebuilds)
 
