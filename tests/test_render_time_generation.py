@@ -142,6 +142,21 @@ def test_tiny_pool_renders_the_all_resident_image(shell, kind):
     assert np.array_equal(small, big)
 
 
+def test_growing_pool_renders_the_all_resident_image(shell, monkeypatch):
+    """A pool whose first arrays are far smaller than the render needs grows them (by
+    doubling, within its budget) and gives the same image to the last bit."""
+    from mi_shellnoise.mitsuba import pool as pool_mod
+    sc, src, _ = shell
+    sc = sc.with_camera(resolution=(16, 16))
+    big, pool_big = render(src, sc, 1 << 30)
+    assert pool_big.stats.get("grown", 0) == 0
+    monkeypatch.setattr(pool_mod, "FIRST_BYTES", 4096)
+    monkeypatch.setattr(pool_mod, "BATCH_REGIONS", 4)
+    grown, pool = render(src, sc, 1 << 30)
+    assert pool.stats.get("grown", 0) >= 3 and pool.stats["evicted"] == 0
+    assert np.array_equal(grown, big)
+
+
 def test_path_tracer_with_a_tiny_pool(shell):
     """``shellnoise_path`` in a scene with a surface, a sun and the sky (shadow rays walked
     after the loop, paths run again from their camera ray): the same image from a pool
