@@ -297,8 +297,9 @@ def run(args):
     print(f"memory: the procedural definition is {definition / 2**20:.1f} MB (cells + tables, "
           f"what a scene needs to regenerate every strand); the curves' control points "
           f"{cp / 2**20:.1f} MB ({cp / max(definition, 1):.1f}x; Embree's BVH comes on top, in "
-          f"the peak RSS); ours renders from device records + candidate grid (scene data "
-          f"column) built from the definition at load")
+          f"the peak RSS); ours renders from device records and cell lists of the regions "
+          f"its rays reach, generated from the definition as they reach them (scene data "
+          f"column: the pool's peak)")
     for res, pair, _, _ in rows:
         lo, hi = pair["ratio_range"]
         mlo, mhi = pair["marginal_ratio_range"]
