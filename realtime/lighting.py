@@ -126,6 +126,10 @@ class Lighting:
             self.hair = fibre.HairParams.from_dict({k: v for k, v in ph.items() if k != "type"})
         self._hair_tex = None
         self.sh = sh9(self.environment) if self.environment is not None else np.zeros((9, 3))
+        # the reference's rule (mitsuba/path_integrator.choose_kernel, the medium's
+        # ``emission`` default): the noise emits its colours c_i (Eq. 5) when the scene has no
+        # emitter, else it only scatters; surfaces are then unlit (black) occluders
+        self.emission = 0.0 if (self.lights or self.environment is not None) else 1.0
         self._surf_vbo = None
         self._env_cache = None
         self._maps: dict = {}           # shadow map textures per (context, light, size, layers)
@@ -166,7 +170,7 @@ class Lighting:
         return {"sm_deep": self.deep, "n_lights": n, "light_type": ty, "light_rgb": rgb, "light_a": a, "light_b": b,
                 "sh_env": self.sh.astype(np.float32), "has_env": self.environment is not None,
                 "phase_kind": self.phase[0], "phase_g": self.phase[1],
-                "phase_beta": self.phase[2], "albedo": self.albedo, "emission": 0.0}
+                "phase_beta": self.phase[2], "albedo": self.albedo, "emission": self.emission}
 
     # ------------------------------------------------------------------ surfaces
     def surface_vbo(self, ctx):

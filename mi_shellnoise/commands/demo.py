@@ -5,7 +5,8 @@ Writes into the output folder: the generated Gaussians (``kernels.npz``, the for
 EXR + PNG: n_a and n_rgb from the float64 model), a preview of the kernel by the float64 oracle
 (``kernel_preview.png``), and, where the renderers are installed, a realtime frame and a
 Mitsuba reference of the scene's camera with their difference (``realtime.*``,
-``reference.*``: the noise alone and unlit, what both draw), and the production frame of
+``reference.*``: the scene file at its defaults, which both draw alike: a closed mesh's body
+under its fur, unlit), and the production frame of
 ``validation/scenes/fur_bunny_lit.toml`` (``production.exr/.png``: body, floor, sky and sun,
 ``shellnoise_path``).
 """
@@ -130,7 +131,7 @@ def _render(sc, out, spp):
         Realtime = None
     frame = None
     if Realtime is not None:
-        r = Realtime(sc.noise(), sc.camera, sc.background)
+        r = Realtime(sc.noise(), sc.camera, sc.background, shot=sc)
         r.render("sorted")                                   # warm-up: compile, generate
         times = []
         for _ in range(3):
@@ -147,7 +148,7 @@ def _render(sc, out, spp):
     except ImportError as e:
         print(f"skipped the reference: {e}")
         return
-    ref = Reference(sc, "ea", noise_only=True)     # the noise alone, unlit: as the frame
+    ref = Reference(sc)             # the scene file at its defaults: as the frame
     t = time.perf_counter()
     img = ref.render(spp, seed=0)
     secs = time.perf_counter() - t
