@@ -44,11 +44,13 @@ def group_size(gs) -> int:
     return 1
 
 
-def pack(gs) -> np.ndarray:
-    """(N, 20) float32 records of the GaussianSet."""
+def pack(gs, anchor=None) -> np.ndarray:
+    """(N, 20) float32 records of the GaussianSet, means relative to ``anchor`` (float64
+    subtraction before the cast; default the world origin)."""
     R, s = orthonormal_frames(gs)
     rec = np.zeros((len(gs), 5, 4), np.float64)
-    rec[:, 0, :3], rec[:, 0, 3] = gs.mean, gs.mass
+    rec[:, 0, :3] = gs.mean - (0.0 if anchor is None else np.asarray(anchor, np.float64))
+    rec[:, 0, 3] = gs.mass
     for i in range(3):
         rec[:, 1 + i, :3], rec[:, 1 + i, 3] = R[:, :, i], s[:, i]
     rec[:, 4, :3], rec[:, 4, 3] = gs.colour, gs.flat

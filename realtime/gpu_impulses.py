@@ -24,7 +24,7 @@ _SHADERS: dict = {}      # context -> (impulses, expand) compute shaders
 
 
 class Generator:
-    def __init__(self, ctx, noise):
+    def __init__(self, ctx, noise, anchor=None):
         self.ctx = ctx
         key = id(ctx)
         if key not in _SHADERS:
@@ -38,6 +38,7 @@ class Generator:
         self.n_impulses = 0
         self.n_gaussians = 0
         self.capacity = 0
+        self._anchor_point = None if anchor is None else np.asarray(anchor, np.float64)
         self.upload_cells(noise)
         self.set_kernel(noise.kernel)
 
@@ -61,10 +62,15 @@ class Generator:
         self._buf("profile", np.ascontiguousarray(prof).tobytes())
         self.n_cells = C
         self.h = float(noise.h)
-        ijk = np.asarray(noise.ijk, np.float64).reshape(-1, 3)
-        lo = (ijk.min(0) - 1) * self.h if C else np.zeros(3)
-        hi = (ijk.max(0) + 2) * self.h if C else np.zeros(3)
-        self.bounds = (lo, hi)          # a kernel reaches at most h out of its cell
+        ijk = np.asarray(noise.ijk, np.int64).reshape(-1, 3)
+        self.ijk_range = (ijk.min(0), ijk.max(0)) if C else (np.zeros(3, np.int64),) * 2
+        # a kernel reaches at most h out of its cell
+        self.world_bounds = ((self.ijk_range[0] - 1) * self.h, (self.ijk_range[1] + 2) * self.h)
+        # the finest feature: the kernel's smallest Gaussian (its largest sigma), as scaled
+        k = noise.kernel
+        sf = np.asarray(noise.fields.get("scale", 1.0), np.float64)
+        self.feature = float(np.min(np.max(k.scale, 1)) * max(float(sf.min(initial=1.0)), 1e-9)
+                             * (1.0 - min(float(p.scale_jitter), 0.9))) if len(k) else 1.0
         table = noise.count_table().astype(np.uint32)
         u = {"h": self.h, "seed": int(p.seed) & 0xFFFFFFFF,
              "height_rng": tuple(map(float, p.height)), "weight_rng": tuple(map(float, p.weight)),
@@ -73,6 +79,20 @@ class Generator:
              "prof_size": (int(prof.shape[1]), int(prof.shape[0]))}
         self._imp_u = (u, table.tobytes())       # set before each run: shaders are shared
         self._guess = 0          # first run counts only, then the buffer is sized to the count
+        self.set_anchor(0.5 * (self.world_bounds[0] + self.world_bounds[1])
+                        if self._anchor_point is None else self._anchor_point)
+
+    def set_anchor(self, point):
+        """Write positions relative to the corner of the shell's cell nearest ``point`` (world,
+        float64; an integer cell offset in the shader, exact): float32 then keeps them precise
+        near that point wherever the shell sits. Takes effect at the next ``run_impulses``."""
+        self._anchor_point = np.asarray(point, np.float64)
+        c = np.floor(self._anchor_point / self.h)
+        self.anchor_cell = np.clip(c, *self.ijk_range).astype(np.int64)
+        self.anchor = self.anchor_cell * self.h
+        self._imp_u[0]["anchor_cell"] = tuple(int(v) for v in self.anchor_cell)
+        lo, hi = self.world_bounds
+        self.bounds = (lo - self.anchor, hi - self.anchor)     # in the anchor's frame
 
     def set_kernel(self, kernel):
         """The kernel's Gaussians as uniforms of expand.comp (what a kernel edit changes)."""
@@ -140,7 +160,8 @@ class Generator:
 
     # ---------------------------------------------------------------- readback (tests)
     def read_impulses(self) -> dict:
-        """The kept impulses as numpy arrays sorted by (cell, candidate)."""
+        """The kept impulses as numpy arrays sorted by (cell, candidate); positions in world
+        coordinates (float64: the anchor added back)."""
         M = self.n_impulses
         a = np.frombuffer(self.bufs["impulses"].read(M * IMP_RECORD * 4), np.float32)
         a = a.reshape(M, IMP_RECORD)
@@ -148,11 +169,13 @@ class Generator:
         order = np.lexsort((ids[:, 1], ids[:, 0]))
         a, ids = a[order], ids[order]
         frame = np.stack([a[:, 4:7], a[:, 8:11], a[:, 12:15]], -1)   # columns
-        return {"cell": ids[:, 0], "candidate": ids[:, 1], "position": a[:, 0:3],
+        return {"cell": ids[:, 0], "candidate": ids[:, 1],
+                "position": a[:, 0:3].astype(np.float64) + self.anchor,
                 "weight": a[:, 3], "frame": frame, "scale": a[:, [7, 11, 15]],
                 "tint": a[:, 16:19], "order": order}
 
     def read_gaussians(self) -> np.ndarray:
-        """(N, 20) float32 Gaussian records in buffer order (gaussians.pack's layout)."""
+        """(N, 20) float32 Gaussian records in buffer order (gaussians.pack's layout), means
+        relative to ``anchor``."""
         n = self.n_gaussians
         return np.frombuffer(self.bufs["gaussians"].read(n * 80), np.float32).reshape(n, 20)

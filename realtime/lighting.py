@@ -139,8 +139,11 @@ class Lighting:
         return bool(self.lights) or self.environment is not None or bool(self.surfaces)
 
     # ------------------------------------------------------------------ uniforms
-    def light_uniforms(self) -> dict:
+    def light_uniforms(self, anchor=(0.0, 0.0, 0.0)) -> dict:
+        """The lights, environment and material as uniforms; positions relative to ``anchor``
+        (the renderer's GPU frame)."""
         n = len(self.lights)
+        anchor = np.asarray(anchor, np.float64)
         ty, rgb = np.zeros(MAX_LIGHTS, np.int32), np.zeros((MAX_LIGHTS, 3), np.float32)
         a, b = np.zeros((MAX_LIGHTS, 4), np.float32), np.zeros((MAX_LIGHTS, 4), np.float32)
         for i, L in enumerate(self.lights):
@@ -150,7 +153,7 @@ class Lighting:
                 a[i, :3] = d / np.linalg.norm(d)
                 rgb[i] = L.irradiance
             elif L.type in ("point", "spot"):
-                a[i, :3] = L.position
+                a[i, :3] = np.asarray(L.position, np.float64) - anchor
                 rgb[i] = L.irradiance
                 if L.type == "spot":
                     d = np.asarray(L.direction, float)
@@ -163,7 +166,7 @@ class Lighting:
                 tri = v[f]
                 cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
                 area = 0.5 * np.linalg.norm(cr, axis=1)
-                a[i, :3] = (tri.mean(1) * area[:, None]).sum(0) / max(area.sum(), 1e-30)
+                a[i, :3] = (tri.mean(1) * area[:, None]).sum(0) / max(area.sum(), 1e-30) - anchor
                 nrm = cr.sum(0)
                 b[i, :3] = nrm / max(np.linalg.norm(nrm), 1e-30)
                 rgb[i] = np.asarray(L.radiance, float) * area.sum()
@@ -173,13 +176,18 @@ class Lighting:
                 "phase_beta": self.phase[2], "albedo": self.albedo, "emission": self.emission}
 
     # ------------------------------------------------------------------ surfaces
-    def surface_vbo(self, ctx):
-        """Non-indexed triangles (position, normal, reflectance) of every visible surface."""
+    def surface_vbo(self, ctx, anchor=(0.0, 0.0, 0.0)):
+        """Non-indexed triangles (position relative to ``anchor``, normal, reflectance) of
+        every visible surface."""
+        anchor = tuple(float(a) for a in anchor)
+        if self._surf_vbo is not None and self._surf_vbo[2] != anchor:
+            self._surf_vbo[0].release()
+            self._surf_vbo = None
         if self._surf_vbo is None and self.surfaces:
             parts = []
             for s in self.surfaces:
                 v, f, n = s.mesh()
-                tri = v[f]
+                tri = v[f] - np.asarray(anchor)
                 if n is None:
                     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
                     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
@@ -190,17 +198,18 @@ class Lighting:
                 parts.append(np.concatenate([tri, nt, np.broadcast_to(rho, tri.shape)], 2)
                              .reshape(-1, 9))
             data = np.concatenate(parts).astype(np.float32)
-            self._surf_vbo = (ctx.buffer(data.tobytes()), len(data))
+            self._surf_vbo = (ctx.buffer(data.tobytes()), len(data), anchor)
         return self._surf_vbo
 
-    def surface_bounds(self, casters_only=False):
-        """(lo, hi) of the surfaces; ``casters_only`` leaves out planes (a floor shadows
-        nothing above it, and its size would waste the shadow map)."""
+    def surface_bounds(self, casters_only=False, anchor=(0.0, 0.0, 0.0)):
+        """(lo, hi) of the surfaces relative to ``anchor``; ``casters_only`` leaves out planes
+        (a floor shadows nothing above it, and its size would waste the shadow map)."""
         bs = [s.bounds() for s in self.surfaces
               if not (casters_only and np.ptp(s.vertices, 0).min() < 1e-9)]
         if not bs:
             return None
-        return np.min([b[0] for b in bs], 0), np.max([b[1] for b in bs], 0)
+        a = np.asarray(anchor, np.float64)
+        return np.min([b[0] for b in bs], 0) - a, np.max([b[1] for b in bs], 0) - a
 
     # ------------------------------------------------------------------ shadow maps
     def env_directions(self):
@@ -218,16 +227,18 @@ class Lighting:
         L = np.maximum(sh_basis(d) @ self.sh, 0.0)
         return d, L @ np.array([0.2126, 0.7152, 0.0722])
 
-    def shadow_frames(self, noise_bounds):
+    def shadow_frames(self, noise_bounds, anchor=(0.0, 0.0, 0.0)):
         """Per shadow-map tile (the first ``MAX_LIGHT_SHADOWS`` lights, then the environment
         directions): its orthographic frame over the casters (noise + non-plane surfaces; a
-        plane's depth is kept in the surface depth range), as uniforms."""
+        plane's depth is kept in the surface depth range), as uniforms; everything relative
+        to ``anchor`` (``noise_bounds`` already are)."""
         lo, hi = [np.asarray(b, float) for b in noise_bounds]
-        sb = self.surface_bounds(casters_only=True)
+        anchor = np.asarray(anchor, np.float64)
+        sb = self.surface_bounds(casters_only=True, anchor=anchor)
         if sb is not None:
             lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
         corners = _box_corners(lo, hi)
-        ab = self.surface_bounds()
+        ab = self.surface_bounds(anchor=anchor)
         everything = corners if ab is None else np.concatenate([corners, _box_corners(*ab)])
         dirs = []
         for L in self.lights[:MAX_LIGHT_SHADOWS] if self.shadows else []:
@@ -235,7 +246,7 @@ class Lighting:
                 dirs.append(np.asarray(L.direction, float))
             else:                                   # towards the casters' centre (approximate)
                 src = np.asarray(L.position if L.type != "area" else
-                                 L.surface.vertices.mean(0), float)
+                                 L.surface.vertices.mean(0), float) - anchor
                 dirs.append(0.5 * (lo + hi) - src)
         dirs += [-w for w in self.env_directions()[0]]
         frames = []
@@ -341,8 +352,8 @@ class Lighting:
         ctx = r.ctx
         self.size = self.fixed_size or int(np.clip(2 * max(r.camera.width, r.camera.height), 128, 1024))
         self.span = self.depth_span(r)
-        frames = self.shadow_frames(r.bounds)
-        self.uniforms = {**self.light_uniforms(), **self.frame_uniforms(frames)}
+        frames = self.shadow_frames(r.bounds, r.anchor)
+        self.uniforms = {**self.light_uniforms(r.anchor), **self.frame_uniforms(frames)}
         atlas = self._atlas(r, max(len(frames), 1))
         self._clear(r, atlas)
         for i, f in enumerate(frames):
@@ -431,7 +442,7 @@ class Lighting:
             r.draw_splats(prog, gauss=r.buffers["gaussians"])
             ctx.disable(moderngl.BLEND)
             fbo.release()
-        vbo = self.surface_vbo(ctx)
+        vbo = self.surface_vbo(ctx, r.anchor)
         if vbo is not None:                    # surfaces: depth only
             dfbo = ctx.framebuffer(depth_attachment=depth)
             dfbo.use()
@@ -494,7 +505,7 @@ class Lighting:
         dfbo.clear(3.0e38, 3.0e38, 3.0e38, 3.0e38)
         dfbo.release()
         fbo.use()
-        vbo = self.surface_vbo(ctx)
+        vbo = self.surface_vbo(ctx, r.anchor)
         if vbo is not None:
             prog = self._surface_program(r)
             near, far = self._clip_range(r)
@@ -509,15 +520,15 @@ class Lighting:
         return np.where(hit, img[..., :3], self.miss_radiance(r))
 
     def _normal_offset(self, r):
-        f = self.shadow_frames(r.bounds) if self.shadows else []
+        f = self.shadow_frames(r.bounds, r.anchor) if self.shadows else []
         return float(2.0 * max([x["texel"] for x in f], default=0.0))
 
     def _clip_range(self, r):
         lo, hi = r.bounds
-        sb = self.surface_bounds()
+        sb = self.surface_bounds(anchor=r.anchor)
         if sb is not None:
             lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
-        o = np.asarray(r.camera.origin, float)
+        o = r.eye
         far = float(np.linalg.norm(np.maximum(np.abs(lo - o), np.abs(hi - o)))) * 1.01 + 1e-6
         return max(far * 1e-5, 1e-6), far
 

@@ -90,9 +90,10 @@ class CellGrid:
 
 
 def filter_sigma(r, lowpass, means) -> np.ndarray:
-    """The low-pass sigma at each Gaussian's depth (shaders/common.glsl filter_sigma)."""
+    """The low-pass sigma at each Gaussian's depth (shaders/common.glsl filter_sigma); means
+    in the renderer's GPU frame."""
     cam = r.camera
-    z = np.maximum((means - np.asarray(cam.origin, np.float64)) @ cam.basis()[2], 0.0)
+    z = np.maximum((means - r.eye) @ cam.basis()[2], 0.0)
     return np.sqrt(lowpass) * 2 * z * np.tan(np.radians(cam.fov_y_deg) / 2) / cam.height
 
 

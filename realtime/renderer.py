@@ -18,6 +18,14 @@ of each method's error-vs-time front), then the method's own keyword defaults.
 Kernels: ``group`` consecutive Gaussians of the Gaussian buffer (binding 0); a ShellNoise's
 impulses are generated and expanded on the GPU (``gpu_impulses``), so a field or kernel edit
 reruns two compute shaders and uploads no impulse; a GaussianSet is uploaded as is.
+
+Coordinates (camera-relative): the GPU holds every position relative to ``anchor`` (float64,
+world units): the point of the content's bounding box nearest the camera (on the shell's cell
+lattice for a ShellNoise), and the camera, the lights and the surfaces are moved into that
+frame in float64 on the host (``to_local``). A Gaussian at distance rho from the camera is then
+stored to float32 within about 2 rho 2^-24, wherever the scene sits. When the camera moves so
+far that the anchor's rounding would reach ``ANCHOR_SLACK`` of the finest Gaussian, the next
+frame re-anchors (re-uploads, or regenerates on the GPU). ``bounds`` are in the anchor's frame.
 """
 from __future__ import annotations
 
@@ -44,6 +52,8 @@ _BOX_TABLES: dict = {}  # (context, truncation) -> the box footprint's 3D textur
 LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
                         # filtered thickness); the splatting methods use the pixel's own filter
 FOOTPRINTS = ("box", "gauss", "depth")         # shaders' footprint = 2, 1, 0
+ANCHOR_SLACK = 1e-3     # re-anchor when float32 rounding at the anchor's offset from the camera's
+                        # ideal one reaches this fraction of the finest Gaussian's sigma
 
 
 def filter_uniforms(lowpass=None, footprint="box") -> dict:
@@ -83,6 +93,10 @@ class Renderer:
         self._dummy = self.ctx.buffer(reserve=16)
         self._frame = 0                 # frames rendered: the footprint pre-pass's cache key
         self._fp_key = None
+        self.anchor = np.zeros(3)       # world position of the GPU's coordinate origin
+        self._gs = None                 # the float64 GaussianSet uploaded (re-anchoring)
+        self._world_bounds = (np.zeros(3), np.zeros(3))
+        self._feature = 1.0             # the finest Gaussian's scale (re-anchoring)
         if getattr(source, "explicit", None) is not None:       # explicit shell: its Gaussians
             self.set_gaussians(source.explicit)
         elif getattr(source, "cells", None) is not None:        # ShellNoise: GPU generation
@@ -105,22 +119,52 @@ class Renderer:
     def set_gaussians(self, gs):
         """Upload an explicit GaussianSet (the explicit-impulse and fallback path)."""
         self.noise, self.generator = None, None
-        rec = gaussians.pack(gs)
+        self._gs = gs
         self.group = gaussians.group_size(gs)
         self.truncation = float(gs.truncation)
-        self._set_buffer("gaussians", rec.tobytes() if len(rec) else np.zeros(20, np.float32).tobytes())
         self.n_gaussians = len(gs)
-        mean, rad = gaussians.unpack_means(rec) if len(rec) else (np.zeros((1, 3)), np.zeros(1))
-        r = rad * self.truncation
-        self.bounds = (np.min(mean - r[:, None], 0), np.max(mean + r[:, None], 0))
+        if len(gs):
+            rad = self.truncation * np.linalg.norm(gs.frame * gs.scale[:, None, :], axis=1).max(1)
+            self._world_bounds = (np.min(gs.mean - rad[:, None], 0), np.max(gs.mean + rad[:, None], 0))
+            big = gs.scale.max(1)
+            self._feature = float(np.quantile(big[big > 0], 0.1)) if np.any(big > 0) else 1.0
+        else:
+            self._world_bounds = (np.zeros(3), np.zeros(3))
+        self._upload(self.ideal_anchor())
+
+    def _upload(self, anchor):
+        """The explicit set's records relative to ``anchor`` (float64 subtraction, then float32)."""
+        self.anchor = np.asarray(anchor, np.float64)
+        rec = gaussians.pack(self._gs, self.anchor)
+        self._set_buffer("gaussians", rec.tobytes() if len(rec) else np.zeros(20, np.float32).tobytes())
+        lo, hi = self._world_bounds
+        self.bounds = (lo - self.anchor, hi - self.anchor)
         self.grid = None
         self._fp_key = None
+
+    def ideal_anchor(self) -> np.ndarray:
+        """The point of the content's bounding box nearest the camera (world, float64)."""
+        return np.clip(np.asarray(self.camera.origin, np.float64), *self._world_bounds)
+
+    def _reanchor(self):
+        """Re-anchor when the camera has moved so far from the anchor that float32 rounding
+        there reaches ANCHOR_SLACK of the finest Gaussian (renderer docstring)."""
+        ideal = self.ideal_anchor()
+        if np.max(np.abs(ideal - self.anchor)) * 2.0 ** -23 <= ANCHOR_SLACK * self._feature:
+            return
+        if self.generator is not None:
+            self.generator.set_anchor(ideal)
+            self._regenerate()
+        elif self._gs is not None:
+            self._upload(ideal)
 
     def set_noise(self, noise):
         """Generate a ShellNoise's impulses and Gaussians on the GPU (compute shaders)."""
         from .gpu_impulses import Generator
-        self.noise = noise
-        self.generator = Generator(self.ctx, noise)
+        self.noise, self._gs = noise, None
+        self.generator = Generator(self.ctx, noise, anchor=self.camera.origin)
+        self._world_bounds = self.generator.world_bounds
+        self._feature = self.generator.feature
         self._regenerate()
 
     def update_fields(self, fields=None):
@@ -128,6 +172,8 @@ class Renderer:
         if fields is not None:
             self.noise.fields.update(fields)
         self.generator.upload_cells(self.noise)
+        self._world_bounds = self.generator.world_bounds
+        self._feature = self.generator.feature
         self._regenerate()
 
     def update_kernel(self, kernel):
@@ -148,6 +194,7 @@ class Renderer:
         self.group = g.group
         self.truncation = g.truncation
         self.n_gaussians = g.n_gaussians
+        self.anchor = g.anchor
         self.bounds = g.bounds
         self.grid = None
         self._fp_key = None             # the Gaussians changed in place: footprints again
@@ -168,6 +215,15 @@ class Renderer:
 
     def set_camera(self, camera):
         self.camera = camera
+
+    def to_local(self, x) -> np.ndarray:
+        """World points (..., 3) in the GPU's frame (relative to ``anchor``), float64."""
+        return np.asarray(x, np.float64) - self.anchor
+
+    @property
+    def eye(self) -> np.ndarray:
+        """The camera's origin in the GPU's frame (float64)."""
+        return self.to_local(self.camera.origin)
 
     # ------------------------------------------------------------------ GPU plumbing
     def program(self, vert, frag=None, defines=None):
@@ -199,7 +255,7 @@ class Renderer:
     def uniforms(self, ns=0, lowpass=LOWPASS, footprint=0) -> dict:
         cam = self.camera
         r, u, f = cam.basis()
-        return {"cam_o": tuple(map(float, cam.origin)), "cam_r": tuple(r), "cam_u": tuple(u),
+        return {"cam_o": tuple(map(float, self.eye)), "cam_r": tuple(r), "cam_u": tuple(u),
                 "cam_f": tuple(f), "cam_tan": float(np.tan(np.radians(cam.fov_y_deg) / 2)),
                 "viewport": (float(cam.width), float(cam.height)), "group": int(self.group),
                 "rc": self.truncation, "lowpass": float(lowpass), "ns": int(ns),
@@ -209,7 +265,7 @@ class Renderer:
     def depth_range(self):
         """(near, far) distances of the content's bounding box from the camera."""
         lo, hi = self.bounds
-        o = np.asarray(self.camera.origin, np.float64)
+        o = self.eye
         far = float(np.linalg.norm(np.maximum(np.abs(lo - o), np.abs(hi - o))))
         near = float(np.linalg.norm(np.maximum(0, np.maximum(lo - o, o - hi))))
         return max(near, 1e-6 * far, 1e-12), max(far, 1e-12)
@@ -307,6 +363,7 @@ class Renderer:
         if measured:               # the measured defaults, then the caller's knobs
             knobs = defaults.apply(method, mod.render, knobs)
         n = supersample_factor(knobs.pop("supersample", 1), self.camera, self.ctx)
+        self._reanchor()
         timer = context.Timer(self.ctx)
         self._frame += 1
         cam = self._native = self.camera

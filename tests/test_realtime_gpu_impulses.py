@@ -106,7 +106,7 @@ def test_gpu_impulses_equal_numpy(ctx, profile):
     rec = gen.read_gaussians().reshape(-1, 5, 4)
     rec = rec[(got["order"][:, None] * G + np.arange(G)).ravel()].astype(np.float64)
     ref = gaussians.pack(gs).reshape(-1, 5, 4).astype(np.float64)
-    assert np.abs(rec[:, 0, :3] - ref[:, 0, :3]).max() < 1e-5 * h
+    assert np.abs(rec[:, 0, :3] + gen.anchor - ref[:, 0, :3]).max() < 1e-5 * h
     assert np.allclose(rec[:, 0, 3], ref[:, 0, 3], rtol=1e-5)
     R = np.stack([rec[:, i, :3] for i in (1, 2, 3)], -1)
     assert np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max() < 1e-5        # orthonormal

@@ -24,6 +24,7 @@ uniform uint seed;
 uniform vec2 height_rng, weight_rng;
 uniform float spin_jitter, bend_jitter, scale_jitter, tiles;
 uniform ivec2 prof_size;            // (W, H)
+uniform ivec3 anchor_cell;          // positions are written relative to this cell's corner
 uniform uint count_table[MAX_CANDIDATES];   // impulses.count_table: count = #{k: table[k] <= u}
 
 float u_(uint key, uint j, uint slot) { return rand01(rand_u32(key, 1u + 16u * j + slot)); }
@@ -63,7 +64,7 @@ void main() {
         mat3 F = mat3(T, B, N) * Ry * Rz;
         uint slot = atomicAdd(n_kept, 1u);
         if (slot >= capacity) continue;              // counted: the host grows and reruns
-        imps[slot].pos_w = vec4(vec3(cl.ijk.xyz) * h + loc, w);
+        imps[slot].pos_w = vec4(vec3(cl.ijk.xyz - anchor_cell) * h + loc, w);
         imps[slot].c0 = vec4(F[0], s.x);
         imps[slot].c1 = vec4(F[1], s.y);
         imps[slot].c2 = vec4(F[2], s.z);
