@@ -77,11 +77,11 @@ def configure(p):
                    help="world length of the weight functions' depth unit (default 1)")
     p.add_argument("--lowpass", type=float,
                    help="pixel-filter variance override, px^2 (default: the pixel box's 1/12; "
-                        "raymarch 0.3; 0: pixel-centre samples)")
+                        "0: pixel-centre samples)")
     p.add_argument("--footprint", choices=FOOTPRINTS,
-                   help="splatting: box (default: the pixel box, each kernel's opacity integral "
-                        "kept), gauss (its Gaussian approximation) or depth (the optical depth "
-                        "filtered, classic EWA)")
+                   help="pixel footprint of every method but instancing: box (default: the "
+                        "pixel box, each kernel's opacity integral kept), gauss (its Gaussian "
+                        "approximation) or depth (the optical depth filtered, classic EWA)")
     p.add_argument("--supersample", type=int, metavar="N",
                    help="render N x N sub-pixels per pixel, box-downsampled (default 1)")
     p.add_argument("--msaa", type=int, choices=(0, 4),
@@ -91,8 +91,9 @@ def configure(p):
     p.add_argument("--radius", type=float,
                    help="instancing: opaque shape radius in sigmas (default: each Gaussian's "
                         "shape of the same coverage)")
-    p.add_argument("--step", type=float, help="raymarch: step length, world units (default "
-                   "h/16, or half the smallest filtered Gaussian sigma when larger)")
+    p.add_argument("--step", type=float, help="raymarch: bin length along the ray, world units "
+                   "(default h/16: each bin's optical depth is exact, the step sets how finely "
+                   "kernels are ordered)")
     p.add_argument("--step-rel", type=float, dest="step_rel",
                    help="raymarch: step as a fraction of the cell size h (default 1/16)")
     p.add_argument("--t-stop", type=float, dest="t_stop",

@@ -51,6 +51,7 @@ _HAIR_TABLES: dict = {}
 HAIR_LUT = 32          # samples per axis of the hair phase table (sin theta_i, sin theta_o, dphi)
 TYPES = {"directional": 0, "point": 1, "spot": 2, "area": 3}
 SHADOW_LAYERS = (4, 8, 12, 16)
+CLIP_SUB = 4           # sub-pixels per pixel side of the surface-plane map (noise clipping)
 
 
 def sh9(environment, n: int = 4096) -> np.ndarray:
@@ -212,11 +213,14 @@ class Lighting:
         return np.min([b[0] for b in bs], 0) - a, np.max([b[1] for b in bs], 0) - a
 
     # ------------------------------------------------------------------ shadow maps
-    def env_directions(self):
+    def env_directions(self, own=False):
         """Up to ``env_shadows`` directions towards the environment (a spherical Fibonacci
         set) and its SH radiance's luminance from each: the occlusion of the environment is
-        estimated from their shadow maps."""
+        estimated from their shadow maps. ``own``: the directions a Gaussian's own attenuation
+        of the environment is averaged over (those, else ``ENV_SHADOWS`` unshadowed ones)."""
         k = self.env_shadows if (self.environment is not None and self.shadows) else 0
+        if own and k == 0 and self.environment is not None:
+            k = ENV_SHADOWS
         if k == 0:
             return np.zeros((0, 3)), np.zeros(0)
         i = np.arange(k) + 0.5
@@ -274,8 +278,11 @@ class Lighting:
                "sm_r": np.zeros((n, 3), np.float32), "sm_u": np.zeros((n, 3), np.float32),
                "sm_d": np.zeros((n, 3), np.float32), "sm_box": np.zeros((n, 4), np.float32),
                "sm_depth": np.zeros((n, 4), np.float32), "sm_surf": np.zeros((n, 2), np.float32),
+               "sm_sigma": np.zeros(n, np.float32),
                "env_dir": np.zeros((8, 3), np.float32), "env_lum": np.zeros(8, np.float32)}
-        out["env_dir"][:len(dirs)], out["env_lum"][:len(dirs)] = dirs, lum
+        own, own_lum = self.env_directions(own=True)
+        out["env_dir"][:len(own)], out["env_lum"][:len(own)] = own, own_lum
+        out["n_env_own"] = len(own)
         # each direction stands for a cone of 4 pi / K sr: cos(half-angle) = 1 - 2 / K
         c = 1.0 - 2.0 / max(len(dirs), 2)
         out["env_cone_tan"] = float(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-3))
@@ -287,6 +294,7 @@ class Lighting:
             bias = 1.5 * f["texel"] / (f["s_hi"] - f["s_lo"]) + 1e-5
             out["sm_depth"][i] = (f["s_start"], f["dz"], self.layers, bias)
             out["sm_surf"][i] = (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))
+            out["sm_sigma"][i] = f["texel"] * (1.0 / 12.0) ** 0.5   # the osm pass's filter
         return out
 
     def hair_table(self, n: int = HAIR_LUT):
@@ -410,18 +418,34 @@ class Lighting:
         fbo.release()
 
     def _shadow_pass(self, r, f, i, atlas):
-        """Tile i of the atlases: the noise's deep opacity map and the surfaces' depths."""
+        """Tile i of the atlases: the surfaces' depths, then the noise's deep opacity map (its
+        Gaussians moved with the surfaces' depth across texels: osm.frag transport)."""
         import moderngl
         ctx = r.ctx
         texs, first, depth = atlas
         u0, v0, u1, v1 = f["box"]
         common = {"o_r": tuple(f["r"]), "o_u": tuple(f["u"]), "o_d": tuple(f["d"]),
-                  "o_box": (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0))}
+                  "o_box": (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0)),
+                  "o_depth": (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))}
         view = (i * self.size, 0, self.size, self.size)
+        vbo = self.surface_vbo(ctx, r.anchor)
+        if vbo is not None:                    # surfaces: depth only
+            dfbo = ctx.framebuffer(depth_attachment=depth)
+            dfbo.use()
+            ctx.viewport = view
+            prog = self._surface_program(r)
+            context.set_uniforms(prog, {**r.uniforms(), **common, "light_view": True})
+            self._draw_surfaces(r, prog, vbo, depth_only=True)
+            dfbo.release()
         if r.n_kernels:
             prog = r.program("osm.vert", "osm.frag", {"OSM_LAYERS": self.layers})
-            u = {**r.uniforms(), **common, "o_sigma": 0.5 * f["texel"],
-                 "s_start": f["s_start"], "dz": f["dz"]}
+            # each Gaussian filtered by the texel's box (variance texel^2 / 12), as the camera's
+            # pixels filter it: the map's transmittance is the texel's mean (osm.frag)
+            sig = f["texel"] * (1.0 / 12.0) ** 0.5
+            u = {**r.uniforms(footprint=1), **common, "o_sigma": sig, "fp_ortho": True,
+                 "fp_ortho_d": tuple(f["d"]), "fp_ortho_sigma": sig,
+                 "s_start": f["s_start"], "dz": f["dz"], "o_tile": (i * self.size, self.size)}
+            depth.use(location=9)
             ctx.enable(moderngl.BLEND)
             ctx.disable(moderngl.DEPTH_TEST)
             ctx.blend_func = (moderngl.ONE, moderngl.ONE)
@@ -431,7 +455,7 @@ class Lighting:
                 ctx.viewport = view
                 context.set_uniforms(prog, {**u, "osm_pass": 1})
                 ctx.blend_equation = moderngl.MIN
-                r.draw_splats(prog, gauss=r.buffers["gaussians"])
+                r.draw_splats(prog, gauss=r.buffers["gaussians"], fp_name="footprints_light")
                 ffbo.release()
                 first.use(location=2)
             fbo = ctx.framebuffer(color_attachments=texs)
@@ -439,19 +463,9 @@ class Lighting:
             ctx.viewport = view
             context.set_uniforms(prog, {**u, "osm_pass": 2 if self.deep else 0})
             ctx.blend_equation = moderngl.FUNC_ADD
-            r.draw_splats(prog, gauss=r.buffers["gaussians"])
+            r.draw_splats(prog, gauss=r.buffers["gaussians"], fp_name="footprints_light")
             ctx.disable(moderngl.BLEND)
             fbo.release()
-        vbo = self.surface_vbo(ctx, r.anchor)
-        if vbo is not None:                    # surfaces: depth only
-            dfbo = ctx.framebuffer(depth_attachment=depth)
-            dfbo.use()
-            ctx.viewport = view
-            prog = self._surface_program(r)
-            context.set_uniforms(prog, {**r.uniforms(), **common, "light_view": True,
-                                        "o_depth": (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))})
-            self._draw_surfaces(r, prog, vbo, depth_only=True)
-            dfbo.release()
         ctx.viewport = (0, 0, r.camera.width, r.camera.height)
 
     def _bind_maps(self, atlas):
@@ -491,7 +505,8 @@ class Lighting:
         ctx.disable(moderngl.DEPTH_TEST)
 
     def _surfaces(self, r):
-        """Radiance behind the noise (H, W, 3) and the clip distances (bound at unit 15)."""
+        """Radiance behind the noise (H, W, 3); the clip distances and planes (bound at units
+        15 and 13)."""
         import moderngl
         ctx, cam = r.ctx, r.camera
         W, H = cam.width, cam.height
@@ -515,9 +530,40 @@ class Lighting:
             self._draw_surfaces(r, prog, vbo)
         fbo.release()
         dist.use(location=15)
+        self._planes(r, vbo).use(location=13)
         img = context.read_rgba(colour)
         hit = img[..., 3:] > 0.5
         return np.where(hit, img[..., :3], self.miss_radiance(r))
+
+    def _planes(self, r, vbo):
+        """The plane of the surface seen at each of CLIP_SUB x CLIP_SUB sub-pixels (n . x = c,
+        camera-relative; 0: none): surface.frag plane_only, for common.glsl surface_at."""
+        import moderngl
+        ctx, cam = r.ctx, r.camera
+        sub = max(1, min(CLIP_SUB, 4096 // max(cam.width, cam.height)))
+        size = (cam.width * sub, cam.height * sub)
+        key = ("surf_plane", size)
+        if key not in r._targets:
+            tex = ctx.texture(size, 4, dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            r._targets[key] = tex
+            r._targets[("surf_plane_depth", size)] = ctx.depth_texture(size)
+        plane, depth = r._targets[key], r._targets[("surf_plane_depth", size)]
+        fbo = ctx.framebuffer(color_attachments=[plane], depth_attachment=depth)
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if vbo is not None:
+            prog = self._surface_program(r)
+            near, far = self._clip_range(r)
+            context.set_uniforms(prog, {**r.uniforms(), "light_view": False, "plane_only": True,
+                                        "z_near": near, "z_far": far})
+            ctx.viewport = (0, 0, size[0], size[1])
+            self._draw_surfaces(r, prog, vbo)
+            prog["plane_only"].value = False
+            ctx.viewport = (0, 0, cam.width, cam.height)
+        fbo.release()
+        self.clip_sub = sub
+        return plane
 
     def _normal_offset(self, r):
         f = self.shadow_frames(r.bounds, r.anchor) if self.shadows else []

@@ -1,22 +1,29 @@
-"""``raymarch``: per-pixel ray marching through cells (paper Eq. 7-9), ``step`` controlled
-(default h / 16: h the shell's cell size, or the grid's cell for explicit Gaussians).
+"""``raymarch``: per-pixel ray marching through cells (paper Eq. 7-9) with the exact closed
+forms, ``step`` controlled (default h / 16: h the shell's cell size, or the grid's cell for
+explicit Gaussians).
+
+Each pixel's ray is cut into bins of one ``step``; a bin's optical depth is the exact integral of
+the Gaussians that reach it (the erf of the closed form over the bin: a sheet thinner than a bin
+counts whole, it is never stepped over), its colour their optical-depth-weighted mean, and the
+bins are composited front to back (shaders/raymarch.comp). The Gaussians are filtered by the
+pixel footprint the splatting methods use (``footprint``, default the pixel's box: the mass and
+moment factors of footprint.comp and the box's shape below 0.7 px, renderer.filter_uniforms), so
+one ray per pixel integrates each kernel over the pixel; the step only sets how finely the
+kernels are ordered along the ray (exact between bins, not inside one).
 
 The cells are a uniform grid over the content (side ``c``: the ShellNoise's h, or twice the
-median Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS`` cells and
-``MAX_ENTRIES`` list entries) with, per cell, the list of Gaussians whose support, dilated by
-the low-pass sigma at that Gaussian's depth, reaches it: CSR lists built by
-``mi_shellnoise.candidates`` (shared with the Dr.Jit grid) from the Gaussian records (read back
-from the GPU when it generated them), rebuilt when the content, the camera or the filter
-changes. shaders/raymarch.comp marches a global lattice of samples
-``step`` apart and stops where the ray leaves the grid or its transmittance is at most
-``t_stop`` (bias at most t_stop x the radiance behind). Exact in the limit step -> 0 up to the
-low-pass filter; sheets need step < the filter's thickness, i.e. a fraction of a pixel's
-footprint.
+median filtered Gaussian reach for explicit sets, coarsened to at most ``MAX_CELLS`` cells and
+``MAX_ENTRIES`` list entries) with, per cell, the list of Gaussians whose filtered support,
+grown by half a step (a bin reaches that far out of the cell of its centre), reaches it: CSR
+lists built by ``mi_shellnoise.candidates`` (shared with the Dr.Jit grid) from the Gaussian
+records and their footprint factors (read back from the GPU), rebuilt when the content, the
+camera, the filter or the step changes. The march stops where the ray leaves the grid or its
+transmittance is at most ``t_stop`` (bias at most t_stop x the radiance behind).
 
 No ray is cut short: the march is resumable and dispatched in passes of at most ``BUDGET``
-loop iterations (one iteration: one Gaussian of a sample's list, one compositing, or one empty
-cell skipped) until every ray is done. A ray needs at most ``(n_samples + 1) (max_list + 1)``
-iterations (n_samples: the grid's diagonal / step), which bounds the number of passes (a cell
+loop iterations (one iteration: one Gaussian of a segment's list, one compositing, or one empty
+cell skipped) until every ray is done. A ray needs at most ``(n_bins + 1) (max_list + 1)``
+iterations (n_bins: the grid's diagonal / step), which bounds the number of passes (a cell
 list longer than a pass, e.g. a million kernels in one cell, splits segments across passes:
 then every pass spends its whole budget and the bound is that work over the budget); passing
 that bound raises (a bug, never a silent cut). llvmpipe stops all loops of a shader invocation
@@ -29,8 +36,8 @@ import numpy as np
 
 from mi_shellnoise import candidates
 
-from . import context, gaussians
-from .oit import r_lowpass
+from . import context
+from .renderer import filter_uniforms
 
 MAX_CELLS = 1 << 22
 MAX_ENTRIES = 1 << 24     # 64 MiB of lists (and about 1.5 GB of numpy temporaries)
@@ -39,15 +46,15 @@ MAX_SAMPLES = 1 << 23     # samples along one ray: their float32 indices stay ex
 
 
 class CellGrid:
-    def __init__(self, ctx, records: np.ndarray, truncation: float, pad: np.ndarray, cell=None):
-        r = records.reshape(-1, 5, 4).astype(np.float64)
-        mean = r[:, 0, :3]
-        R = np.stack([r[:, i, :3] for i in (1, 2, 3)], -1)            # columns
-        s = np.sqrt(r[:, 1:4, 3] ** 2 + pad[:, None] ** 2)
-        half = candidates.support_half(R, s, truncation)        # of the dilated supports
-        # per Gaussian: its filter sigma and the squared radius of a sphere holding its dilated
-        # support (the shader's cheap reject before it reads the whole record)
-        bound = np.stack([pad, (truncation * s.max(1, initial=0.0)) ** 2 * (1 + 1e-5)], 1)
+    """Cell lists of Gaussians of ``mean`` (N, 3), orthonormal frames ``R`` (N, 3, 3) and
+    filtered scales ``s`` (N, 3), supports grown by ``pad`` (world length) each way."""
+
+    def __init__(self, ctx, mean, R, s, truncation: float, pad: float, cell: float):
+        half = candidates.support_half(R, s, truncation) * (1 + 1e-4) + pad
+        # per Gaussian: the squared radius of a sphere holding its filtered support (the
+        # shader's cheap reject before it reads the whole record)
+        r2 = (truncation * s.max(1, initial=0.0)) ** 2 * (1 + 1e-4)
+        bound = np.stack([np.zeros(len(r2)), r2], 1)
         self.pad = ctx.buffer(bound.astype(np.float32).tobytes() or b"\0" * 8)
         n_g = len(mean)
         if n_g > MAX_ENTRIES:     # every Gaussian takes one entry at least: no cell side fits
@@ -59,10 +66,10 @@ class CellGrid:
         lo, hi = box_lo.min(0), box_hi.max(0)
         size = np.maximum(hi - lo, 1e-9)
         # cell side: the shell's h (explicit sets: twice the median reach), coarsened until the
-        # lists hold at most MAX_ENTRIES entries (a strong low-pass at a low resolution makes
+        # lists hold at most MAX_ENTRIES entries (a strong filter at a low resolution makes
         # every reach large: the fur bunny at 64x64 would need 800M entries at h)
-        c = float(cell) if cell else 2.0 * float(np.median(half.max(1)))
-        c = max(c, float(np.prod(size) / MAX_CELLS) ** (1 / 3), float(size.max()) / 1024, 1e-9)
+        c = max(float(cell), float(np.prod(size) / MAX_CELLS) ** (1 / 3),
+                float(size.max()) / 1024, 1e-9)
         while True:
             lo, dims = candidates.lattice(box_lo, box_hi, c)
             a, b = candidates.cell_ranges(box_lo[:n_g], box_hi[:n_g], lo, c, dims)
@@ -75,9 +82,8 @@ class CellGrid:
         self.start = ctx.buffer(start.tobytes())
         self.lo, self.c, self.dims = lo, c, dims
         self.n_entries = int(n.sum())
-        # the finest feature along any ray: the smallest dilated sigma of any Gaussian
-        self.sigma_min = float(s.min()) if len(records) else 0.0
         self.max_list = int(np.diff(start).max()) if len(start) > 1 else 0
+        self.reach = float(truncation * s.max(initial=0.0))     # the largest filtered support
         self.key = None
 
     def memory(self) -> dict:
@@ -90,56 +96,86 @@ class CellGrid:
 
 
 def filter_sigma(r, lowpass, means) -> np.ndarray:
-    """The low-pass sigma at each Gaussian's depth (shaders/common.glsl filter_sigma); means
-    in the renderer's GPU frame."""
+    """The pixel filter's sigma at each Gaussian's depth (shaders/common.glsl filter_sigma);
+    means in the renderer's GPU frame."""
     cam = r.camera
     z = np.maximum((means - r.eye) @ cam.basis()[2], 0.0)
     return np.sqrt(lowpass) * 2 * z * np.tan(np.radians(cam.fov_y_deg) / 2) / cam.height
 
 
-def grid(r, timer, lowpass):
+def filtered(r, filt):
+    """(means, frames, filtered scales) of the Gaussians, float64: common.glsl filtered_scale
+    with the footprint pass's moment factors (read back) when the filter has them."""
+    rec = (r.generator.read_gaussians() if r.generator is not None
+           else np.frombuffer(r.gauss_buffer.read(), np.float32)[:r.n_gaussians * 20])
+    rec = rec.reshape(-1, 5, 4).astype(np.float64)
+    mean, s = rec[:, 0, :3], rec[:, 1:4, 3]
+    R = np.stack([rec[:, i, :3] for i in (1, 2, 3)], -1)            # columns
+    k0 = k1 = np.ones(len(rec))
+    if filt["footprint"] and "footprints" in r.buffers:
+        fp = np.frombuffer(r.buffers["footprints"].read(), np.float32)[:4 * len(rec)]
+        fp = fp.reshape(-1, 4).astype(np.float64)
+        k0, k1 = fp[:, 1], np.maximum(fp[:, 2], 1e-30)
+    sg = filter_sigma(r, filt["lowpass"], mean)
+    sf = np.sqrt((k0[:, None] * s ** 2 + sg[:, None] ** 2) / k1[:, None])
+    return mean, R, np.maximum(sf, 1e-7 * sf.max(1, initial=0.0)[:, None])
+
+
+def base_cell(r, R, sf) -> float:
+    """The grid's cell side before coarsening: the shell's h, or twice the median reach."""
+    if r.generator is not None:
+        return float(r.generator.h)
+    return 2.0 * float(np.median(candidates.support_half(R, sf, r.truncation).max(1))) \
+        if len(sf) else 1.0
+
+
+def grid(r, timer, filt, step, step_rel):
+    """The cell lists for this frame's camera, filter and step (cached on the renderer);
+    returns (grid, step): the step in world units (``step``, else ``step_rel`` x the base cell)."""
     cam = r.camera
     key = (id(r.gauss_buffer), r.n_gaussians, tuple(map(float, cam.origin)),
            tuple(map(float, cam.target)), tuple(map(float, cam.up)), float(cam.fov_y_deg),
-           tuple(cam.resolution), float(lowpass))
+           tuple(cam.resolution), tuple(sorted(filt.items())), step, step_rel,
+           tuple(map(float, r.anchor)))
     if r.grid is None or r.grid.key != key:
         if r.grid is not None:
             r.grid.release()
 
         def build():
-            rec = (r.generator.read_gaussians() if r.generator is not None
-                   else np.frombuffer(r.gauss_buffer.read(), np.float32)[:r.n_gaussians * 20])
-            pad = filter_sigma(r, lowpass, rec.reshape(-1, 5, 4)[:, 0, :3].astype(np.float64))
-            cell = r.generator.h if r.generator is not None else None
-            return CellGrid(r.ctx, rec, r.truncation, pad, cell)
+            mean, R, sf = filtered(r, filt)
+            c = base_cell(r, R, sf)
+            st = float(step) if step else step_rel * c
+            if not (np.isfinite(st) and st > 0):
+                raise ValueError(f"step must be a positive number, got {step}")
+            g = CellGrid(r.ctx, mean, R, sf, r.truncation, 0.5 * st, c)
+            g.step = st
+            return g
 
         r.grid = timer.cpu("grid_build", build)
         r.grid.key = key
-    return r.grid
+    return r.grid, r.grid.step
 
 
-def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None):
+def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None, footprint="box"):
     """``step``: world units; else ``step_rel`` x h (h: the shell's cell size, or the grid's
-    cell for explicit Gaussians; default 1/16), never finer than half the finest dilated
-    Gaussian (below)."""
-    lp = r_lowpass(lowpass)
-    g = grid(r, timer, lp)
-    h = r.generator.h if r.generator is not None else g.c
-    # default: step_rel h, or half the finest dilated Gaussian where the filter makes every
-    # Gaussian wider (low resolutions): the midpoint rule's error on a Gaussian of sigma s at
-    # step s / 2 is the truncation's (about 0.2 % of its mass), a finer step only costs time
+    base cell for explicit Gaussians; default 1/16). ``lowpass``, ``footprint``: the pixel
+    filter (renderer.filter_uniforms, as the splatting methods)."""
+    filt = filter_uniforms(lowpass, footprint)
     rel = 1 / 16 if step_rel is None else float(step_rel)
     if not (np.isfinite(rel) and rel > 0):
         raise ValueError(f"step_rel must be a positive number, got {step_rel}")
-    step = float(step) if step else max(rel * h, g.sigma_min / 2)
-    if not (np.isfinite(step) and step > 0):
+    if step is not None and not (np.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive number, got {step}")
     if not (np.isfinite(t_stop) and 0 <= t_stop < 1):
         raise ValueError(f"t_stop must be in [0, 1), got {t_stop}")
-    n_samples = float(np.linalg.norm(g.dims * g.c)) / step + 2    # samples a ray can hold
+    prog = r.program("raymarch.comp")
+    context.set_uniforms(prog, r.uniforms(0, **filt))
+    r.footprint_pass(prog)              # the filter's factors, which the lists are built from
+    g, step = grid(r, timer, filt, step, rel)
+    n_samples = float(np.linalg.norm(g.dims * g.c)) / step + 2    # bins a ray can hold
     if n_samples > MAX_SAMPLES:
         raise ValueError(f"step {step:g} is too small for the grid: a ray would take "
-                         f"{n_samples:.3g} samples (at most {MAX_SAMPLES}, float32 indices)")
+                         f"{n_samples:.3g} bins (at most {MAX_SAMPLES}, float32 indices)")
     # one segment (1 to 8 samples of a cell) costs at most max_list + 1 iterations, a ray has
     # at most n_samples segments: the work of a ray, and so the passes, are bounded
     seg_cost = g.max_list + 1
@@ -149,11 +185,9 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None):
     acc, pos = r.target("rm_acc"), r.target("rm_pos", 4, "u4")
     counts = ctx.buffer(reserve=16)
     bufs = [counts]
-    prog = r.program("raymarch.comp")
-    u = r.uniforms(0, lp)
-    u.update(grid_lo=tuple(g.lo), grid_c=g.c, grid_dims=tuple(int(x) for x in g.dims),
-             step_len=step, t_stop=float(t_stop), budget=BUDGET)
-    context.set_uniforms(prog, u)
+    context.set_uniforms(prog, dict(grid_lo=tuple(g.lo), grid_c=g.c,
+                                    grid_dims=tuple(int(x) for x in g.dims), step_len=step,
+                                    t_stop=float(t_stop), budget=BUDGET, reach=g.reach))
     stats = {"passes": 0, "rays_cut": 0, "budget": BUDGET, "step": step}
 
     def partial_buffer():       # a segment's partial sums: 8 vec4 per pixel
@@ -161,6 +195,8 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None):
         return bufs[-1]
 
     def march():
+        r.footprint_pass(prog)          # binds the factors (computed above, cached)
+        r.bind_box_table(prog)
         r.gauss_buffer.bind_to_storage_buffer(0)
         g.start.bind_to_storage_buffer(8)
         g.entries.bind_to_storage_buffer(9)

@@ -46,11 +46,12 @@ METHOD_KNOBS = {"instancing": _SPLAT | {"radius"},
                 "oit": _SPLAT | {"weight", "depth_unit"},
                 "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
                 "sorted": _SPLAT | {"sort", "msaa"},
-                "raymarch": frozenset({"lowpass", "supersample", "step", "step_rel", "t_stop"})}
+                "raymarch": frozenset({"lowpass", "footprint", "supersample", "step", "step_rel",
+                                       "t_stop"})}
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
 _BOX_TABLES: dict = {}  # (context, truncation) -> the box footprint's 3D texture
-LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
-                        # filtered thickness); the splatting methods use the pixel's own filter
+LOWPASS = 0.3           # px^2: the optical-depth filter uniforms() defaults to (passes that set
+                        # no filter of their own); the methods use the pixel's own (filter_uniforms)
 FOOTPRINTS = ("box", "gauss", "depth")         # shaders' footprint = 2, 1, 0
 ANCHOR_SLACK = 1e-3     # re-anchor when float32 rounding at the anchor's offset from the camera's
                         # ideal one reaches this fraction of the finest Gaussian's sigma
@@ -92,7 +93,7 @@ class Renderer:
         self._cpu_downsample = False    # a lit supersampled frame: readback keeps the sub-pixels
         self._dummy = self.ctx.buffer(reserve=16)
         self._frame = 0                 # frames rendered: the footprint pre-pass's cache key
-        self._fp_key = None
+        self._fp_key = {}
         self.anchor = np.zeros(3)       # world position of the GPU's coordinate origin
         self._gs = None                 # the float64 GaussianSet uploaded (re-anchoring)
         self._world_bounds = (np.zeros(3), np.zeros(3))
@@ -140,7 +141,7 @@ class Renderer:
         lo, hi = self._world_bounds
         self.bounds = (lo - self.anchor, hi - self.anchor)
         self.grid = None
-        self._fp_key = None
+        self._fp_key = {}
 
     def ideal_anchor(self) -> np.ndarray:
         """The point of the content's bounding box nearest the camera (world, float64)."""
@@ -197,7 +198,7 @@ class Renderer:
         self.anchor = g.anchor
         self.bounds = g.bounds
         self.grid = None
-        self._fp_key = None             # the Gaussians changed in place: footprints again
+        self._fp_key = {}             # the Gaussians changed in place: footprints again
 
     def _set_buffer(self, name, data):
         old = self.buffers.pop(name, None)
@@ -260,7 +261,8 @@ class Renderer:
                 "viewport": (float(cam.width), float(cam.height)), "group": int(self.group),
                 "rc": self.truncation, "lowpass": float(lowpass), "ns": int(ns),
                 "footprint": int(footprint),
-                "background": self.background, "use_clip": self._clip}
+                "background": self.background, "use_clip": self._clip,
+                "clip_sub": int(getattr(self.lighting, "clip_sub", 1) or 1)}
 
     def depth_range(self):
         """(near, far) distances of the content's bounding box from the camera."""
@@ -287,14 +289,15 @@ class Renderer:
         _BOX_TABLES[key].use(location=14)
 
     FOOTPRINT_UNIFORMS = ("cam_o", "cam_r", "cam_u", "cam_f", "cam_tan", "viewport", "rc",
-                          "lowpass", "footprint")
+                          "lowpass", "footprint", "fp_ortho", "fp_ortho_d", "fp_ortho_sigma")
 
-    def footprint_pass(self, prog, gauss=None):
+    def footprint_pass(self, prog, gauss=None, name="footprints"):
         """Each kernel's pixel footprint (common.glsl kernel_footprint: mass and moment factors)
         solved once per kernel by shaders/footprint.comp with ``prog``'s own camera and filter
         uniforms, for ``prog`` to read (fp_ready) instead of solving it at each of a quad's four
         corners (splat.vert) or each pixel (oit_composite.frag). Computed once per frame and
-        uniform set (the passes of one frame share it)."""
+        uniform set (the passes of one frame share it); ``name``: the buffer (a shadow map's
+        own, orthographic footprints are kept apart from the camera's)."""
         if "fp_ready" not in prog:
             return
         vals = {k: prog[k].value for k in self.FOOTPRINT_UNIFORMS if k in prog}
@@ -304,27 +307,28 @@ class Renderer:
         buf = gauss or self.gauss_buffer
         key = (self._frame, id(buf),
                tuple((k, tuple(v) if isinstance(v, (tuple, list)) else v) for k, v in vals.items()))
-        if self._fp_key != key:
+        if self._fp_key.get(name) != key:
             size = 16 * max(self.n_gaussians, 1)
-            out = self.buffers.get("footprints")
+            out = self.buffers.get(name)
             if out is None or out.size != size:
                 if out is not None:
                     out.release()
-                out = self.buffers["footprints"] = self.ctx.buffer(reserve=size)
+                out = self.buffers[name] = self.ctx.buffer(reserve=size)
             cs = self.program("footprint.comp")
             context.set_uniforms(cs, vals)
             self.bind_box_table(cs)
             buf.bind_to_storage_buffer(0)
             out.bind_to_storage_buffer(13)
             context.dispatch(cs, self.n_kernels)
-            self._fp_key = key
-        self.buffers["footprints"].bind_to_storage_buffer(13)
+            self._fp_key[name] = key
+        self.buffers[name].bind_to_storage_buffer(13)
         prog["fp_ready"].value = True
 
-    def draw_splats(self, prog, order=None, gauss=None):
-        """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices."""
+    def draw_splats(self, prog, order=None, gauss=None, fp_name="footprints"):
+        """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices; ``fp_name``:
+        the footprint buffer (footprint_pass)."""
         import moderngl
-        self.footprint_pass(prog, gauss)
+        self.footprint_pass(prog, gauss, fp_name)
         self.bind_box_table(prog)
         (gauss or self.gauss_buffer).bind_to_storage_buffer(0)
         (order or self._dummy).bind_to_storage_buffer(1)

@@ -130,8 +130,10 @@ def test_the_realtime_march_grid_is_these_lists(monkeypatch):
     from realtime import gaussians, raymarch
     gs = random_set(seed=7)
     spy = _Spy(monkeypatch)
-    pad = np.full(len(gs), 0.01)
-    grid = raymarch.CellGrid(_Ctx(), gaussians.pack(gs), gs.truncation, pad)
+    R, s = gaussians.orthonormal_frames(gs)
+    s = np.sqrt(s ** 2 + 0.01 ** 2)                  # a filter's dilation
+    cell = 2 * float(np.median(candidates.support_half(R, s, gs.truncation).max(1)))
+    grid = raymarch.CellGrid(_Ctx(), gs.mean, R, s, gs.truncation, 0.0, cell)
     start, items = spy.out["dense_lists"]
     assert grid.start.data == start.tobytes() and grid.entries.data == items.tobytes()
     # and they hold the property on the renderer's own grid: every dilated support's points

@@ -12,7 +12,7 @@ import trimesh
 from mi_shellnoise import scene as scene_mod
 
 pytest.importorskip("moderngl")
-from realtime.renderer import LOWPASS, METHODS, Renderer  # noqa: E402
+from realtime.renderer import METHODS, Renderer  # noqa: E402
 
 SCENES = os.path.join(os.path.dirname(__file__), "..", "validation", "scenes")
 FUR = """
@@ -65,8 +65,6 @@ def render_all(sc):
         out[m] = r.render(m, measured=False)   # the code's defaults: a renderer property
         stats[m] = r.last_stats
         assert np.isfinite(out[m]).all(), m
-    # raymarch's own filter (the optical depth filtered by 0.3 px^2), for comparing it to sorted
-    out["sorted_as_raymarch"] = r.render("sorted", footprint="depth", lowpass=LOWPASS)
     r.release()
     return out, stats
 
@@ -76,12 +74,8 @@ def check_coverage(out):
     solid, dense = ref > 0.05, ref > 0.5
     empty = ref < 1e-4
     assert solid.sum() > 200
-    rm = out["sorted_as_raymarch"][..., 3]     # raymarch filters like this: a wider fringe
     for m, img in out.items():
-        if m == "sorted_as_raymarch":
-            continue
-        base = rm if m == "raymarch" else ref
-        solid, dense, empty = base > 0.05, base > 0.5, base < 1e-4
+        base = ref
         a = img[..., 3]
         missed = solid & (a < 0.01)
         if m == "instancing":    # opaque shapes of each kernel's coverage, point-sampled: a
@@ -91,8 +85,9 @@ def check_coverage(out):
         else:
             assert missed.sum() == 0, (m, int(missed.sum()), int(solid.sum()))
         assert (empty & (a > 0.05)).sum() <= 0.01 * empty.sum(), m
-    # raymarch matches sorted on the revealage (both exact up to the step and the filter)
-    assert np.abs(out["raymarch"][..., 3] - rm)[rm > 0.05].mean() < 0.02
+    # raymarch matches sorted on the revealage (the same pixel footprint; exact up to the order
+    # of kernels along the ray, sorted's by centre, raymarch's by bin)
+    assert np.abs(out["raymarch"][..., 3] - ref)[ref > 0.05].mean() < 0.02
 
 
 @pytest.fixture(scope="module")

@@ -390,7 +390,7 @@ def test_footprint_pre_pass_equals_solving_it_per_corner(footprint):
            for m in ("sorted", "oit", "hybrid") for n in (1, 2)}
     assert r.buffers["footprints"].size == 16 * len(gs)
 
-    def off(prog, gauss=None):
+    def off(prog, gauss=None, name=None):
         if "fp_ready" in prog:
             prog["fp_ready"].value = False
     r.footprint_pass = off

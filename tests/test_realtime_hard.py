@@ -157,17 +157,18 @@ def test_raymarch_marches_lists_longer_than_its_budget(monkeypatch):
     hc = [h for h in hardcases.cases() if h.name == "million_one_pixel"][0]
     gs = hardcases._million_one_pixel(2000)
     r = Renderer(gs, hc.camera, hc.background)
-    full = r.render("raymarch")
+    dilation = {"footprint": "depth", "lowpass": 0.3}        # the filter's closed form below
+    full = r.render("raymarch", **dilation)
     assert not r.last_stats["passes"]["raymarch"]["split"]
     monkeypatch.setattr(raymarch, "BUDGET", 100)
-    img = r.render("raymarch")
+    img = r.render("raymarch", **dilation)
     st = r.last_stats["passes"]["raymarch"]
     assert st["split"] and np.isfinite(img).all()
     n_samples = float(np.linalg.norm(r.grid.dims * r.grid.c)) / st["step"] + 2
     assert st["passes"] > n_samples + 1                 # the old bound, passed
     assert np.abs(img - full).max() < 1e-4
-    # float64: each Gaussian dilated by raymarch's filter (0.3 px^2 at its depth)
-    sg = footprint.filter_sigma(hc.camera, gs.mean, raymarch.r_lowpass(None))
+    # float64: each Gaussian dilated by the filter (0.3 px^2 at its depth)
+    sg = footprint.filter_sigma(hc.camera, gs.mean, dilation["lowpass"])
     dil = GaussianSet(gs.mean, gs.frame, np.sqrt(gs.scale ** 2 + sg[:, None] ** 2), gs.mass,
                       gs.colour)
     want = hardcases.closed_form_one_colour(dil, hc.camera, hc.background)

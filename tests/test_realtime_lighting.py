@@ -319,18 +319,50 @@ def test_environment_occlusion_is_on_by_default_where_there_is_an_environment():
     r.release()
 
 
-def test_a_lone_sheet_does_not_occlude_its_own_environment():
-    """One opaque sheet facing the camera under a constant sky: nothing else is there, so the
-    environment occlusion (each direction's map holds the sheet itself at its mean) must leave
-    its light as the unshadowed SH term gives it; without taking the sheet's own slab out of the
-    maps it loses e^-(tau / 2 |mu|) of every direction."""
+@pytest.mark.parametrize("shape", ["sheet", "tilted sheet", "volume"])
+def test_a_lone_gaussian_under_the_sky_is_the_path_tracers(shape):
+    """One dense Gaussian (optical depth 2 face-on) under a constant sky, nothing else: its
+    light is the environment's through its own attenuation, averaged over where it scatters
+    (shade.comp own_factor), with the environment's occlusion maps (env_shadows 8, its own share
+    of each map taken out) and without them (its own attenuation alone), as the path tracer
+    single-scatters it (max_depth 2, 512 spp): within 8 %. Before, the maps' own share was kept
+    for a volume and its own attenuation never applied: 64 % too bright unshadowed."""
+    pytest.importorskip("mitsuba")
+    from mi_shellnoise.mitsuba.reference import Reference
     sky = '[environment]\ntype = "constant"\nradiance = [1, 1, 1]\n'
-    sc = S.loads(SHOT + sky + "[material]\nalbedo = [0.8, 0.8, 0.8]\n", "shot.toml")
-    gs = GaussianSet([[0.0, 0.0, 0.0]], np.eye(3)[None], [[0.2, 0.2, 0.0]], [0.5], [[1.0, 1.0, 1.0]])
-    img = {}
+    sc = S.loads(SHOT + sky + "[material]\nalbedo = [0.8, 0.8, 0.8]\n[render]\nmax_depth = 2\n",
+                 "shot.toml")
+    frame = {"tilted sheet": [[1, 0, 0], [0, 0.6, -0.8], [0, 0.8, 0.6]]}.get(shape, np.eye(3))
+    gs = GaussianSet([[0.0, 0.0, 0.0]], np.asarray(frame, float)[None],
+                     [[0.2, 0.2, 0.2 if shape == "volume" else 0.0]], [0.5], [[1.0, 1.0, 1.0]])
+    want = Reference(sc, gaussians=gs).render(512, 0)[12:20, 12:20].mean()
     for k in (0, 8):
         r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
-        img[k] = r.render("sorted")[12:20, 12:20, :3].mean()
+        got = r.render("sorted")[12:20, 12:20, :3].mean()
         r.release()
-    assert img[0] > 0.05
-    assert abs(img[8] / img[0] - 1.0) < 0.05, (img[8], img[0])
+        assert abs(got / want - 1.0) < 0.08, (shape, k, got, want)
+
+
+def test_kernels_on_a_slanted_surface_keep_their_part_in_front():
+    """Sub-pixel Gaussians one sigma in front of a wall seen at 60 degrees: each keeps the part
+    in front of the wall, Phi(1) = 0.84 of its optical depth, wherever it lies in its pixel (the
+    surface's plane moves with the Gaussian, common.glsl gauss_clip). Cutting every Gaussian at
+    the pixel centre's surface distance keeps about half instead: a pixel spans 0.07 of depth
+    on this wall, seven sigmas, so a Gaussian is wholly in front or wholly behind."""
+    th = np.radians(60.0)
+    n = np.array([np.sin(th), 0.0, np.cos(th)])            # the wall's normal, towards the camera
+    u, v = np.array([np.cos(th), 0.0, -np.sin(th)]), np.array([0.0, 1.0, 0.0])
+    wall = FLOOR.format(z=0.0, rho=0.0).replace("rotate = [90.0, 0.0, 0.0]",
+                                                 "rotate = [90.0, 60.0, 0.0]")
+    rng = np.random.default_rng(4)
+    k, sig = 600, 0.01
+    ab = rng.uniform(-0.7, 0.7, (k, 2))
+    mean = ab[:, :1] * u + ab[:, 1:] * v + sig * n
+    gs = GaussianSet(mean, np.tile(np.eye(3), (k, 1, 1)), np.full((k, 3), sig),
+                     np.full(k, 2e-6), np.ones((k, 3)))
+    sc_wall, sc_free = S.loads(SHOT + wall, "shot.toml"), S.loads(SHOT, "shot.toml")
+    for method in ("sorted", "oit", "hybrid", "raymarch"):
+        a = Renderer(gs, sc_wall.camera, shot=sc_wall, size=128).render(method)[..., 3]
+        b = Renderer(gs, sc_free.camera).render(method)[..., 3]
+        ratio = -np.log1p(-a).sum() / -np.log1p(-b).sum()
+        assert abs(ratio - 0.8413) < 0.04, (method, ratio)

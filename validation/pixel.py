@@ -59,9 +59,9 @@ def knobs_of(method: str, variant: str) -> dict:
     return k
 DEFAULT_VARIANTS = ("old", "old x2", "old x4", "box", "gauss", "box x2", "box msaa", "box x4")
 DEFAULT_CASES = ("fur_bunny:far:64", "grass:far:96", "grass:grazing:96")
-# the splatting methods (realtime.renderer.METHOD_KNOBS: those with a pixel footprint), sorted
-# first: the order of the tables
-SPLAT_METHODS = ("sorted", "oit", "hybrid", "instancing")
+# the methods with a pixel footprint (realtime.renderer.METHOD_KNOBS), sorted first: the order
+# of the tables
+SPLAT_METHODS = ("sorted", "oit", "hybrid", "instancing", "raymarch")
 
 
 def configure(p):

@@ -35,20 +35,54 @@ vec3 ray_dir(vec2 p) {
 #ifdef FRAGMENT
 vec2 frag_pos() { return vec2(gl_FragCoord.x, viewport.y - gl_FragCoord.y); }   // image coords
 vec3 frag_ray() { return ray_dir(frag_pos()); }
-// Opaque surfaces in front of the noise (realtime/lighting.py): every ray is integrated only up
-// to the distance of the surface this pixel sees (R32F at unit 15, rendered by surface.frag).
+#endif
+// Opaque surfaces in front of the noise (realtime/lighting.py, rendered by surface.frag): the
+// distance of the surface each pixel sees along its ray (R32F at unit 15) and, at clip_sub x
+// clip_sub times the resolution, the plane of the surface seen there (RGBA32F at unit 13: the
+// unit normal n towards the camera and c = n . (P - cam_o); n = 0: none). A Gaussian keeps the
+// fraction of it in front of the surface under its own centre (surface_at), in whichever pixel
+// it is drawn (gauss_clip), measured on its own, unfiltered profile along the ray: the pixel
+// filter dilates a Gaussian in depth as well, which a line integral ignores but a cut at a
+// surface does not (a fur root dilated to a pixel's size would lose half of itself). Cut at the
+// pixel ray's own surface point instead, a kernel on a slanted body is wholly in front or wholly
+// behind; with the filtered profile cut, a sphere's rings at 32x32 lost 18 % of their coverage.
+// The pixel's own surface still hides a Gaussian lying more than half its support behind it
+// (another surface in front: an occluder).
 uniform bool use_clip;
+uniform int clip_sub;
 layout(binding = 15) uniform sampler2D clip_tex;
+layout(binding = 13) uniform sampler2D plane_tex;
+#ifdef FRAGMENT
 float clip_tmax() { return use_clip ? texelFetch(clip_tex, ivec2(gl_FragCoord.xy), 0).r : 3.4e38; }
+// The plane of this pixel's own surface (the sub-pixel at its centre).
+vec4 pixel_plane() {
+    return use_clip ? texelFetch(plane_tex, ivec2(gl_FragCoord.xy * float(clip_sub)), 0) : vec4(0.0);
+}
 #else
 float clip_tmax() { return 3.4e38; }
+vec4 pixel_plane() { return vec4(0.0); }
 #endif
-
+// The plane of the surface under point mc (relative to cam_o): the sub-pixel it projects to.
+vec4 surface_at(vec3 mc) {
+    float z = dot(mc, cam_f);
+    if (!use_clip || !(z > 0.0)) return vec4(0.0);
+    vec2 ndc = vec2(dot(mc, cam_r) / (cam_tan * viewport.x / viewport.y), dot(mc, cam_u) / cam_tan) / z;
+    if (!(max(abs(ndc.x), abs(ndc.y)) < 1.0)) return vec4(0.0);
+    ivec2 size = textureSize(plane_tex, 0);                  // GL rows: bottom first, as NDC
+    return texelFetch(plane_tex, clamp(ivec2((0.5 * ndc + 0.5) * vec2(size)), ivec2(0), size - 1), 0);
+}
 // World std dev of the pixel filter at the depth of x (the EWA low-pass, Eq. 4): one pixel
 // spans 2 z tan / H at depth z. Dilating each axis s -> sqrt(s^2 + sigma^2) convolves the
 // Gaussian with an isotropic 3D Gaussian: the line integral seen along the ray is the
 // projected 2D Gaussian convolved with the screen filter (the 3DGS dilation), mass kept.
+// fp_ortho: an orthographic view along fp_ortho_d whose filter has the world std dev
+// fp_ortho_sigma everywhere (a shadow map's texels: lighting.py, osm.vert/.frag); the pixel
+// footprint below then filters for it (the moment-matched Gaussian filter, no box shape).
+uniform bool fp_ortho;
+uniform vec3 fp_ortho_d;
+uniform float fp_ortho_sigma;
 float filter_sigma(vec3 x) {
+    if (fp_ortho) return fp_ortho_sigma;
     float z = max(dot(x - cam_o, cam_f), 0.0);
     return sqrt(lowpass) * 2.0 * z * cam_tan / viewport.y;
 }
@@ -222,7 +256,7 @@ vec4 screen_footprint(Gauss g) {
     mat3 R = mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz);
     vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w);
     float z = dot(m, cam_f), ext = rc * length(s * (cam_f * R));
-    if (footprint < 2 || !(lowpass > 0.0) || !(z - ext > 1e-5 * length(m)))
+    if (fp_ortho || footprint < 2 || !(lowpass > 0.0) || !(z - ext > 1e-5 * length(m)))
         return vec4(0.0, 0.0, -1.0, -1.0);
     float k = viewport.y / (2.0 * cam_tan);             // px per unit of x/z (and y/z)
     float xr = dot(m, cam_r) / z, yu = dot(m, cam_u) / z;
@@ -286,8 +320,8 @@ void kernel_footprint(int k, out float cs[KG], out vec2 kk[KG]) {
         L = max(L, max(sf.x, max(sf.y, sf.z)));
     }
     vec3 m = (w > 0.0 ? c / w : gs[k * KG].mean_mass.xyz) - cam_o;
-    if (!(dot(m, m) > 0.0) || !(L > 0.0)) return;
-    vec3 d = normalize(m);
+    if (!(fp_ortho || dot(m, m) > 0.0) || !(L > 0.0)) return;
+    vec3 d = fp_ortho ? fp_ortho_d : normalize(m);
     float U = 0.5 * rc * rc, q = exp(-U), K = mass_in_rc() / (1.0 - q), k0n = 1.0 - U * q / (1.0 - q);
     Peaks pk[KG];
     float tauf[KG];                                         // filtered peak along d
@@ -364,9 +398,41 @@ void kernel_footprint_get(int k, out float cs[KG], out vec2 kk[KG]) {
 void kernel_footprint_get(int k, out float cs[KG], out vec2 kk[KG]) { kernel_footprint(k, cs, kk); }
 #endif
 
+// What the surfaces leave of Gaussian g (mean mc relative to cam_o) along the pixel ray d, whose
+// filtered segment is centred at tc with half support half_len, given the pixel ray's own surface
+// distance t0 (3.4e38: none) and plane pix: (the fraction of it in front of the surface under
+// it, the ray's end). The fraction is its unfiltered mass on the camera's side of that plane
+// (its profile along the normal cut at its centre's height over the plane: exact for a kernel
+// within a pixel, whatever the slope); the ray ends half a support behind the
+// pixel's surface (plus the depth the pixel's plane spans between the ray and the Gaussian: the
+// same surface never cuts twice), or at it where no surface lies under the Gaussian (beside a
+// silhouette).
+vec2 gauss_clip(Gauss g, float t0, vec4 pix, vec3 d, vec3 mc, float tc, float half_len) {
+    if (!use_clip) return vec2(1.0, 3.4e38);
+    vec4 pl = surface_at(mc);
+    bool under = dot(pl.xyz, pl.xyz) > 0.0;
+    float f = 1.0, hi = 3.4e38;
+    if (under) {
+        vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w);
+        s = max(s, vec3(1e-7 * max(s.x, max(s.y, s.z))));
+        // its std dev along the plane's normal and its centre's height over the plane
+        float sn = max(length(s * (pl.xyz * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz))), 1e-30);
+        float h = rc * sn, k = 0.70710678 / sn, delta = dot(pl.xyz, mc) - pl.w;
+        float z = erf_s(h * k);
+        f = clamp(0.5 * (erf_s(clamp(delta, -h, h) * k) + z) / max(z, 1e-30), 0.0, 1.0);
+    }
+    if (t0 < 1e38) {
+        vec3 lat = mc - dot(mc, d) * d;
+        float spread = dot(pix.xyz, pix.xyz) > 0.0 ?
+                       abs(dot(pix.xyz, lat)) / max(-dot(pix.xyz, d), 0.1) : 0.0;
+        hi = under ? t0 + half_len + spread : t0;
+    }
+    return vec2(f, hi);
+}
 // One truncated Gaussian along o + t d (|d| = 1), t >= 0: the closed form of docs/MODEL.md s3 in
 // the Gaussian's whitened frame, exponent by Lagrange's identity |o' x d'|^2 / |d'|^2.
-struct Seg { float tc; float sig; float half_len; float line; };  // centre, width, support, mass
+struct Seg { float tc; float sig; float half_len; float line; float tmin; float tmax; };
+// centre, width, support, mass, the part of the ray that counts (gauss_clip; else [0, 3.4e38])
 // From the whitened ray: qo = S'^-1 R^T (o - mean), qd = S'^-1 R^T d (|d| = 1), the mass a and
 // the product sprod = sx sy sz of the (dilated) scales.
 Seg seg_whitened(vec3 qo, vec3 qd, float a, float sprod) {
@@ -379,6 +445,8 @@ Seg seg_whitened(vec3 qo, vec3 qd, float a, float sprod) {
     r.half_len = e2 < rc * rc ? r.sig * sqrt(rc * rc - e2) : -1.0;
     // |d'| sx sy sz: for a thin sheet |qd| ~ 1/sz and sprod ~ sz, a product of moderate floats
     r.line = a * exp(-0.5 * e2) / (2.0 * PI * sqrt(qd2) * sprod);
+    r.tmin = 0.0;
+    r.tmax = 3.4e38;
     return r;
 }
 Seg gauss_seg(Gauss g, vec3 o, vec3 d, float cscale, vec2 kk) {   // kernel_footprint's factors
@@ -409,20 +477,20 @@ struct KEval { vec3 C; float alpha; float tau; float t; float e2; float te; vec3
 // than a slice (a sheet) is one sample at the ray-sheet crossing.
 KEval kernel_from_segs(Seg sg[KG], vec3 col[KG]) {
     KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0, vec3(0.0));
-    float ttau = 0.0, lo = 3.4e38, hi = -3.4e38, tmax = clip_tmax();
+    float ttau = 0.0, lo = 3.4e38, hi = -3.4e38;
     vec3 ctau = vec3(0.0);
     for (int i = 0; i < KG; ++i) {
         Seg r = sg[i];
         if (r.half_len < 0.0 || !(r.line > 0.0)) continue;
         float e2 = rc * rc - (r.half_len / r.sig) * (r.half_len / r.sig);
-        if (e2 < e.e2 && r.tc > 0.0 && r.tc < tmax) { e.e2 = e2; e.te = r.tc; e.ce = col[i]; }
-        float tau = seg_tau(r, 0.0, tmax);
+        if (e2 < e.e2 && r.tc > r.tmin && r.tc < r.tmax) { e.e2 = e2; e.te = r.tc; e.ce = col[i]; }
+        float tau = seg_tau(r, r.tmin, r.tmax);
         e.tau += tau;
         ttau += tau * r.tc;
         ctau += tau * col[i];
         if (tau > 0.0) {
-            lo = min(lo, max(r.tc - r.half_len, 0.0));
-            hi = max(hi, min(r.tc + r.half_len, tmax));
+            lo = min(lo, max(r.tc - r.half_len, r.tmin));
+            hi = max(hi, min(r.tc + r.half_len, r.tmax));
         }
     }
     if (!(e.tau > 0.0)) return e;
@@ -442,10 +510,10 @@ KEval kernel_from_segs(Seg sg[KG], vec3 col[KG]) {
             if (sg[i].half_len < 0.0) continue;
             float ti;
             if (2.0 * sg[i].half_len < dt) {           // thin: its whole depth at its crossing
-                ti = (sg[i].tc >= a && sg[i].tc < b) ? seg_tau(sg[i], 0.0, tmax) : 0.0;
+                ti = (sg[i].tc >= a && sg[i].tc < b) ? seg_tau(sg[i], sg[i].tmin, sg[i].tmax) : 0.0;
             } else {                                   // point sample of the extinction
                 float x = (tm - sg[i].tc) / sg[i].sig;
-                ti = abs(tm - sg[i].tc) < sg[i].half_len ?
+                ti = abs(tm - sg[i].tc) < sg[i].half_len && tm < sg[i].tmax && tm > sg[i].tmin ?
                      sg[i].line / (sqrt(2.0 * PI) * sg[i].sig) * exp(-0.5 * x * x) * dt : 0.0;
             }
             tau_u += ti;
@@ -470,9 +538,14 @@ KEval kernel_eval(int k, vec3 o, vec3 d, vec2 p) {    // p: image point of the r
     float cs[KG];
     vec2 kk[KG];
     kernel_footprint_get(k, cs, kk);
+    float t0 = clip_tmax();
+    vec4 pix = pixel_plane();
     for (int i = 0; i < KG; ++i) {
         Gauss g = gs[k * KG + i];
         sg[i] = gauss_seg(g, o, d, cs[i], kk[i]);
+        vec2 cl = gauss_clip(g, t0, pix, d, g.mean_mass.xyz - o, sg[i].tc, sg[i].half_len);
+        sg[i].line *= cl.x;
+        sg[i].tmax = cl.y;
         sg[i].line *= box_factor(p, screen_footprint(g));
         col[i] = g.mean_mass.w > 0.0 ? g.colour.rgb : vec3(0.0);
     }

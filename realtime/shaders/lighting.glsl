@@ -37,6 +37,7 @@ uniform vec3 sm_d[MAX_SHADOWED];
 uniform vec4 sm_box[MAX_SHADOWED];
 uniform vec4 sm_depth[MAX_SHADOWED];
 uniform vec2 sm_surf[MAX_SHADOWED];   // surface depth map: (s_lo, 1 / (s_hi - s_lo))
+uniform float sm_sigma[MAX_SHADOWED]; // the noise map's texel filter (world std dev)
 layout(binding = 3) uniform sampler2D osm_atlas[OSM_TEX];
 layout(binding = 7) uniform sampler2D surf_atlas;
 layout(binding = 8) uniform sampler2D first_atlas;   // deep maps: first-hit light depth
@@ -45,6 +46,8 @@ uniform bool sm_deep;
 // environment's radiance luminance from there (env_lum); the SH term is scaled by the
 // weighted fraction of them that the noise and the surfaces leave visible.
 uniform int n_env;
+uniform int n_env_own;        // env_dir's directions (n_env shadowed, or unshadowed ones: a
+                              // Gaussian's own attenuation is averaged over them)
 uniform vec3 env_dir[8];
 uniform float env_lum[8];
 uniform float env_cone_tan;   // tan of the half-angle of the cone each direction stands for
@@ -127,20 +130,55 @@ float osm_layer(int j, vec2 uv) {
 vec2 sm_uv(int l, vec3 x) {
     return (vec2(dot(x, sm_r[l]), dot(x, sm_u[l])) - sm_box[l].xy) * sm_box[l].zw;
 }
+float osm_layer_at(int j, ivec2 q) {      // osm_layer at one texel
+    int t = j / 4, c = j - 4 * t;
+    float r = 0.0;
+    for (int i = 0; i < OSM_TEX; ++i) {
+        if (i == t) r = texelFetch(osm_atlas[i], q, 0)[c];
+    }
+    return r;
+}
+// The surfaces' light depth at atlas texel q of tile l (3.4e38: none).
+float surf_depth_at(int l, ivec2 q) {
+    float m = texelFetch(surf_atlas, q, 0).r;
+    return m < 1.0 ? sm_surf[l].x + m / sm_surf[l].y : 3.4e38;
+}
+// Transmittance of the noise from x towards shadowed light l: the optical depth at the layer
+// boundaries of the 4 texels around x (linear between boundaries, bilinear across texels), x
+// moved into each texel as the noise was (osm.frag transport): by the difference of the
+// surfaces' light depth there and under x, so that x keeps its height over a slanted surface.
+// (A thin layer on a surface seen by a texel wider than the layer is thick: without it, fur at
+// the far side of a texel counted all the fur rooted at its near side as above it, and the fur
+// bunny's fur under the sun saw a sixth of the reference's light.)
 float noise_T(int l, vec3 x) {
     vec2 uv = sm_uv(l, x);
     if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
-    vec2 a = tile_uv(l, uv);
     int nl = int(sm_depth[l].z);
-    float s0 = sm_deep ? textureLod(first_atlas, a, 0.0).r : sm_depth[l].x;
-    if (s0 > 1e37) return 1.0;                                   // no noise in this texel
-    float f = (dot(x, sm_d[l]) - s0) / sm_depth[l].y - 1.0;      // layer-boundary index
-    if (f < -1.0) return 1.0;
-    int j = int(floor(f));
-    float w = f - float(j);
-    float t0 = j < 0 ? 0.0 : osm_layer(min(j, nl - 1), a);
-    float t1 = osm_layer(clamp(j + 1, 0, nl - 1), a);
-    return exp(-max(mix(t0, t1, clamp(w, 0.0, 1.0)), 0.0));
+    ivec2 size = textureSize(first_atlas, 0);
+    int side = size.y;                                           // texels per tile side
+    vec2 p = vec2(float(l * side) + uv.x * float(side), uv.y * float(side)) - 0.5;
+    ivec2 i0 = ivec2(floor(p));
+    vec2 w = p - vec2(i0);
+    float sx = dot(x, sm_d[l]);
+    float ax = textureLod(surf_atlas, tile_uv(l, uv), 0.0).r;    // the surface under x
+    ax = ax < 1.0 ? sm_surf[l].x + ax / sm_surf[l].y : 3.4e38;
+    float texel = 1.0 / (sm_box[l].z * float(side));             // world width of a texel
+    float T = 0.0;
+    for (int c = 0; c < 4; ++c) {
+        ivec2 q = clamp(i0 + ivec2(c & 1, c >> 1), ivec2(l * side, 0), ivec2(l * side + side - 1, side - 1));
+        float wq = ((c & 1) == 1 ? w.x : 1.0 - w.x) * ((c >> 1) == 1 ? w.y : 1.0 - w.y);
+        float s0 = sm_deep ? texelFetch(first_atlas, q, 0).r : sm_depth[l].x;
+        if (s0 > 1e37) { T += wq; continue; }                    // no noise in this texel
+        float bq = surf_depth_at(l, q), ds = bq - ax;
+        float s = sx + (ax < 1e37 && bq < 1e37 && abs(ds) <= 20.0 * texel ? ds : 0.0);
+        float f = (s - s0) / sm_depth[l].y - 1.0;                // layer-boundary index
+        if (f < -1.0) { T += wq; continue; }
+        int j = int(floor(f));
+        float t0 = j < 0 ? 0.0 : osm_layer_at(min(j, nl - 1), q);
+        float t1 = osm_layer_at(clamp(j + 1, 0, nl - 1), q);
+        T += wq * exp(-max(mix(t0, t1, clamp(f - float(j), 0.0, 1.0)), 0.0));
+    }
+    return T;
 }
 // Opaque surfaces between x and the light of tile l (depth map, 2x2 percentage-closer filter).
 float surface_V(int l, vec3 x) {
@@ -166,14 +204,15 @@ float shadow(int l, vec3 x) {
 vec3 lookup_point(vec3 x, vec3 n, float offset, vec3 wl) {
     return x + n * offset * min(1.0 / max(abs(dot(n, wl)), 0.1), 10.0);
 }
-// ``own[k]``: the factor that takes the receiver's own opacity out of direction k's map (a
-// sheet's half optical depth at its mean: its slab is accounted for apart; 1 for a volume).
-float env_visible(vec3 x, vec3 n, float offset, float w[8], float own[8]) {
+// ``own[k]``: the factor that takes the receiver's own share out of direction k's map (half its
+// texel-filtered optical depth at its mean), ``fac[k]``: its own attenuation instead (averaged
+// over where it scatters; shade.comp own_factor).
+float env_visible(vec3 x, vec3 n, float offset, float w[8], float own[8], float fac[8]) {
     float num = 0.0, den = 0.0;
     for (int k = 0; k < n_env; ++k) {
         int l = n_shadowed + k;
         vec3 y = lookup_point(x, n, offset, env_dir[k]);
-        num += w[k] * min(noise_T(l, y) * own[k], 1.0) * surface_V(l, y);
+        num += w[k] * min(noise_T(l, y) * own[k], 1.0) * fac[k] * surface_V(l, y);
         den += w[k];
     }
     return den > 0.0 ? num / den : 1.0;

@@ -4,9 +4,10 @@
 // (the emission-absorption form of single scattering, paper Eq. 5 with E = scattered light):
 //   L_i = albedo c_i [ sum_l E_l(mu_i) p(-w_l -> -v_i) V_l(mu_i) + A(v_i) ] + emission c_i
 // evaluated once per Gaussian at its mean mu_i (v_i: camera ray to mu_i). V_l: opacity shadow
-// map x surface shadow map; a sheet's own attenuation is replaced by the exact thin-slab
-// factor of the reference (front- or back-lit). A: the environment's SH radiance through the
-// phase (Funk-Hecke), times the fraction of env_shadows directions the maps let through.
+// map x surface shadow map, the Gaussian's own share of the map (half its texel-filtered depth
+// through the mean) taken out and replaced by its own attenuation averaged over where it
+// scatters towards the camera (own_factor). A: the environment's SH radiance through the phase
+// (Funk-Hecke), times the fraction of env_shadows directions the maps let through.
 #include "common.glsl"
 #include "lighting.glsl"
 layout(local_size_x = 64) in;
@@ -31,19 +32,50 @@ vec3 hair_phase(vec3 wi, vec3 wo, vec3 t) {
     return texture(hair_lut, vec3(0.5 * si + 0.5, 0.5 * so + 0.5, acos(c) / PI)).rgb;
 }
 
-float centre_tau(Gauss g, vec3 d) {            // optical depth of the line through the mean
-    vec3 s = max(vec3(g.c0.w, g.c1.w, g.c2.w), vec3(1e-7 * max(g.c0.w, max(g.c1.w, g.c2.w))));
+// optical depth of the line through the mean along d, the scales dilated by sf (a shadow map's
+// texel filter: the depth the map holds of this Gaussian; 0: its own)
+float centre_tau(Gauss g, vec3 d, float sf) {
+    vec3 s = vec3(g.c0.w, g.c1.w, g.c2.w);
+    s = sqrt(s * s + sf * sf);
+    s = max(s, vec3(1e-7 * max(s.x, max(s.y, s.z))));
     vec3 qd = (d * mat3(g.c0.xyz, g.c1.xyz, g.c2.xyz)) / s;
     float line = g.mean_mass.w / (2.0 * PI * length(qd) * s.x * s.y * s.z);
     return min(line * erf_s(rc / sqrt(2.0)), TAU_CAP);
 }
-float sheet_factor(float tc, float tl, bool front) {   // lit_integrator._sheet_factor
-    float ec = opacity(tc);
+// A Gaussian's own attenuation of the light reaching it, averaged over the light it scatters
+// towards the camera, from tc and tl, its optical depths through the mean towards the camera and
+// the light. Along a line at offset r across the Gaussian the optical depth is the centre's times
+// u = exp(-r^2 / 2) (u uniform over the Gaussian's mass); the pixels composite each line's
+// opacity 1 - exp(-tc u), so the factor is the mean over u of the light's attenuation there,
+// weighted by that opacity. Sheet (lit_integrator._sheet_factor per line, the thin-slab limit):
+//   front-lit (light on the camera's side)  tc (1 - g(tc + tl)) / ((tc + tl)(1 - g(tc))),
+//   back-lit  tc (g(tl) - g(tc)) / ((tc - tl)(1 - g(tc))),   g(s) = (1 - e^-s) / s.
+// Volume (the position along each line uniform in its optical depth): light entering from the
+// camera's side  tc Ein(tc + tl) / ((tc + tl) Ein(tc)), from behind  tc (Ein(tc) - Ein(tl)) /
+// ((tc - tl) Ein(tc)), mixed by (1 + cos) / 2 of the angle between the light and the camera
+// (a Monte Carlo of an isotropic Gaussian: within 2.5 % at every angle for tc = tl <= 3, where
+// the light at the mean alone, exp(-tl / 2), is 2.5x too dark at 3).
+float g_of(float s) { return s < 1e-4 ? 1.0 - 0.5 * s : (1.0 - exp(-s)) / s; }
+float own_factor(bool sheet, vec3 n, float tc, float tl, vec3 v, vec3 wl) {
     if (!(tc > 0.0)) return 1.0;
-    if (front) return clamp(tc * opacity(tc + tl) / max((tc + tl) * ec, 1e-30), 0.0, 1.0);
-    float diff = tc - tl;
-    float f = abs(diff) < 1e-4 * tc ? tc * exp(-tc) : tc * (exp(-tl) - exp(-tc)) / diff;
-    return clamp(f / max(ec, 1e-30), 0.0, 1.0);
+    float sum = tc + tl, diff = tc - tl;
+    bool same = abs(diff) < 1e-3 * tc;
+    if (sheet) {
+        float den = max(1.0 - g_of(tc), 1e-30);
+        if (dot(v, n) * dot(wl, n) < 0.0) return clamp(tc * (1.0 - g_of(sum)) / (sum * den), 0.0, 1.0);
+        // g(tl) - g(tc) over tc - tl: its limit -g'(tc) = (1 - (1 + tc) e^-tc) / tc^2
+        float b = same ? (1.0 - (1.0 + tc) * exp(-tc)) / (tc * tc) : (g_of(tl) - g_of(tc)) / diff;
+        return clamp(tc * b / den, 0.0, 1.0);
+    }
+    float e = max(ein(tc), 1e-30);
+    float front = tc * ein(sum) / (sum * e);
+    float back = same ? opacity(tc) / e : tc * (e - ein(tl)) / (diff * e);
+    float w = 0.5 * (1.0 - dot(wl, v));
+    return clamp(w * front + (1.0 - w) * back, 0.0, 1.0);
+}
+// The map's own share at the mean: exp of half the texel-filtered depth (undone), tile l.
+float own_share(Gauss g, vec3 wl, int l) {
+    return exp(min(0.5 * centre_tau(g, wl, sm_sigma[l]), 80.0));
 }
 
 void main() {
@@ -55,7 +87,8 @@ void main() {
     vec3 sc = vec3(g.c0.w, g.c1.w, g.c2.w);
     vec3 axis = sc.x >= sc.y && sc.x >= sc.z ? g.c0.xyz : (sc.y >= sc.z ? g.c1.xyz : g.c2.xyz);
     bool sheet = g.colour.w > 0.5;
-    float tc = sheet ? centre_tau(g, v) : 0.0;
+    vec3 n = g.c2.xyz;                                   // a sheet's normal (scale 0 axis)
+    float tc = centre_tau(g, v, 0.0);
     vec3 Ls = vec3(0.0);
     for (int l = 0; l < n_lights; ++l) {
         vec3 wl;
@@ -63,10 +96,9 @@ void main() {
         vec3 E = light_at(l, mu, wl, dist);
         if (!any(greaterThan(E, vec3(0.0)))) continue;
         float V = shadow(l, mu);
-        if (sheet && V > 0.0) {
-            float tl = centre_tau(g, wl);
-            vec3 n = g.c2.xyz;                           // the sheet's normal (scale 0 axis)
-            V = min(V * exp(min(0.5 * tl, 80.0)), 1.0) * sheet_factor(tc, tl, dot(v, n) * dot(wl, n) < 0.0);
+        if (V > 0.0 && tc > 0.0) {
+            if (l < n_shadowed) V = min(V * own_share(g, wl, l), 1.0);
+            V *= own_factor(sheet, n, tc, centre_tau(g, wl, 0.0), v, wl);
         }
         Ls += E * V * (phase_kind == 3 ? hair_phase(-v, wl, axis) : vec3(phase_eval(-wl, -v, axis)));
     }
@@ -76,18 +108,25 @@ void main() {
         if (phase_kind == 3)               // isotropic environment through the strand's albedo
             amb = sh_eval(v, vec3(1.0, 0.0, 0.0))
                   * texture(hair_albedo, vec2(0.5 * clamp(dot(-v, axis), -1.0, 1.0) + 0.5, 0.5)).rgb;
-        if (n_env > 0) {                   // occlusion of the environment (env_shadows)
-            float w[8], own[8];
+        if (n_env_own > 0) {               // its own attenuation; the occlusion (env_shadows)
+            float w[8], own[8], fac[8];
             for (int k = 0; k < 8; ++k) {
                 vec3 wk = env_dir[min(k, 7)];
-                // a sheet's map holds its own slab at its mean (half of it, on average): undone,
-                // as for the lights above
-                own[k] = sheet && k < n_env ? exp(min(0.5 * centre_tau(g, wk), 80.0)) : 1.0;
+                // each direction's map holds the Gaussian's own share at its mean: undone, and
+                // its own attenuation averaged over it instead, as for the lights above
+                own[k] = k < n_env && tc > 0.0 ? own_share(g, wk, n_shadowed + k) : 1.0;
+                fac[k] = k < n_env_own && tc > 0.0 ? own_factor(sheet, n, tc, centre_tau(g, wk, 0.0), v, wk) : 1.0;
                 float p = phase_kind == 3 ? dot(hair_phase(-v, wk, axis), vec3(0.2126, 0.7152, 0.0722))
                                           : phase_eval(-wk, -v, axis);
-                w[k] = k < n_env ? p * env_lum[k] : 0.0;
+                w[k] = k < n_env_own ? p * env_lum[k] : 0.0;
             }
-            amb *= env_visible(mu, vec3(0.0), 0.0, w, own);
+            if (n_env > 0) {
+                amb *= env_visible(mu, vec3(0.0), 0.0, w, own, fac);
+            } else {                       // unshadowed: its own attenuation alone
+                float num = 0.0, den = 0.0;
+                for (int k = 0; k < 8; ++k) { num += w[k] * fac[k]; den += w[k]; }
+                amb *= den > 0.0 ? num / den : 1.0;
+            }
         }
         Ls += amb;
     }

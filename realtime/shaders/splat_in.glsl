@@ -15,8 +15,17 @@ KEval kernel_here() {
     vec2 p = frag_pos();
     Seg sg[KG];
     vec3 col[KG];
+    float t0 = clip_tmax();
+    vec4 pix = pixel_plane();
     for (int i = 0; i < KG; ++i) {
         sg[i] = seg_whitened(v_qo[i].xyz, v_qd[i] / L, v_qo[i].w, v_col[i].w);
+        if (use_clip) {               // surfaces: the Gaussian's mean finds the one under it
+            Gauss g = gs[v_kernel * KG + i];
+            vec2 cl = gauss_clip(g, t0, pix, v_D / L, g.mean_mass.xyz - cam_o, sg[i].tc,
+                                 sg[i].half_len);
+            sg[i].line *= cl.x;
+            sg[i].tmax = cl.y;
+        }
         sg[i].line *= box_factor(p, v_box[i]);
         col[i] = v_col[i].rgb;
     }
@@ -67,14 +76,18 @@ int coverage_mask(inout float alpha) {
 // front of the camera; its depth te and colour ce.
 KEval kernel_shape_here(bool cover) {
     KEval e = KEval(vec3(0.0), 0.0, 0.0, 0.0, 3.4e38, 0.0, vec3(0.0));
-    float L = length(v_D), tmax = clip_tmax();
+    float L = length(v_D), t0 = clip_tmax();
+    vec4 pix = pixel_plane();
     for (int i = 0; i < KG; ++i) {
         vec3 qo = v_qo[i].xyz, qd = v_qd[i] / L;
         float qd2 = dot(qd, qd);
         vec3 cr = cross(qo, qd);
         float e2 = dot(cr, cr) / qd2, tc = -dot(qo, qd) / qd2;
-        if (cover) e2 = v_col[i].w > 0.0 ? e2 / v_col[i].w : 3.4e38;
-        if (e2 < e.e2 && tc > 0.0 && tc < tmax && v_qo[i].w > 0.0) { e.e2 = e2; e.te = tc; e.ce = v_col[i].rgb; }
+        Gauss g = gs[v_kernel * KG + i];
+        vec2 cl = use_clip ? gauss_clip(g, t0, pix, v_D / L, g.mean_mass.xyz - cam_o, tc,
+                                        rc * inversesqrt(qd2)) : vec2(1.0, 3.4e38);
+        if (cover) e2 = v_col[i].w > 0.0 ? e2 / (v_col[i].w * cl.x) : 3.4e38;   // its front part
+        if (e2 < e.e2 && tc > 0.0 && tc < cl.y && v_qo[i].w > 0.0 && cl.x > 0.0) { e.e2 = e2; e.te = tc; e.ce = v_col[i].rgb; }
     }
     return e;
 }

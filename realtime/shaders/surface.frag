@@ -2,14 +2,18 @@
 #define FRAGMENT
 // Shaded opaque surfaces: diffuse reflectance rho / pi times the light's irradiance, its
 // shadows (noise opacity map x surface depth map) and the environment's SH irradiance
-// (its occlusion soft-shadowed with env_shadows). Writes radiance and the distance along the camera ray (the noise passes
-// integrate each ray only up to it: common.glsl clip_tmax). Light-view mode writes depth only.
+// (its occlusion soft-shadowed with env_shadows). Writes radiance and the distance along the
+// camera ray; plane_only: the surface's plane instead (the triangle's own normal, from the
+// position's derivatives, towards the camera, and c = n . (P - cam_o)), drawn at clip_sub x
+// clip_sub the resolution: where the noise passes stop (common.glsl clip_tmax, gauss_range).
+// Light-view mode writes depth only.
 #include "common.glsl"
 #include "lighting.glsl"
 in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_rho;
 uniform bool light_view;
+uniform bool plane_only;
 uniform float normal_offset;   // shadow lookups from slightly above the surface (no acne)
 layout(location = 0) out vec4 colour;
 layout(location = 1) out float dist;
@@ -18,6 +22,14 @@ void main() {
     if (light_view) { colour = vec4(0.0); dist = 0.0; return; }
     vec3 n = normalize(v_nrm);
     vec3 view = normalize(v_pos - cam_o);
+    if (plane_only) {
+        vec3 ng = cross(dFdx(v_pos), dFdy(v_pos));
+        ng = dot(ng, ng) > 0.0 ? normalize(ng) : n;
+        if (dot(ng, view) > 0.0) ng = -ng;
+        colour = vec4(ng, dot(ng, v_pos - cam_o));
+        dist = 0.0;
+        return;
+    }
     if (dot(n, view) > 0.0) n = -n;                    // two-sided
     vec3 E = vec3(0.0);
     for (int l = 0; l < n_lights; ++l) {
