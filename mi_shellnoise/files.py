@@ -17,7 +17,8 @@ Writing (every output of the project goes through ``atomic_path`` / ``atomic_wri
 Reading (every file a scene names goes through ``input_path`` and ``open_input``):
 
 - A scene reads files under its own folder and the packaged assets; any other folder must be
-  allowed explicitly (``allow``; the command line's ``--allow-path DIR``). Paths are compared
+  allowed explicitly (``settings.Settings.allow_paths``: the command line's ``--allow-path
+  DIR``; ``allow`` for Python users). Paths are compared
   after resolving symbolic links, so neither ``../..`` nor a link leaves the sandbox.
 - Only regular files are opened (FIFOs, devices and folders are refused without blocking).
 - ``.npy`` / ``.npz`` arrays are read header first: the shape, the type and the size the
@@ -38,10 +39,11 @@ import zipfile
 
 import numpy as np
 
+from . import settings as settings_mod
+
 TMP_TAG = ".shellnoise-tmp-"
 MAX_ARRAY_BYTES = 1 << 31          # one array of a scene (a grid, per-vertex values, Gaussians)
 MAX_INPUT_BYTES = 1 << 31          # a mesh file, an image
-_ALLOWED: list[str] = []           # real paths of folders allowed beyond a scene's own
 _ACTIVE: set[str] = set()          # temporary files this process is writing now
 _LOCK = threading.Lock()
 
@@ -53,22 +55,24 @@ class FileError(ValueError):
 # --------------------------------------------------------------------------- sandbox
 
 def allow(dirs) -> None:
-    """Allow scenes to read files under ``dirs`` too (``--allow-path``); cumulative."""
-    for d in dirs or ():
-        r = os.path.realpath(os.fspath(d))
-        if not os.path.isdir(r):
-            raise FileError(f"--allow-path {d}: not a folder")
-        if r not in _ALLOWED:
-            _ALLOWED.append(r)
+    """Allow scenes to read files under ``dirs`` too (``--allow-path``); cumulative. Changes
+    the settings of the running command (``settings.use``), else the process default: what
+    scenes loaded afterwards without explicit ``settings`` obey."""
+    try:
+        settings_mod.update(allow_paths=settings_mod.current().allowing(dirs).allow_paths)
+    except settings_mod.SettingsError as e:
+        raise FileError(str(e)) from None
 
 
-def allowed() -> list[str]:
-    """The folders allowed with ``allow`` (real paths)."""
-    return list(_ALLOWED)
+def allowed(settings=None) -> list[str]:
+    """The folders allowed beyond a scene's own (real paths): of ``settings``, else of the
+    current settings (``settings.current``)."""
+    return list((settings or settings_mod.current()).allow_paths)
 
 
 def reset_allowed() -> None:
-    _ALLOWED.clear()
+    """No folder allowed beyond a scene's own (in the current settings)."""
+    settings_mod.update(allow_paths=())
 
 
 def packaged_dirs() -> list[str]:
@@ -86,15 +90,16 @@ def _under(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
 
 
-def input_path(base_dir: str, name, where: str, what: str = "scene") -> str:
+def input_path(base_dir: str, name, where: str, what: str = "scene", settings=None) -> str:
     """The real path of a file named by a scene (relative to ``base_dir``, the scene's
-    folder), checked to lie under that folder, the packaged data or an allowed folder, and to
-    be a regular file. ``where``: the message prefix (``"s.toml: fields.density.file"``)."""
+    folder), checked to lie under that folder, the packaged data or a folder ``settings``
+    allow (default: the current settings), and to be a regular file. ``where``: the message
+    prefix (``"s.toml: fields.density.file"``)."""
     if not isinstance(name, str) or not name or "\0" in name:
         raise FileError(f"{where}: expected a file name (a string), got {name!r}")
     base = os.path.realpath(base_dir or ".")
     real = os.path.realpath(os.path.join(base, os.path.expanduser(name)))
-    roots = [base] + packaged_dirs() + _ALLOWED
+    roots = [base] + packaged_dirs() + allowed(settings)
     if not any(_under(real, r) for r in roots):
         folder = os.path.dirname(real)
         raise FileError(f"{where}: {name!r} is {real}, outside the {what}'s folder {base}: "
@@ -160,8 +165,10 @@ def read_bytes(path: str, where: str, max_bytes: int = MAX_INPUT_BYTES) -> bytes
 _NUMERIC = "biuf"     # bool, int, unsigned, float: what a scene's arrays may hold
 
 
-def _array_from(f, avail: int, where: str, max_bytes: int) -> np.ndarray:
-    """One .npy stream (``avail`` bytes from the current position), header checked first."""
+def _array_from(f, avail: int, where: str, max_bytes: int, settings=None) -> np.ndarray:
+    """One .npy stream (``avail`` bytes from the current position), header checked first:
+    its size against ``max_bytes``, the file and the memory budget of ``settings`` (the array
+    and the float64 copy its reader makes) before anything is allocated."""
     start = f.tell()
     try:
         version = np.lib.format.read_magic(f)
@@ -184,26 +191,39 @@ def _array_from(f, avail: int, where: str, max_bytes: int) -> np.ndarray:
     if left < nbytes:
         raise FileError(f"{where}: truncated: its header claims shape {tuple(shape)} "
                         f"({nbytes} bytes) but the file holds {max(left, 0)}")
-    data = f.read(nbytes)
-    if len(data) != nbytes:
-        raise FileError(f"{where}: truncated ({len(data)} of {nbytes} bytes)")
-    arr = np.frombuffer(data, dtype).reshape(shape, order="F" if fortran else "C")
-    return arr.copy()
+    from . import memory
+    try:
+        memory.check_need(nbytes + 8 * count, f"its header claims shape {tuple(shape)} "
+                          f"({memory.fmt(nbytes)})", where, settings)
+    except memory.ResourceError as e:
+        raise FileError(str(e)) from None
+    flat = np.empty(count, dtype)
+    buf = flat.view(np.uint8)
+    got = 0
+    while got < nbytes:                    # read in place: no second copy of the data
+        n = f.readinto(memoryview(buf)[got:])
+        if not n:
+            break
+        got += n
+    if got != nbytes:
+        raise FileError(f"{where}: truncated ({got} of {nbytes} bytes)")
+    return flat.reshape(shape, order="F" if fortran else "C")
 
 
 def _short(e) -> str:
     return str(e).splitlines()[0][:120] if str(e) else type(e).__name__
 
 
-def load_npy(path: str, where: str, max_bytes: int = MAX_ARRAY_BYTES) -> np.ndarray:
-    """A numeric array from a .npy file (header and size checked before reading the data)."""
+def load_npy(path: str, where: str, max_bytes: int = MAX_ARRAY_BYTES, settings=None) -> np.ndarray:
+    """A numeric array from a .npy file (header and size checked before reading the data,
+    against ``max_bytes`` and the memory budget of ``settings``)."""
     label = where if where.endswith(str(path)) else f"{where}: {path}"
     with open_input(path, where, max(max_bytes, MAX_INPUT_BYTES)) as f:
-        return _array_from(f, os.fstat(f.fileno()).st_size, label, max_bytes)
+        return _array_from(f, os.fstat(f.fileno()).st_size, label, max_bytes, settings)
 
 
 def load_npz(path: str, where: str, names, max_bytes: int = MAX_ARRAY_BYTES,
-             optional=()) -> dict:
+             optional=(), settings=None) -> dict:
     """Arrays ``names`` (and ``optional`` ones where present; ``optional=None``: every other
     array of the file) of an .npz file, each read header first (``load_npy``'s checks)."""
     label = where if where.endswith(str(path)) else f"{where}: {path}"
@@ -229,7 +249,7 @@ def load_npz(path: str, where: str, names, max_bytes: int = MAX_ARRAY_BYTES,
                 try:
                     with z.open(info) as m:
                         out[name] = _array_from(m, info.file_size, f"{label}: {name}",
-                                                max_bytes)
+                                                max_bytes, settings)
                 except FileError:
                     raise
                 except (zipfile.BadZipFile, OSError, ValueError, EOFError, RuntimeError,
@@ -378,39 +398,37 @@ def check_outputs(outputs, inputs=(), where: str = "--output") -> None:
 def atomic_path(path, *, inputs=()):
     """Yield a temporary path beside ``path`` (created empty, with the mode the output will
     have); on success it is renamed to ``path``; on failure removed. Stale temporary files of
-    the same output (dead processes, this host) are removed first."""
+    the same output (dead processes, this host) are removed first. An I/O error of the write
+    (disk full, a read-only or unwritable folder) is a ``FileError`` naming ``path``, never the
+    temporary file (``write_error``)."""
     path = os.fspath(path)
     real = os.path.realpath(path)          # a link to a file: the file it names is written
     check_outputs([real], inputs, where=path)
     d = os.path.dirname(real)
-    os.makedirs(d, exist_ok=True)
+    try:
+        os.makedirs(d, exist_ok=True)
+    except OSError as e:
+        raise write_error(path, e) from None
     clean_stale(real)
     try:
         mode = stat.S_IMODE(os.stat(real).st_mode)     # written over: keeps its mode
     except FileNotFoundError:
         mode = 0o666 & ~umask()
-    base = temp_prefix(real) + f"{_host()}-{os.getpid()}"
-    tmp = None
-    for n in range(1000):
-        cand = base if n == 0 else f"{base}-{n}"
-        try:
-            fd = os.open(cand, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        except FileExistsError:
-            continue
-        with _LOCK:
-            _ACTIVE.add(cand)
-        tmp = cand
-        break
-    if tmp is None:
-        raise FileError(f"{path}: cannot create a temporary file in {d}")
+    tmp, fd = _create_temp(path, real)
     try:
         os.fchmod(fd, mode)
     finally:
         os.close(fd)
     try:
-        yield tmp
-        os.chmod(tmp, mode)                 # a writer that recreated the file: mode again
-        os.replace(tmp, real)
+        try:
+            yield tmp
+            os.chmod(tmp, mode)             # a writer that recreated the file: mode again
+            os.replace(tmp, real)
+        except Exception as e:              # noqa: BLE001 - I/O errors name the output
+            err = _io_error(path, tmp, e)
+            if err is None:
+                raise
+            raise err from None
         _sync_dir(d)
     finally:
         with _LOCK:
@@ -418,6 +436,59 @@ def atomic_path(path, *, inputs=()):
         if os.path.lexists(tmp):
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
+
+
+def _create_temp(path: str, real: str):
+    """(name, fd) of a new temporary file beside ``real`` (``temp_prefix`` + host + pid)."""
+    base = temp_prefix(real) + f"{_host()}-{os.getpid()}"
+    for n in range(1000):
+        cand = base if n == 0 else f"{base}-{n}"
+        try:
+            fd = os.open(cand, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise write_error(path, e) from None
+        with _LOCK:
+            _ACTIVE.add(cand)
+        return cand, fd
+    raise FileError(f"{path}: cannot create a temporary file in {os.path.dirname(real)}")
+
+
+# errno -> what it means for the output (the folder named where it is the folder's fault)
+_WHY = {"ENOSPC": "no space left on the device of {d}", "EDQUOT": "disk quota exceeded in {d}",
+        "EROFS": "{d} is on a read-only file system", "EACCES": "{d} is not writable here",
+        "EPERM": "{d} is not writable here", "EFBIG": "the file is too large for {d}",
+        "EIO": "an input/output error on the device of {d}"}
+
+
+def write_error(path: str, e: OSError) -> FileError:
+    """One line naming the output ``path`` (never the temporary file) and why it failed."""
+    import errno
+    name = errno.errorcode.get(e.errno or 0, "")
+    d = os.path.dirname(os.path.abspath(path)) or "."
+    why = _WHY.get(name, "{e}").format(d=d, e=e.strerror or _short(e))
+    return FileError(f"{path}: cannot write it: {why}")
+
+
+def _io_error(path: str, tmp: str, e: BaseException) -> FileError | None:
+    """A writer's failure as ``write_error``, where it is an I/O error (an OSError, or a
+    library's error about the temporary file, such as OpenEXR's text); None otherwise."""
+    if isinstance(e, FileError):
+        return None
+    if isinstance(e, OSError) and e.errno is not None:
+        return write_error(path, e)
+    msg = str(e)
+    if tmp in msg:
+        import errno
+        for code, text in ((errno.ENOSPC, "No space left on device"),
+                           (errno.EDQUOT, "Disk quota exceeded"),
+                           (errno.EROFS, "Read-only file system"),
+                           (errno.EACCES, "Permission denied")):
+            if text.lower() in msg.lower():
+                return write_error(path, OSError(code, text))
+        return FileError(f"{path}: cannot write it: {_short(msg.replace(tmp, path))}")
+    return None
 
 
 def _sync_dir(d: str) -> None:
@@ -458,6 +529,22 @@ def save_npy(path, arr, inputs=()) -> None:
     atomic_write(path, lambda f: np.save(f, np.asarray(arr), allow_pickle=False), inputs)
 
 
+def publish_dir(tmp, final, old) -> None:
+    """Put the finished folder ``tmp`` at ``final`` (same filesystem) by renames: a folder
+    already there is first renamed to the unused name ``old`` and removed after, so that a
+    reader sees the old folder, none, or the new one, never a mix (validation's case folders)."""
+    import shutil
+    moved = False
+    if os.path.exists(final):
+        os.rename(final, old)
+        moved = True
+    os.rename(tmp, final)
+    _sync_dir(os.path.dirname(os.path.abspath(os.fspath(final))))
+    if moved:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 __all__ = ["FileError", "allow", "allowed", "input_path", "check_regular", "open_input",
            "read_bytes", "load_npy", "load_npz", "load_image", "check_outputs", "atomic_path",
-           "atomic_write", "write_text", "save_npz", "save_npy", "clean_stale", "umask"]
+           "atomic_write", "write_text", "save_npz", "save_npy", "clean_stale", "umask",
+           "publish_dir"]

@@ -21,6 +21,7 @@ import numpy as np
 
 from .camera import Camera
 from .model.gaussian import GaussianSet
+from .model.limits import MAX_COORD, MAX_MASS, MAX_RADIANCE, SCALE_RANGE
 
 REQUIRED = ("means", "covariances", "masses", "colours")
 CAMERA_KEYS = ("camera_origin", "camera_target", "camera_up", "camera_fov_y_deg", "resolution")
@@ -49,12 +50,12 @@ def write(path: str, gs: GaussianSet, camera: Camera | None = None, background=N
     save_npz(path, inputs, **arrays)
 
 
-def _open(path: str, where: str) -> dict:
+def _open(path: str, where: str, settings=None) -> dict:
     """Every array of the file, each header checked before it is read (``files.load_npz``:
     a regular file, numeric types, sizes the file holds, no pickles)."""
     from . import files
     try:
-        return files.load_npz(path, where, (), optional=None)
+        return files.load_npz(path, where, (), optional=None, settings=settings)
     except files.FileError as e:
         raise GaussianFileError(str(e)) from None
 
@@ -63,7 +64,6 @@ def check_covariances(cov: np.ndarray, where: str) -> None:
     """Each covariance must be symmetric and positive semi-definite with at most one zero
     eigenvalue (a sheet), its sigmas in ``SCALE_RANGE``: nothing is symmetrised or clipped,
     so a damaged file is refused rather than rendered as something else."""
-    from .scene import SCALE_RANGE
     if not len(cov):
         return
     big = np.maximum(np.abs(cov).max((1, 2)), 1e-300)
@@ -92,12 +92,13 @@ def check_covariances(cov: np.ndarray, where: str) -> None:
                                 f"expected in [{lo:g}, {hi:g}] (or one exactly 0: a sheet)")
 
 
-def read(path: str, truncation: float | None = None, where: str | None = None) -> GaussianSet:
+def read(path: str, truncation: float | None = None, where: str | None = None,
+         settings=None) -> GaussianSet:
     """The Gaussians of ``path``. ``truncation``: what the reader expects (a scene's
     ``shell.truncation``); a file that stores another one is an error, a file that stores none
-    gets it (else 3)."""
+    gets it (else 3). ``settings``: whose memory budget the arrays must fit."""
     where = where or str(path)
-    z = _open(path, where)
+    z = _open(path, where, settings)
     missing = [k for k in REQUIRED if k not in z]
     if missing:
         raise GaussianFileError(f"{where}: missing array(s) {', '.join(missing)}; expected "
@@ -108,7 +109,6 @@ def read(path: str, truncation: float | None = None, where: str | None = None) -
         raise GaussianFileError(f"{where}: {', '.join(REQUIRED)} must be numeric") from None
     n = len(arrs["means"]) if arrs["means"].ndim else 0
     shapes = {"means": (n, 3), "covariances": (n, 3, 3), "masses": (n,), "colours": (n, 3)}
-    from .scene import MAX_COORD, MAX_MASS, MAX_RADIANCE
     ranges = {"means": (-MAX_COORD, MAX_COORD), "covariances": (-MAX_COORD ** 2, MAX_COORD ** 2),
               "masses": (0.0, MAX_MASS), "colours": (0.0, MAX_RADIANCE)}
     for k, s in shapes.items():

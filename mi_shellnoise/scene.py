@@ -3,7 +3,7 @@
 A scene is data and never runs code (``tomllib``; fields that are formulas use the parsed
 grammar of ``model.expr``; arrays come from ``.npy``/``.npz`` with ``allow_pickle=False``).
 Every error names the file, the key and what was expected, and suggests the nearest valid key
-for a misspelt one. The format (README "Scene format" has a full example):
+for a misspelt one. The format (docs/SCENES.md has a full example):
 
     [mesh]      file = "bunny.obj" | "bunny" (packaged asset) | shape = "plane"|"sphere"|"torus"
                 with size/divisions | radius/subdivisions | major_radius/minor_radius;
@@ -27,7 +27,6 @@ for a misspelt one. The format (README "Scene format" has a full example):
 """
 from __future__ import annotations
 
-import difflib
 import hashlib
 import json
 import math
@@ -38,9 +37,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import gaussian_file
+from . import checks, gaussian_file
+from .checks import SceneError
 from . import files
+from . import progress
 from . import resources
+from . import settings as settings_mod
+from .settings import Settings
 from .camera import Camera
 from .model import fibre
 from .model import impulses as imp_mod
@@ -49,14 +52,11 @@ from .model.fields import FieldError
 from .model.gaussian import GaussianSet
 from .model.kernel import Kernel, euler_xyz_deg
 from .model.shell import CellSizeError, ShellNoise, build, parse_fields
+from . import guests as guests_mod
 from . import shot
 from .shot import Light  # noqa: F401  (re-exported: scene.Light)
 
 MODEL_VERSION = "2"    # bump when the model's definition changes (reference caches key on it)
-
-
-class SceneError(ValueError):
-    """A bad scene: the message names the file, the key and what was expected."""
 
 
 # accepted ranges of numbers (model.limits: beyond them float32 renderers overflow)
@@ -68,7 +68,7 @@ MAX_SCENE_BYTES = 64 << 20   # a scene file (TOML text)
 SCHEMA = {
     "scene": {"name", "description"},
     "mesh": {"file", "shape", "size", "divisions", "radius", "subdivisions", "major_radius",
-             "minor_radius", "scale", "rotate", "translate"},
+             "minor_radius", "height", "scale", "rotate", "translate"},
     "shell": {"cell_size", "impulses_per_cell", "seed", "height", "weight", "spin_jitter",
               "bend_jitter", "scale_jitter", "truncation", "profile", "profile_tiles", "kernel"},
     "fields": {"density", "orientation", "bend", "spin", "scale", "colour"},
@@ -82,8 +82,9 @@ SCHEMA = {
     "body": shot.BODY_KEYS,
     "object": shot.OBJECT_KEYS,
     "environment": shot.ENVIRONMENT_KEYS,
+    "noise": guests_mod.KEYS,
 }
-LIST_TABLES = ("impulse", "light", "object")      # [[name]] arrays of tables
+LIST_TABLES = ("impulse", "light", "object", "noise")      # [[name]] arrays of tables
 GAUSSIAN_KEYS = {"offset", "rotation", "scales", "mass", "colour"}
 
 
@@ -110,6 +111,7 @@ class Scene:
     lights: list = field(default_factory=list)
     material: Material = field(default_factory=Material)
     objects: list = field(default_factory=list)       # shot.Surface of [[object]]
+    guests: list = field(default_factory=list)        # guests.Guest of [[noise]]
     environment: "shot.Environment | None" = None
     name: str = ""
     _body_visible: bool | None = field(default=None, repr=False)   # None: closed meshes
@@ -119,6 +121,7 @@ class Scene:
     _noise: ShellNoise | None = field(default=None, repr=False)
     _mesh_noted: bool = field(default=False, repr=False)
     _mesh_noted_layers: bool = field(default=False, repr=False)
+    settings: Settings = field(default_factory=settings_mod.current, repr=False)
 
     @property
     def base_dir(self) -> str:
@@ -150,8 +153,10 @@ class Scene:
         return self._body
 
     def surfaces(self) -> list:
-        """Every opaque surface a renderer draws: the body (if drawn), then [[object]]s."""
-        return ([self.body] if self.body is not None else []) + list(self.objects)
+        """Every opaque surface a renderer draws: the body (if drawn), then [[object]]s, then
+        the bodies of placed noises ([[noise]])."""
+        bodies = [b for b in (g.body() for g in self.guests) if b is not None]
+        return ([self.body] if self.body is not None else []) + list(self.objects) + bodies
 
     @property
     def has_emitters(self) -> bool:
@@ -185,13 +190,13 @@ class Scene:
 
     def profile(self) -> np.ndarray:
         """The distribution profile image of ``shell.profile`` (docs/MODEL.md s7)."""
-        return profile_mod.make(self.shell.get("profile"), self.base_dir)
+        return profile_mod.make(self.shell.get("profile"), self.base_dir, self.settings)
 
     def check_fields(self):
         """Fields and profile parse (expressions, files, shapes) without the mesh: the checks
         that need no cells; SceneError naming the file."""
         try:
-            parse_fields(self.fields, None, self.base_dir)
+            parse_fields(self.fields, None, self.base_dir, self.settings)
             self.profile()
         except (FieldError, profile_mod.ProfileError) as e:
             raise SceneError(f"{self.path}: {e}") from None
@@ -206,16 +211,19 @@ class Scene:
                     raise SceneError(f"{self.path}: mesh.shape: expected one of "
                                      f"{sorted(meshes.PROCEDURAL)}, got {shape!r}")
                 args = {k: m[k] for k in ("size", "divisions", "radius", "subdivisions",
-                                          "major_radius", "minor_radius") if k in m}
+                                          "major_radius", "minor_radius", "height") if k in m}
+                if "height" in args and shape != "terrain":
+                    raise SceneError(f"{self.path}: mesh.height: only a shape = \"terrain\" "
+                                     f"has a height (a formula of x and z), not a {shape}")
                 try:                                   # before building it
-                    resources.check_procedural(shape, args, self.path)
+                    resources.check_procedural(shape, args, self.path, self.settings)
                 except resources.ResourceError as e:   # names the file and the key
                     raise SceneError(str(e)) from None
                 mesh = meshes.PROCEDURAL[shape](**args)
             elif "file" in m:
                 f = m["file"]
                 path = f if f in ("bunny", "@bunny") else self.input_path(f, "mesh.file")
-                mesh = meshes.load_mesh(path)
+                mesh = meshes.load_mesh(path, self.settings)
             else:
                 raise SceneError(f"{self.path}: mesh: expected file = \"...\" or shape = "
                                  "\"plane\"|\"sphere\"|\"torus\"")
@@ -230,6 +238,10 @@ class Scene:
         if not reach <= MAX_COORD:
             raise SceneError(f"{self.path}: mesh.scale, mesh.translate: the mesh reaches "
                              f"|x| = {reach:.3g}; expected vertices within +-{MAX_COORD:g}")
+        span = float(np.ptp(v, axis=0).max())
+        if not span >= SCALE_RANGE[0]:
+            raise SceneError(f"{self.path}: mesh.scale: the mesh spans {span:.3g}; expected "
+                             f"at least {SCALE_RANGE[0]:g} across (the model's smallest length)")
         meta = dict(mesh.metadata)
         mesh = type(mesh)(v, mesh.faces, process=False)
         mesh.metadata.update(meta)
@@ -245,7 +257,8 @@ class Scene:
         """The checked real path of a file this scene names at ``key`` (``files.input_path``:
         under the scene's folder, the packaged assets or an ``--allow-path`` folder)."""
         try:
-            return files.input_path(self.base_dir, name, f"{self.path}: {key}")
+            return files.input_path(self.base_dir, name, f"{self.path}: {key}",
+                                    settings=self.settings)
         except files.FileError as e:
             raise SceneError(str(e)) from None
 
@@ -264,6 +277,8 @@ class Scene:
                 if not (missing_ok and isinstance(f, str) and not os.path.lexists(
                         os.path.join(self.base_dir, f))):
                     raise
+        for g in self.guests:
+            out += g.scene.input_files(missing_ok)
         return out
     def check_resources(self, mesh, params, n_gaussians: int, stage: str = "cells"):
         """Refuse (ResourceError, one line) a shell whose ``stage`` cannot fit the budget."""
@@ -271,7 +286,8 @@ class Scene:
         m = self.mesh or {}
         tr = np.abs(np.asarray(m.get("translate", (0, 0, 0)), float)).max()
         resources.check(est, stage, scaled=float(m.get("scale", 1.0)) != 1.0,
-                        translated=bool(tr > 0.5 * est["extent"]), where=self.path)
+                        translated=bool(tr > 0.5 * est["extent"]), where=self.path,
+                        settings=self.settings)
         return est
 
     def noise(self, time: float | None = None) -> ShellNoise:
@@ -290,7 +306,8 @@ class Scene:
                 t = self.render.get("time") if time is None else time
                 params, kern = self.params(), self.kernel()
                 self.check_resources(mesh, params, len(kern))    # before the cells exist
-                sn = build(mesh, params, kern, self.fields, prof, self.base_dir, t)
+                sn = build(mesh, params, kern, self.fields, prof, self.base_dir, t,
+                           settings=self.settings, progress=progress.bar)
                 sn.source = self.path
         except (FieldError, CellSizeError, profile_mod.ProfileError) as e:
             raise SceneError(f"{self.path}: {e}") from None
@@ -326,7 +343,7 @@ class Scene:
         # the scene's truncation; else the file's; else the default
         given = float(self.shell["truncation"]) if "truncation" in self.shell else None
         from_file = None if not self.impulse_file else load_gaussians_npz(
-            self.input_path(self.impulse_file, "impulses.file"), given, self.path)
+            self.input_path(self.impulse_file, "impulses.file"), given, self.path, self.settings)
         trunc = given if given is not None else (from_file.truncation if from_file else
                                                  self.params().truncation)
         kernels = {}                      # each named kernel is built once
@@ -353,6 +370,11 @@ class Scene:
                 raise SceneError(f"{self.path}: {key}.{err}") from None
             except TypeError as err:
                 raise SceneError(f"{self.path}: {key}: {err}") from None
+            fault = imp_mod.derived_fault(kern, imp.scale, abs(float(imp.weight[0])), imp.tint)
+            if fault is not None:
+                _, name, msg = fault
+                raise SceneError(f"{self.path}: {key}.{name}: "
+                                 f"{getattr(imp, name)[0].tolist()} {msg}")
             sets.append(imp_mod.to_gaussians(imp, kern, trunc))
         if from_file is not None:
             sets.append(from_file)
@@ -368,9 +390,11 @@ class Scene:
         h = hashlib.sha256()
         h.update(MODEL_VERSION.encode())
         h.update(json.dumps(self.raw, sort_keys=True, default=str).encode())
+        for g in self.guests:
+            h.update(g.scene.content_hash().encode())
         for key, f in _file_keys(self.raw):
             try:                 # only what the sandbox lets the scene read, never a FIFO
-                p = files.input_path(self.base_dir, f, key)
+                p = files.input_path(self.base_dir, f, key, settings=self.settings)
             except files.FileError:
                 continue
             with files.open_input(p, key) as fh:
@@ -410,10 +434,6 @@ def _unit_kernel() -> Kernel:
     return Kernel.from_params([{"scales": (1, 1, 1)}])
 
 
-def _referenced_files(raw):
-    return [f for _, f in _file_keys(raw)]
-
-
 def _file_keys(raw, where=""):
     """(key, name) of every ``file = "..."`` of a scene's tables, in file order."""
     out = []
@@ -431,21 +451,22 @@ def _file_keys(raw, where=""):
 
 
 def load_gaussians_npz(path: str, truncation: float | None = None,
-                       scene_path: str = "") -> GaussianSet:
+                       scene_path: str = "", settings=None) -> GaussianSet:
     """World Gaussians of an .npz (``gaussian_file``, the format ``shellnoise impulses``
     writes), errors as ``SceneError`` naming the scene's key."""
     where = f"{scene_path}: impulses.file: {path}" if scene_path else path
     try:
-        return gaussian_file.read(path, truncation, where)
+        return gaussian_file.read(path, truncation, where, settings)
     except gaussian_file.GaussianFileError as e:
         raise SceneError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- parsing
 
-def load(path: str) -> Scene:
+def load(path: str, settings: Settings | None = None) -> Scene:
     """Read and validate a scene file (a regular file of UTF-8 TOML text); every file it
-    names is checked to exist inside the sandbox (``files.input_path``)."""
+    names is checked to exist inside the sandbox (``files.input_path``) of ``settings``
+    (default: the current settings), which the scene keeps for everything it reads later."""
     path = os.fspath(path)
     if not os.path.lexists(path):
         raise SceneError(f"{path}: scene file not found")
@@ -461,12 +482,12 @@ def load(path: str) -> Scene:
     except UnicodeDecodeError as e:
         raise SceneError(f"{path}: not a scene: byte {data[e.start]:#04x} at offset "
                          f"{e.start} is not UTF-8; expected TOML text in UTF-8") from None
-    sc = loads(text, path)
+    sc = loads(text, path, settings)
     sc.input_files()
     return sc
 
 
-def loads(text: str, path: str = "<memory>") -> Scene:
+def loads(text: str, path: str = "<memory>", settings: Settings | None = None) -> Scene:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -474,74 +495,15 @@ def loads(text: str, path: str = "<memory>") -> Scene:
     except RecursionError:
         raise SceneError(f"{path}: not a usable scene: arrays or tables nested too deeply "
                          "for the TOML reader") from None
-    return from_dict(raw, path)
+    return from_dict(raw, path, settings)
 
 
-def _suggest(key, allowed):
-    m = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.5)
-    return f" (did you mean {m[0]!r}?)" if m else f"; valid keys: {', '.join(sorted(allowed))}"
+# the checks every section of the format uses (``checks``), under their names here
+_suggest, _check_keys, _vec, _num, _show = (checks.suggest, checks.check_keys,
+                                            checks.require_vector, checks.require_number,
+                                            checks.show)
+require_number, require_vector = checks.require_number, checks.require_vector
 
-
-def _check_keys(path, where, table, allowed):
-    if not isinstance(table, dict):
-        raise SceneError(f"{path}: {where}: expected a table, got {type(table).__name__}")
-    for k in table:
-        if k not in allowed:
-            raise SceneError(f"{path}: {where}.{k}: unknown key{_suggest(k, allowed)}"
-                             if where else f"{path}: {k}: unknown key{_suggest(k, allowed)}")
-
-
-# Validation helpers, shared by every section of the format: each raises a one-line
-# SceneError naming the file, the key and the accepted range.
-
-def _rng(lo, hi, lo_open=False):
-    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-
-
-def _vec(path, key, v, n=3, positive=False, allow_scalar=False, lo=-math.inf, hi=math.inf):
-    """``n`` finite numbers (a scalar repeated with ``allow_scalar``), each in [lo, hi]
-    (``positive``: > 0)."""
-    if allow_scalar and isinstance(v, (int, float)) and not isinstance(v, bool):
-        v = [v] * n
-    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-        raise SceneError(f"{path}: {key}: expected {n} numbers, got {_show(v)}")
-    try:
-        a = tuple(float(x) for x in v)
-    except OverflowError:
-        a = (math.inf,)
-    if not all(math.isfinite(x) for x in a):
-        raise SceneError(f"{path}: {key}: expected finite numbers"
-                         f"{' in ' + _rng(lo, hi) if math.isfinite(hi) else ''}, got {_show(v)}")
-    if positive and not all(x > 0 for x in a):
-        raise SceneError(f"{path}: {key}: expected positive numbers, got {list(v)}")
-    if not all(lo <= x <= hi for x in a):
-        raise SceneError(f"{path}: {key}: expected numbers in {_rng(lo, hi)}, got {list(v)}")
-    return a
-
-
-def _num(path, key, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
-    """A finite number (``integer``: an int) in [lo, hi] (``lo_open``: (lo, hi])."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise SceneError(f"{path}: {key}: expected a number, got {_show(v)}")
-    if integer and not isinstance(v, int):
-        raise SceneError(f"{path}: {key}: expected an integer, got {v!r}")
-    try:
-        x = float(v)
-    except OverflowError:
-        x = math.inf
-    if not math.isfinite(x) or x < lo or x > hi or (lo_open and x == lo):
-        raise SceneError(f"{path}: {key}: expected {'an integer' if integer else 'a finite number'}"
-                         f" in {_rng(lo, hi, lo_open)}, got {_show(v)}")
-    return v
-
-
-require_number, require_vector = _num, _vec      # the public names of the helpers
-
-
-def _show(v, n=60) -> str:
-    r = repr(v)
-    return r if len(r) <= n else r[:n] + "..."
 
 
 MESH_ARGS = {   # procedural shapes: key -> (kind, lo, hi); integer bounds keep indices int32
@@ -598,8 +560,9 @@ def _check_gaussians(path, where, gl):
             _num(path, f"{k}.mass", g["mass"], 0.0, MAX_MASS)
 
 
-def from_dict(raw: dict, path: str = "<memory>") -> Scene:
-    """Validate a parsed scene (the TOML's tables) and build a ``Scene``."""
+def from_dict(raw: dict, path: str = "<memory>", settings: Settings | None = None) -> Scene:
+    """Validate a parsed scene (the TOML's tables) and build a ``Scene`` that reads its files
+    under ``settings`` (default: the current settings)."""
     _check_keys(path, "", raw, SCHEMA)
     for t, allowed in SCHEMA.items():
         if t in raw and allowed is not None:
@@ -609,7 +572,7 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
             for i, item in enumerate(items):
                 _check_keys(path, t if len(items) == 1 and t not in LIST_TABLES
                             else f"{t}[{i}]", item, allowed)
-    sc = Scene(path=path, raw=raw)
+    sc = Scene(path=path, raw=raw, settings=settings or settings_mod.current())
     sc.name = raw.get("scene", {}).get("name", os.path.splitext(os.path.basename(path))[0])
     sc.mesh = raw.get("mesh")
     if sc.mesh is not None:
@@ -709,15 +672,46 @@ def from_dict(raw: dict, path: str = "<memory>") -> Scene:
         except ValueError as e:
             raise SceneError(f"{path}: material.phase.{e}") from None
     sc.material = Material(alb, phase)
+    sc.guests = _parse_guests(raw, path, sc)
     return sc
+
+
+_GUEST_DEPTH = 0     # > 0 while a [[noise]] guest loads (guests of guests are refused)
+
+
+def _parse_guests(raw, path, sc) -> list:
+    """[[noise]]: other scenes' shells placed in this one (module ``guests``)."""
+    global _GUEST_DEPTH
+    out = []
+    if raw.get("noise") and _GUEST_DEPTH:
+        raise SceneError(f"{path}: noise: a placed scene places noises of its own ([[noise]]);"
+                         " guests cannot be nested")
+    for i, entry in enumerate(raw.get("noise", [])):
+        where = f"noise[{i}]"
+        name = guests_mod.scene_name(path, where, entry)
+        scale, M = guests_mod.placement(path, where, entry)
+        packaged = example_scene(name)
+        if os.sep not in name and "/" not in name and not name.endswith(".toml") and \
+                os.path.isfile(packaged):
+            file = packaged
+        else:
+            file = sc.input_path(name, f"{where}.scene")
+        _GUEST_DEPTH += 1
+        try:
+            g = load(file, sc.settings)
+        finally:
+            _GUEST_DEPTH -= 1
+        guests_mod.check_guest(path, where, g)
+        out.append(guests_mod.Guest(g, scale, M, where))
+    return out
 
 
 def _parse_shot(raw, path, sc):
     """[[light]], [body], [[object]], [environment] (module ``shot``)."""
-    sc.lights = shot.parse_lights(path, raw, sc.base_dir)
+    sc.lights = shot.parse_lights(path, raw, sc.base_dir, sc.settings)
     sc._body_visible, sc._body_bsdf = shot.parse_body(path, raw, sc)
-    sc.objects = shot.parse_objects(path, raw, sc.base_dir)
-    sc.environment = shot.parse_environment(path, raw, sc.base_dir)
+    sc.objects = shot.parse_objects(path, raw, sc.base_dir, sc.settings)
+    sc.environment = shot.parse_environment(path, raw, sc.base_dir, sc.settings)
     if sc.environment is not None and "background" in raw.get("render", {}):
         raise SceneError(f"{path}: render.background: not with an [environment] (escaping "
                          "rays see the environment; remove one of them)")

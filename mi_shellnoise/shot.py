@@ -1,7 +1,7 @@
 """The rest of a production shot around the noise: the body under the shell, props, the
 environment and the lights, as plain Python / numpy data (no Mitsuba, no OpenGL).
 
-Scene tables (README "Scene format" shows them in a full example):
+Scene tables (docs/SCENES.md shows them in a full example):
 
     [body]          the shell's own mesh drawn as an opaque surface: visible (default: true
                     when the mesh is closed), bsdf
@@ -31,8 +31,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import files
+from .checks import SceneError, check_keys, require_number, require_vector
 from .model import meshes
 from .model.kernel import euler_xyz_deg
+from .model.limits import MAX_COORD, MAX_RADIANCE
 
 MESH_KEYS = {"file", "shape", "size", "divisions", "radius", "subdivisions", "major_radius",
              "minor_radius", "scale", "rotate", "translate", "smooth"}
@@ -51,10 +54,15 @@ BSDF_KEYS = {"diffuse": {"type", "reflectance"},
              "plastic": {"type", "reflectance", "roughness", "ior"},
              "conductor": {"type", "reflectance", "roughness"}}
 OBJECT_SHAPES = ("plane", "sphere", "torus", "cube")
+MAX_ENV_SIDE = 16384       # an envmap's width and height (pixels)
+
+
+def _first_line(e) -> str:
+    text = str(e).strip().splitlines()
+    return text[0][:160] if text else type(e).__name__
 
 
 def _err(path, key, msg):
-    from .scene import SceneError
     return SceneError(f"{path}: {key}: {msg}")
 
 
@@ -104,7 +112,7 @@ class Surface:
             m = self.loader()
             v = np.asarray(m.vertices, np.float64)
             f = np.asarray(m.faces, np.int64)
-            n = np.asarray(m.vertex_normals, np.float64) if self.smooth else None
+            n = _vertex_normals(m) if self.smooth else None
             self._mesh = (v, f, n)
         return self._mesh
 
@@ -123,6 +131,19 @@ class Surface:
     def bounds(self):
         v = self.vertices
         return v.min(0), v.max(0)
+
+
+def _vertex_normals(m) -> np.ndarray:
+    """Unit vertex normals (trimesh's); where the faces around a vertex cancel (a vertex
+    normal of zero length), the normal of its first face, so that no renderer normalizes 0."""
+    n = np.array(m.vertex_normals, np.float64)
+    bad = np.linalg.norm(n, axis=1) < 0.5
+    if bad.any():
+        f = np.asarray(m.faces, np.int64)
+        rows, cols = np.nonzero(np.isin(f, np.nonzero(bad)[0]))   # row-major: first face first
+        vert, at = np.unique(f[rows, cols], return_index=True)
+        n[vert] = np.asarray(m.face_normals, np.float64)[rows[at]]
+    return n
 
 
 @dataclass
@@ -149,12 +170,66 @@ class Environment:
             if self.type == "constant":
                 self._image = np.asarray(self.radiance, np.float32).reshape(1, 1, 3)
             else:
-                from .imageio import read_exr
-                img, _ = read_exr(self.file)
-                if img.shape[-1] == 1:
-                    img = np.repeat(img, 3, -1)
-                self._image = np.ascontiguousarray(img[..., :3], np.float32)
+                self.load(str(self.file))
         return self._image
+
+    def load(self, where: str, settings=None) -> np.ndarray:
+        """Read and check the envmap: its header first (at most ``MAX_ENV_SIDE`` a side, its
+        decoding within the memory budget of ``settings``), then its values (finite, >= 0,
+        times ``scale`` at most ``MAX_RADIANCE``, not all zero); ``SceneError``-like
+        ``ValueError`` naming ``where`` otherwise."""
+        from .imageio import exr_info, read_channels
+        from .model.limits import MAX_RADIANCE
+        from .memory import ResourceError, check_need, fmt
+        try:
+            w, h, names = exr_info(self.file)
+        except (OSError, RuntimeError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{where}: {self.file}: not a readable OpenEXR image "
+                             f"({_first_line(e)})") from None
+        chans = (["R", "G", "B"] if {"R", "G", "B"} <= set(names) else ["Y"] if "Y" in names
+                 else names if len(names) == 1 else [])
+        if not chans:
+            raise ValueError(f"{where}: {self.file}: channels {names}; expected R, G, B (or "
+                             "one channel: grey)")
+        if not (1 <= w <= MAX_ENV_SIDE and 1 <= h <= MAX_ENV_SIDE):
+            raise ValueError(f"{where}: {self.file}: its header claims {w}x{h} pixels; "
+                             f"expected at most {MAX_ENV_SIDE} a side")
+        try:   # OpenEXR's arrays, their stack and the float32 copy kept
+            check_need(3 * 4.0 * w * h * max(len(names), 3), f"{self.file} ({w}x{h}, "
+                       f"{fmt(4.0 * w * h * len(names))} of pixels)", where, settings)
+        except ResourceError as e:
+            raise ValueError(str(e)) from None
+        try:
+            img, _ = read_channels(self.file, chans)
+        except (OSError, RuntimeError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{where}: {self.file}: cannot decode it ({_first_line(e)})") \
+                from None
+        img = np.ascontiguousarray(np.broadcast_to(img[..., :3], (h, w, 3)), np.float32)
+        self._check_values(img, where, MAX_RADIANCE)
+        self._image = img
+        return img
+
+    def _check_values(self, img, where, cap):
+        bad = ~np.isfinite(img)
+        if bad.any():
+            j, i, _ = np.argwhere(bad)[0]
+            raise ValueError(f"{where}: {self.file}: {int(bad.sum())} non-finite values (first "
+                             f"at pixel ({i}, {j})); expected finite radiance >= 0")
+        if img.min() < 0:
+            j, i, _ = np.argwhere(img < 0)[0]
+            raise ValueError(f"{where}: {self.file}: {int((img < 0).sum())} negative values "
+                             f"(first at pixel ({i}, {j}): {img[j, i].tolist()}); expected "
+                             "radiance >= 0")
+        if img.max() * self.scale > cap:
+            raise ValueError(f"{where}: {self.file}: radiance up to {img.max() * self.scale:.3g}"
+                             f" (x environment.scale); expected at most {cap:g}")
+        if not img.max() > 0:
+            raise ValueError(f"{where}: {self.file}: every pixel is 0 (a black sky lights "
+                             "nothing); expected some radiance, or remove [environment]")
+
+    def __getstate__(self):
+        """Pickled (to farm workers) without its pixels: a worker reads the file itself."""
+        return dict(self.__dict__, _image=None) if self.type == "envmap" else self.__dict__
 
     def eval(self, directions) -> np.ndarray:
         """Radiance arriving from world directions (N, 3) (pointing away from the scene):
@@ -194,30 +269,25 @@ class Light:
 # --------------------------------------------------------------------------- parsing
 
 def _vec(path, key, v, n=3, allow_scalar=False, lo=None, hi=None):
-    from .scene import MAX_COORD, MAX_RADIANCE, _vec as vec
     # every number in a float32-safe range: radiances (lo = 0) up to MAX_RADIANCE, the rest
-    # (positions, directions, angles) within +-MAX_COORD
+    # (positions, directions, angles) within +-MAX_COORD; the range named is the one enforced
     cap = MAX_RADIANCE if lo == 0.0 and hi is None else MAX_COORD
-    a = vec(path, key, v, n, allow_scalar=allow_scalar, lo=-cap, hi=cap)
-    if lo is not None and min(a) < lo:
-        raise _err(path, key, f"expected numbers >= {lo:g}, got {list(a)}")
-    if hi is not None and max(a) > hi:
-        raise _err(path, key, f"expected numbers <= {hi:g}, got {list(a)}")
-    return a
+    return require_vector(path, key, v, n, allow_scalar=allow_scalar,
+                          lo=-cap if lo is None else max(lo, -cap),
+                          hi=cap if hi is None else min(hi, cap))
 
 
 def _num(path, key, v, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
-    from .scene import MAX_COORD, _num as num
-    return float(num(path, key, v, max(lo, -MAX_COORD), min(hi, MAX_COORD), lo_open, integer))
+    return float(require_number(path, key, v, max(lo, -MAX_COORD), min(hi, MAX_COORD), lo_open,
+                                integer))
 
 
-def _input(path, key, base_dir, name):
-    """A file the shot names, inside the scene's sandbox (``files.input_path``)."""
-    from . import files
+def _input(path, key, base_dir, name, settings=None):
+    """A file the shot names, inside the scene's sandbox (``files.input_path`` under
+    ``settings``)."""
     try:
-        return files.input_path(base_dir, name, f"{path}: {key}")
+        return files.input_path(base_dir, name, f"{path}: {key}", settings=settings)
     except files.FileError as e:
-        from .scene import SceneError
         raise SceneError(str(e)) from None
 
 
@@ -228,8 +298,7 @@ def _bool(path, key, v):
 
 
 def _keys(path, where, table, allowed):
-    from .scene import _check_keys
-    _check_keys(path, where, table, allowed)
+    check_keys(path, where, table, allowed)
 
 
 def parse_bsdf(path, where, spec, default_reflectance=(0.5, 0.5, 0.5)) -> Bsdf:
@@ -291,9 +360,9 @@ def check_mesh_table(path, where, m, shapes=OBJECT_SHAPES):
         _bool(path, f"{where}.smooth", m["smooth"])
 
 
-def build_mesh(path, where, m, base_dir, shapes=OBJECT_SHAPES):
+def build_mesh(path, where, m, base_dir, shapes=OBJECT_SHAPES, settings=None):
     """The world-space trimesh of a mesh-like table: the shape or file, then scale, rotate,
-    translate (the order [mesh] uses)."""
+    translate (the order [mesh] uses); files read under ``settings``."""
     try:
         if "shape" in m:
             shape = m["shape"]
@@ -308,13 +377,20 @@ def build_mesh(path, where, m, base_dir, shapes=OBJECT_SHAPES):
                 mesh = meshes.PROCEDURAL[shape](**args)
         else:
             f = m["file"]
-            p = f if f in ("bunny", "@bunny") else _input(path, f"{where}.file", base_dir, f)
-            mesh = meshes.load_mesh(p)
+            p = f if f in ("bunny", "@bunny") else _input(path, f"{where}.file", base_dir, f,
+                                                          settings)
+            mesh = meshes.load_mesh(p, settings)
     except (meshes.MeshError, TypeError) as e:
         raise _err(path, f"{where}.file" if "file" in m else where, str(e)) from None
     s = float(m.get("scale", 1.0))
     R = euler_xyz_deg(np.asarray(m.get("rotate", (0, 0, 0)), float)[None])[0]
     v = (np.asarray(mesh.vertices) * s) @ R.T + np.asarray(m.get("translate", (0, 0, 0)), float)
+    from .model.limits import MAX_COORD, SCALE_RANGE
+    span, reach = float(np.ptp(v, axis=0).max()), float(np.abs(v).max())
+    if not (span >= SCALE_RANGE[0] and reach <= MAX_COORD):
+        raise _err(path, f"{where}.scale", f"the mesh spans {span:.3g} and reaches |x| = "
+                   f"{reach:.3g}; expected at least {SCALE_RANGE[0]:g} across and within "
+                   f"+-{MAX_COORD:g}")
     meta = dict(mesh.metadata)
     out = type(mesh)(v, mesh.faces, process=False)
     out.metadata.update(meta)
@@ -337,7 +413,7 @@ def parse_body(path, raw, scene):
     return vis, (parse_bsdf(path, "body.bsdf", b["bsdf"]) if "bsdf" in b else None)
 
 
-def parse_objects(path, raw, base_dir):
+def parse_objects(path, raw, base_dir, settings=None):
     out = []
     objs = raw.get("object", [])
     if not isinstance(objs, list):
@@ -351,7 +427,8 @@ def parse_objects(path, raw, base_dir):
             raise _err(path, f"{where}.name", f"expected a non-empty string, got {name!r}")
         bsdf = parse_bsdf(path, f"{where}.bsdf", o.get("bsdf"))
         out.append(Surface(name, bsdf, _default_smooth(o),
-                           loader=(lambda o=o, w=where: build_mesh(path, w, o, base_dir))))
+                           loader=(lambda o=o, w=where: build_mesh(path, w, o, base_dir,
+                                                                   settings=settings))))
     names = [s.name for s in out]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
@@ -359,7 +436,7 @@ def parse_objects(path, raw, base_dir):
     return out
 
 
-def parse_environment(path, raw, base_dir):
+def parse_environment(path, raw, base_dir, settings=None):
     e = raw.get("environment")
     if e is None:
         return None
@@ -381,13 +458,18 @@ def parse_environment(path, raw, base_dir):
     f = e.get("file")
     if not isinstance(f, str):
         raise _err(path, "environment.file", "required for an envmap: a lat-long .exr")
-    p = _input(path, "environment.file", base_dir, f)
+    p = _input(path, "environment.file", base_dir, f, settings)
     if not f.lower().endswith(".exr"):
         raise _err(path, "environment.file", f"{f}: expected an OpenEXR (.exr) lat-long map")
-    return Environment("envmap", (1.0, 1.0, 1.0), p, scale, rot)
+    env = Environment("envmap", (1.0, 1.0, 1.0), p, scale, rot)
+    try:                                 # header, then values: refused at load
+        env.load(f"{path}: environment.file", settings)
+    except ValueError as e:
+        raise SceneError(str(e)) from None
+    return env
 
 
-def parse_lights(path, raw, base_dir):
+def parse_lights(path, raw, base_dir, settings=None):
     out = []
     lights = raw.get("light", [])
     if not isinstance(lights, list):
@@ -441,6 +523,7 @@ def parse_lights(path, raw, base_dir):
                        lo=0.0)
             surf = Surface(f"light{i}", None, _default_smooth(L),
                            loader=(lambda L=L, w=k: build_mesh(path, w, L, base_dir,
-                                                               ("plane", "sphere", "cube"))))
+                                                               ("plane", "sphere", "cube"),
+                                                               settings)))
             out.append(Light("area", radiance=rad, surface=surf))
     return out

@@ -41,9 +41,8 @@ from . import context
 MAX_LIGHTS = 4
 MAX_LIGHT_SHADOWS = 2   # lights with shadow maps (the first ones)
 MAX_ENV_SHADOWS = 8     # environment directions with shadow maps
-# Default environment occlusion directions (a scene with an environment): measured on the lit
-# validation cases against the path tracer, 6 directions take the fur bunny's FLIP from 0.225 to
-# 0.142 and the lit grass's RMSE from 0.064 to 0.032; the largest lighting term, so on by default.
+# Default environment occlusion directions (a scene with an environment): the largest lighting
+# term on the lit validation cases, so on by default (docs/PRODUCTION.md has the figures)
 ENV_SHADOWS = 6
 MAX_SHADOWED = MAX_LIGHT_SHADOWS + MAX_ENV_SHADOWS   # shadow map tiles (lighting.glsl)
 PHASES = {"isotropic": 0, "hg": 1, "fibre": 2, "hair": 3}
@@ -130,7 +129,7 @@ class Lighting:
         # the reference's rule (mitsuba/path_integrator.choose_kernel, the medium's
         # ``emission`` default): the noise emits its colours c_i (Eq. 5) when the scene has no
         # emitter, else it only scatters; surfaces are then unlit (black) occluders
-        self.emission = 0.0 if (self.lights or self.environment is not None) else 1.0
+        self.emission = 0.0 if self.emitters else 1.0
         self._surf_vbo = None
         self._env_cache = None
         self._maps: dict = {}           # shadow map textures per (context, light, size, layers)
@@ -174,7 +173,15 @@ class Lighting:
         return {"sm_deep": self.deep, "n_lights": n, "light_type": ty, "light_rgb": rgb, "light_a": a, "light_b": b,
                 "sh_env": self.sh.astype(np.float32), "has_env": self.environment is not None,
                 "phase_kind": self.phase[0], "phase_g": self.phase[1],
-                "phase_beta": self.phase[2], "albedo": self.albedo, "emission": self.emission}
+                "phase_beta": self.phase[2], "albedo": self.albedo,
+                "emission": self.emission}
+
+    @property
+    def emitters(self) -> bool:
+        """Lights or an environment. Without them (surfaces only) the noise is rendered as
+        the reference's ``ea`` renders it: emission-absorption, the surfaces occluding it,
+        unlit (black)."""
+        return bool(self.lights) or self.environment is not None
 
     # ------------------------------------------------------------------ surfaces
     def surface_vbo(self, ctx, anchor=(0.0, 0.0, 0.0)):

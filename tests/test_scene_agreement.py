@@ -27,6 +27,9 @@ SCENE_DIR = os.path.join(os.path.dirname(scene_mod.__file__), "scenes")
 NAMES = sorted(os.path.splitext(os.path.basename(p))[0]
                for p in glob.glob(os.path.join(SCENE_DIR, "*.toml")))
 HEAVY = {"fur_bunny", "fur_bunny_lit"}       # 815k Gaussians: minutes on llvmpipe
+# production-only scenes: more Gaussians than memory holds (the reference's path method
+# generates them as its rays reach them); the realtime renderers refuse them in one line
+PRODUCTION_ONLY = {"meadow"}
 RES = 32
 SPP = 16
 COVER = 0.02
@@ -73,9 +76,16 @@ def check(name):
         assert rel(v) > max(TOL, TOL_INSTANCING), (name, k, v, want)
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if n not in HEAVY])
+@pytest.mark.parametrize("name", [n for n in NAMES if n not in HEAVY | PRODUCTION_ONLY])
 def test_scene_defaults_agree(name):
     check(name)
+
+
+@pytest.mark.parametrize("name", sorted(PRODUCTION_ONLY))
+def test_production_only_scenes_are_refused_by_the_realtime_renderers(name):
+    sc = scene_mod.load(os.path.join(SCENE_DIR, name + ".toml"))
+    with pytest.raises(scene_mod.SceneError, match="cell_size"):
+        Renderer(sc.noise(), sc.camera, sc.background, shot=sc)
 
 
 @pytest.mark.slow

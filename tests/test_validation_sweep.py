@@ -37,8 +37,9 @@ def test_time_point_takes_the_median_after_warmup():
 
         def frame(self):
             return np.zeros((2, 2, 3), np.float32), next(self.times)
-    img, ms, all_ms = sweep.time_point(S(), {}, warmup=1, repeats=3)
-    assert ms == 3.0 and all_ms == [5.0, 1.0, 3.0]
+    img, t = sweep.time_point(S(), {}, warmup=1, repeats=3)
+    assert t["ms"] == 3.0 and t["all"] == [5.0, 1.0, 3.0]
+    assert t["stop"] == "fixed" and t["met"] is False          # 3 frames: no 95 % interval
 
 
 def test_no_gl_context_is_reported_missing(monkeypatch):
@@ -62,12 +63,81 @@ def test_time_point_repeats_until_the_interval_is_tight():
         def frame(self):
             return np.zeros((1, 1, 3), np.float32), next(self.times)
     # steady frames: stops at 6 (the first count with a 95 % interval) once it is within 5 %
-    _, ms, all_ms = sweep.time_point(S([100.0] + [10.0] * 40), {}, 1, 3, 25, 0.05, 60)
-    assert len(all_ms) == 6 and ms == 10.0
-    # noisy frames: keeps going to the cap
+    _, t = sweep.time_point(S([100.0] + [10.0] * 40), {}, 1, 3, 25, 0.05, 60)
+    assert len(t["all"]) == 6 and t["ms"] == 10.0
+    assert t["met"] and t["stop"] == "interval" and t["rel_half_width"] == 0
+    # noisy frames: keeps going to the cap, and says the criterion was missed
     rng = np.random.default_rng(0)
     noisy = list(rng.uniform(5, 20, 40))
-    _, _, all_ms = sweep.time_point(S(noisy), {}, 0, 3, 25, 0.05, 60)
-    assert len(all_ms) == 25
-    t = timing.summary(all_ms)
+    _, t = sweep.time_point(S(noisy), {}, 0, 3, 25, 0.05, 60)
+    assert len(t["all"]) == 25 and t["stop"] == "max_repeats" and not t["met"]
+    assert t["rel_half_width"] > 0.05
+    assert t == dict(timing.summary(t["all"], rel_ci=0.05, stop="max_repeats"), all=t["all"])
     assert t["ci"][0] <= t["ms"] <= t["ci"][1] and t["coverage"] >= 0.95
+
+
+class _Counted:
+    """A 'realtime' method whose frames are counted (which knobs, how many)."""
+
+    family = "realtime"
+    name = "fake"
+
+    def __init__(self):
+        self.frames = []
+
+    def options(self):
+        return {"weight", "supersample"}
+
+    def default_knobs(self):
+        return {"weight": 0}                     # the table's default, written its own way
+
+    def session(self):
+        outer = self
+
+        class S:
+            def frame(self, weight=0, supersample=1):
+                outer.frames.append((weight, supersample))
+                return np.zeros((8, 8, 3), np.float32), 10.0 * supersample
+
+            def work(self, weight=0, supersample=1):
+                return {"gaussian_evaluations": 100 * supersample ** 2}
+        return S()
+
+
+def test_a_setting_is_timed_once_per_run():
+    """The pixel-integration table's one-sample row is the sweep's own point (its timing,
+    its frames) when the sweep has that setting (compared with the defaults filled in, as
+    tests/test_validation_figures.py checks for the real methods)."""
+    m = _Counted()
+    sess = m.session()
+    s = {"warmup": 1, "repeats": 3, "max_repeats": 3, "pixel_integration_budget_s": 60}
+    points = [sweep.timed_record(m, sess, {"weight": 0}, s),
+              sweep.timed_record(m, sess, {"weight": 7}, s)]
+    assert points[0]["work"] == {"gaussian_evaluations": 100}
+    n_sweep = len(m.frames)
+    assert n_sweep == 8                           # (1 warm-up + 3) per point
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points)
+    one, many = pix
+    assert one["timed_as"] == "fake weight=0" and one["ms"] == points[0]["ms"]
+    assert one["timing"] is points[0]["timing"]
+    assert m.frames[n_sweep:] == [(0, 4)]         # only the 4x4 setting rendered, once
+    assert many["once"] and "timing" not in many and many["ms"] == 40.0
+    assert many["work"] == {"gaussian_evaluations": 1600}
+    # a setting the sweep lacks is timed by the same rule (warm-up, then the frames)
+    m.frames.clear()
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points[1:])
+    assert "timed_as" not in pix[0] and m.frames == [(0, 1)] * 4 + [(0, 4)]
+    assert pix[0]["timing"]["n"] == 3
+    # and the 4x4 frame is skipped, said so, where it would exceed the budget (16 x 10 ms)
+    s["pixel_integration_budget_s"] = 0.1
+    m.frames.clear()
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points)
+    assert pix[1]["skipped"].startswith("4x4: about") and pix[1]["ms"] is None
+    sweep.score(pix, np.zeros((8, 8, 3), np.float32))
+    (row,) = sweep.pixel_table(pix)
+    assert row["ms"] == points[0]["ms"] and row["ms_ss"] is None and row["note"]
+    # a default the sweep lacks is not even rendered once when its twin would be over budget
+    pix = sweep.pixel_integration_frames(m, sess, 4, s, points[1:])
+    assert m.frames == [] and pix[0]["skipped"] == pix[1]["skipped"]
+    (row,) = sweep.pixel_table(pix)
+    assert row["flip"] is None and row["note"].startswith("neither rendered: 4x4: about")

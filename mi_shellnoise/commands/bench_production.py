@@ -52,15 +52,21 @@ RENDERERS = ("ours", "curves")
 def configure(p):
     p.add_argument("scene", nargs="?", default=None,
                    help="scene TOML (default: validation/scenes/fur_bunny_lit.toml)")
-    p.add_argument("--resolution", type=int, nargs="+", default=[256, 512])
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--resolution", type=int, nargs="+", default=[256, 512], metavar="N",
+                   help="square image sides in pixels, one run each (default 256 512)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="timed renders of each renderer, alternated; the median is printed "
+                   "(default 3)")
     p.add_argument("--timing-spp", type=int, default=4, help="spp of each timed render")
     p.add_argument("--budget-spp", type=int, default=16, help="equal time = the curve "
                    "baseline's time for this many spp")
-    p.add_argument("--converged-spp", type=int, default=256)
+    p.add_argument("--converged-spp", type=int, default=256,
+                   help="spp of the converged images the equal-time errors are measured "
+                   "against (default 256; cached in --out)")
     p.add_argument("--out", default=os.path.join("/tmp", "shellnoise-bench-production"),
                    help="images, curve file and converged-render cache")
     p.add_argument("--quick", action="store_true", help="one 64x64 pass, small spp (smoke)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--worker", choices=RENDERERS + ("pair",), help=argparse.SUPPRESS)
     p.add_argument("--worker-res", type=int, help=argparse.SUPPRESS)
 
@@ -95,7 +101,10 @@ def _ours(sc):
     from ..mitsuba.data import memory
     holder = getattr(r, "noise", None) or r.integrator      # the scene object, else the plugin
     tracer = getattr(holder, "tracer", None)
-    data = int(memory(tracer)["total_bytes"]) if tracer is not None else 0
+
+    def data():
+        """The render data (regions generated at render time: their peak so far)."""
+        return int(memory(tracer)["total_bytes"]) if tracer is not None else 0
     return (lambda spp, seed: r.render(spp, seed)), setup, data, r.method
 
 
@@ -107,7 +116,7 @@ def _curves(sc, curve_file):
     setup = time.perf_counter() - t
     with open(curve_file) as f:
         points = sum(1 for ln in f if ln.strip())
-    data = 16 * points                             # float32 x, y, z, radius per control point
+    data = lambda: 16 * points          # noqa: E731 (float32 x, y, z, radius a point)
 
     def render(spp, seed):
         return np.array(mi.render(scene, spp=int(spp), seed=int(seed)), np.float32)[..., :3]
@@ -146,19 +155,19 @@ def worker(args):
     res = args.worker_res
     sc = load(req["scene"]).with_camera(resolution=(res, res))
     names = RENDERERS if args.worker == "pair" else (args.worker,)
-    r, out = {}, {}
+    r, out, datas = {}, {}, {}
     for n in names:
         render, setup, data, method = _ours(sc) if n == "ours" else _curves(sc, req["curve_file"])
         t = time.perf_counter()
         render(req["timing_spp"] if args.worker == "pair" else 1, 999)   # compile / warm-up
         r[n] = render
-        out[n] = {"setup_s": setup, "warmup_s": time.perf_counter() - t, "data_bytes": data,
-                  "method": method}
+        datas[n] = data
+        out[n] = {"setup_s": setup, "warmup_s": time.perf_counter() - t, "method": method}
     if args.worker != "pair":
         n = args.worker
         ref, sec = _converged(r[n], req["converged_file"][n], req["converged_spp"])
         out[n].update(converged_s=sec, finite=bool(np.all(np.isfinite(ref))),
-                      mean=float(ref.mean()),
+                      mean=float(ref.mean()), data_bytes=datas[n](),
                       peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
         print("RESULT " + json.dumps(out[n]))
         return 0
@@ -254,6 +263,9 @@ def run(args):
         print(f"curves: {info['curves']} strands, {info['control_points']} control points "
               f"({info['bytes'] / 1e6:.0f} MB text), exported in {time.perf_counter() - t:.1f} s")
     rows = []
+    from tqdm import tqdm
+    bar = tqdm(total=3 * len(args.resolution), unit="run", file=sys.stderr,
+               disable=args.quiet, desc="bench production")
     for res in args.resolution:
         base = dict(scene=os.path.abspath(path), curve_file=curve_file, repeat=args.repeat,
                     timing_spp=args.timing_spp, converged_spp=args.converged_spp)
@@ -261,18 +273,25 @@ def run(args):
                 for n in RENDERERS}
         img = {n: os.path.join(args.out, f"equal-time-{n}-{res}.exr") for n in RENDERERS}
         base.update(converged_file=conv, image_file=img, budget_spp=args.budget_spp)
-        single = {n: _spawn(n, res, base) for n in RENDERERS}   # memory, converged renders
+        single = {}
+        for n in RENDERERS:                                      # memory, converged renders
+            bar.set_description(f"{res}x{res}: {n} (setup, memory, {args.converged_spp} spp)")
+            single[n] = _spawn(n, res, base)
+            bar.update(1)
+        bar.set_description(f"{res}x{res}: timing in turn ({args.repeat} pairs), equal time")
         pair = _spawn("pair", res, base)                         # timing in turn, equal time
+        bar.update(1)
         for n in RENDERERS:
             single[n].update({k: v for k, v in pair[n].items() if k not in single[n]})
         rows.append((res, pair, single["ours"], single["curves"]))
         files.write_text(os.path.join(args.out, f"results-{res}.json"), json.dumps(
             {"pair": pair, "ours": single["ours"], "curves": single["curves"]}))
-        print(f"{res}x{res}: done (ours {single['ours']['s_per_spp']:.3f} s/spp, curves "
-              f"{single['curves']['s_per_spp']:.3f})", flush=True)
+        bar.write(f"{res}x{res}: done (ours {single['ours']['s_per_spp']:.3f} s/spp, curves "
+              f"{single['curves']['s_per_spp']:.3f})")
         a, b = (imageio.read_exr(conv[n])[0][..., :3] for n in RENDERERS)
         imageio.write_png(os.path.join(args.out, f"side-by-side-{res}.png"),
                           np.concatenate([a, b], axis=1))
+    bar.close()
     _print_table(rows, args)
     cp = rows[0][3]["data_bytes"] if rows else 0
     print(f"memory: the procedural definition is {definition / 2**20:.1f} MB (cells + tables, "

@@ -3,9 +3,8 @@ arrays and the closed-form optical depth of a truncated Gaussian along a ray.
 
 A record is what a ray needs of one Gaussian, precomputed on the host in float64 and stored
 as float32: 14 floats packed in a 16-float row (64 bytes, one cache line: a walk's candidate
-costs one memory line and one packet load, not five scattered ones; measured 1.6x faster on
-the fur bunny's production shot than five separate arrays) plus the colour (3 floats apart,
-read only at events):
+costs one memory line and one packet load, not five scattered ones; docs/REFERENCE.md) plus
+the colour (3 floats apart, read only at events):
 
     W     (3x3)  rows Q_0 / sx, Q_1 / sy, Q_2  (Q = M^-1): whitened x, y; the sheet axis unscaled
     mean  (3)    relative to ``GaussianRecords.centre`` (float64 on the host: kernels far from
@@ -28,6 +27,11 @@ import mitsuba as mi
 import numpy as np
 
 from ..model.gaussian import GaussianSet
+
+# the mode of the walks' branches (dr.if_stmt) and nested loops, all inside symbolic loops:
+# said explicitly, so that differentiating a render (Dr.Jit's AD of the loops) does not pick
+# it and print "forcing conditional statement to symbolic mode" for each of them
+NESTED_MODE = "symbolic"
 
 TAU_MAX = 1e30
 SQRT2 = float(np.sqrt(2.0))
@@ -66,6 +70,7 @@ class GaussianRecords:
         rows = np.zeros((len(gs), ROW), np.float32)
         rows[:, 0:9], rows[:, 9:12] = r["W"], r["mean"]
         rows[:, 12], rows[:, 13] = r["sz"], r["pref"]
+        rows[:, 14] = np.arange(len(gs), dtype=np.uint32).view(np.float32)    # uid (i, 0)
         self.geom = packet_array(rows)
         self.colour = mi.Float(r["colour"].ravel())
         self.axis = mi.Float(long_axis(gs).astype(np.float32).ravel()) if with_axis else None
@@ -101,22 +106,35 @@ class GaussianRecords:
         """The colours of the Gaussians ``idx``."""
         return dr.gather(mi.Color3f, self.colour, mi.UInt32(idx), active)
 
-    def gather(self, idx, active=True, colour=True):
+    def gather(self, idx, active=True, colour=True, uid=False):
         """(W, mean, sz, pref, colour) of the Gaussians ``idx`` (mi.UInt32): one packet load
         of the 16-float row, the colour apart (unused, it is never loaded; ``colour=False``:
-        None)."""
+        None); with ``uid``, also the records' uid (two UInt32 from the row's spare floats:
+        the same for every record of one Gaussian, ``pool``)."""
         idx = mi.UInt32(idx)
         g = dr.gather(mi.ArrayXf, self.geom, idx, active, shape=(ROW, dr.width(idx)))
         W = mi.Matrix3f(g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
-        return (W, mi.Point3f(g[9], g[10], g[11]), mi.Float(g[12]), mi.Float(g[13]),
-                self.colour_of(idx, active) if colour else None)
+        out = (W, mi.Point3f(g[9], g[10], g[11]), mi.Float(g[12]), mi.Float(g[13]),
+               self.colour_of(idx, active) if colour else None)
+        if uid:
+            out += ((dr.reinterpret_array(mi.UInt32, mi.Float(g[14])),
+                     dr.reinterpret_array(mi.UInt32, mi.Float(g[15]))),)
+        return out
+
+    def uid_of(self, idx, active=True):
+        """The uid (two UInt32) of records ``idx``."""
+        idx = mi.UInt32(idx)
+        return (dr.reinterpret_array(mi.UInt32, dr.gather(mi.Float, self.geom, idx * ROW + 14,
+                                                          active)),
+                dr.reinterpret_array(mi.UInt32, dr.gather(mi.Float, self.geom, idx * ROW + 15,
+                                                          active)))
 
 
 def packet_array(rows: np.ndarray):
     """A device array of float32 rows of ``ROW`` floats, from host memory aligned to a row
     (64 bytes). Dr.Jit gathers a row as one packet (a vector load per lane and a transpose)
     only from an aligned base; from numpy's default 16- or 32-byte alignment it falls back to
-    a gather per float, 14 per candidate (measured on the LLVM backend)."""
+    a gather per float, 14 per candidate (on the LLVM backend)."""
     flat = np.ascontiguousarray(rows, np.float32).ravel()
     buf = np.empty(flat.size + ROW, np.float32)
     off = (-buf.ctypes.data % (4 * ROW)) // 4
@@ -157,13 +175,12 @@ class RayGaussian:
     def optical_depth_sparse(self, t0, t1):
         """``optical_depth`` with its two erf in a real branch, run only where some lane's
         [t0, t1] meets the support (u0 < u1): the same value, bit for bit (equal clamped
-        arguments give 0 either way). Most candidates of a cell miss a ray's segment of it
-        (83 % on the fur bunny), so a packet often skips the erf: 0.90x the time of the
-        production shot."""
+        arguments give 0 either way). Most candidates of a cell miss a ray's segment of it,
+        so a packet often skips the erf."""
         ua, ub = self.u(t0), self.u(t1)
         return dr.if_stmt((self.line, ua, ub), (self.line > 0) & (ua < ub), _depth,
                           lambda line, ua, ub: dr.zeros(mi.Float, dr.width(line)),
-                          label="optical_depth")
+                          label="optical_depth", mode=NESTED_MODE)
 
     def extinction(self, t):
         """g(o + t d) of a volumetric Gaussian (a sheet: 0, it is a jump of optical_depth)."""
@@ -200,7 +217,7 @@ def segment_depth(W, mean, sz, pref, o, d, t0, t1, truncation=3.0, active=True):
         return _line_form(pref, szd2, inv, e2, sod, sz, truncation).optical_depth_sparse(t0, t1)
     return dr.if_stmt((pref, szd2, inv, e2, sod, sz, t0, t1),
                       mi.Bool(active) & (e2 < truncation * truncation), tail,
-                      lambda pref, *_: dr.zeros(mi.Float, dr.width(pref)), label="segment_depth")
+                      lambda pref, *_: dr.zeros(mi.Float, dr.width(pref)), label="segment_depth", mode=NESTED_MODE)
 
 
 def _whitened(W, mean, sz, o, d):

@@ -54,23 +54,47 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import hashing
+from . import streams
 from .ea_integrator import ShellNoiseEA, _rgb
-from .gaussian import GaussianRecords, along_ray, one_minus_exp
+from .gaussian import GaussianRecords, one_minus_exp
 from .grid import CandidateGrid, spatial_order
+from .params import DIFF, NONDIFF, check_grad, host, opaque, refuse_grad
 from .phase import Phase
-from .tracer import Tracer, lane_key, uniform
+from .streams import lane_key, uniform
+from .tracer import Tracer
 
 NO_SKIP = 0xFFFFFFFF
 
 
 class ShellNoiseLit(ShellNoiseEA):
     def __init__(self, props=mi.Properties()):
-        self.albedo = _rgb(props, "albedo")
+        self.set_albedo(_rgb(props, "albedo"))
         self.emission = float(props.get("emission", -1.0))
         self.phase = Phase.from_props(props)
         self.max_depth = int(props.get("max_depth", 2))
         super().__init__(props)
+
+    def set_albedo(self, rgb):
+        """3 floats, or a device Color3f used as it is (a noise's, shared)."""
+        self.d_albedo = rgb if isinstance(rgb, mi.Color3f) else opaque(mi.Color3f(rgb))
+        self.albedo = host(self.d_albedo)[:3]      # which kernel: scattering or not
+
+    def traverse(self, cb):
+        super().traverse(cb)
+        cb.put("albedo", self.d_albedo, DIFF)
+        for k, v in self.phase.params().items():
+            cb.put(k, v, NONDIFF)
+
+    def parameters_changed(self, keys=[]):
+        super().parameters_changed(keys)
+        for k, v in self.phase.params().items():
+            if k in keys:
+                refuse_grad("shellnoise_lit", k, v, "phase parameters are read inside the "
+                            "walks' symbolic loops")
+                opaque(v)
+        self.phase.parameters_changed(keys)
+        check_grad("shellnoise_lit", "albedo", self.d_albedo)
+        self.set_albedo(opaque(self.d_albedo))
 
     def set_gaussians(self, gs, cell_factor=None):
         if len(gs) == 0:
@@ -83,22 +107,32 @@ class ShellNoiseLit(ShellNoiseEA):
         self.sheet = mi.Bool(np.asarray(gs.flat))
         return self
 
+    @classmethod
+    def of_noise(cls, noise, max_depth, background, emission):
+        """``shellnoise_lit`` tracing a scene noise (a ``medium.ShellNoiseMedium``: its
+        tracer, sheets, albedo and phase) with this ``max_depth``, ``background`` and
+        ``emission``: the kernels ``shellnoise_path`` hands a scene to when it needs no
+        more (``path_integrator.choose_kernel``)."""
+        props = mi.Properties()
+        props["max_depth"] = int(max_depth)
+        props["emission"] = float(emission)
+        props["cell_factor"] = float(noise.cell_factor)
+        lit = cls(props)
+        lit.set_background(background)
+        lit.set_albedo(noise.albedo)          # the noise's device values, not copies
+        lit.phase = noise.phase
+        lit.tracer, lit.sheet, lit.empty = noise.tracer, noise.sheet, False
+        return lit
+
     def _lights(self, scene):
         return [e for e in scene.emitters() if not e.is_environment()]
 
     def _axis(self, gid, active):
-        if not self.phase.needs_axis:
-            return None
-        return dr.gather(mi.Vector3f, self.tracer.rec.axis, gid, active)
+        """The long axis of record ``gid`` where the phase needs it, else None."""
+        return self.tracer.axis(gid, active) if self.phase.needs_axis else None
 
     def _skip(self, gid, active):
-        return dr.select(active & dr.gather(mi.Bool, self.sheet, gid, active), gid, NO_SKIP)
-
-    def _sheet_tau(self, gid, o, d, active):
-        """Optical depth of record ``gid`` along the whole line o + t d (closed form)."""
-        W, mean, sz, pref, _ = self.tracer.rec.gather(gid, active)
-        rg = along_ray(W, mean, sz, pref, o, d, self.tracer.rc)
-        return rg.optical_depth(mi.Float(-dr.inf), mi.Float(dr.inf))
+        return dr.select(active & self.tracer.is_sheet(gid, active), gid, NO_SKIP)
 
     def _sheet_factor(self, gid, o, d, x, wl, active):
         """Exact sheet limit of single scattering: an event inside a thin slab sees the light
@@ -107,9 +141,9 @@ class ShellNoiseLit(ShellNoiseEA):
         front-lit  tau_c (1 - e^-(tau_c + tau_l)) / ((tau_c + tau_l)(1 - e^-tau_c)),
         back-lit   tau_c (e^-tau_l - e^-tau_c) / ((tau_c - tau_l)(1 - e^-tau_c))
         (the limit of a slab of thickness -> 0 at fixed optical depth). 1 for volumes."""
-        sheet = active & dr.gather(mi.Bool, self.sheet, gid, active)
-        tc = self._sheet_tau(gid, o, d, sheet)
-        tl = self._sheet_tau(gid, x, wl, sheet)
+        sheet = active & self.tracer.is_sheet(gid, active)
+        tc = self.tracer.line_depth(gid, o, d, sheet)
+        tl = self.tracer.line_depth(gid, x, wl, sheet)
         W = self.tracer.rec.frame(gid, sheet)
         n = mi.Vector3f(W[2, 0], W[2, 1], W[2, 2])           # sheet normal (row Q_2)
         front = dr.dot(d, n) * dr.dot(wl, n) < 0
@@ -140,12 +174,13 @@ class ShellNoiseLit(ShellNoiseEA):
         dist = dr.select(far, dr.inf, ds.dist)
         shadow = mi.Ray3f(x, ds.d, dist * (1 - 1e-4), mi.Float(0.0), it.wavelengths)
         vis = ~scene.ray_test(shadow, ok) if self._has_shapes(scene) else mi.Bool(True)
-        T = dr.exp(-self.tracer.depth(x, ds.d, dist, ok, self._skip(gid, ok)))
+        A, fault = self.tracer.depth(x, ds.d, dist, ok, self._skip(gid, ok), checked=True)
+        T = dr.exp(-A)
         if o is not None:
             T *= self._sheet_factor(gid, o, d, x, ds.d, ok)
         # light travels along -ds.d into the event and leaves along -d (towards the viewer)
         ph = self.phase.eval(-ds.d, -d, self._axis(gid, ok), h)
-        return dr.select(ok & vis, w_em * T * ph, 0.0)
+        return dr.select(ok & vis, w_em * T * ph, 0.0), fault
 
     @staticmethod
     def _has_shapes(scene):
@@ -153,7 +188,6 @@ class ShellNoiseLit(ShellNoiseEA):
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         lights = self._lights(scene)
-        albedo = mi.Color3f(self.albedo)
         scatter = bool(lights) and max(self.albedo) > 0 and self.max_depth >= 2
         emission = self.emission if self.emission >= 0 else (0.0 if lights else 1.0)
         if self.empty or (not scatter and emission == 1.0):
@@ -161,18 +195,43 @@ class ShellNoiseLit(ShellNoiseEA):
         active = mi.Bool(active)
         Lb, tmax = self.background_radiance(scene, ray, active)
         key = lane_key(sampler, active)
-        A, ev, t, col, gid = self.tracer.first_event(ray.o, ray.d, tmax, key, active)
+        if not self.tracer.grid.paged:
+            L, _ = self._radiance(scene, ray.o, ray.d, tmax, Lb, key, active, scatter,
+                                  emission)
+            return dr.select(active, L, 0.0), active, []
+        from . import pager      # regions generated on demand
+        o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+        n = dr.width(o)
+        act = dr.full(mi.Bool, True, n) & active
+        tmax, Lb = mi.Float(tmax) + dr.zeros(mi.Float, n), mi.Color3f(Lb)
+        dr.eval(o, d, tmax, Lb, key, act)
+
+        def run(idx):
+            oo, dd, tm, lb, kk, aa = pager.gather_lanes(idx, o, d, tmax, Lb, key, act)
+            L, fault = self._radiance(scene, oo, dd, tm, lb, kk, aa, scatter, emission)
+            return (L,), fault
+        L, = pager.run_lanes([self.tracer.grid.pool], n, run)
+        return dr.select(act, L, 0.0), active, []
+
+    def _radiance(self, scene, o, d, tmax, Lb, key, active, scatter, emission):
+        """(radiance along rays o + t d ending at tmax on Lb, the lanes whose walks met a
+        region not resident)."""
+        albedo = self.d_albedo
+        A, ev, t, col, gid, fault = self.tracer.first_event(o, d, tmax, key, active,
+                                                            checked=True)
         w = one_minus_exp(A)
         L = dr.exp(-A) * Lb + dr.select(ev, w * emission * col, 0.0)
         if scatter:
-            x = ray.o + t * ray.d
+            x = o + t * d
             beta = dr.select(ev, w * albedo * col, 0.0)
-            h = self._offset(key, 1 << 23)
-            L += beta * self._direct(scene, x, ray.d, gid, key, 1 << 21, ev, ray.o, h)
+            h = self._offset(key, streams.LIT_OFFSET)
+            Ld, f = self._direct(scene, x, d, gid, key, streams.LIGHT, ev & ~fault, o, h)
+            L, fault = L + beta * Ld, fault | f
             if self.max_depth > 2:
-                L = self._bounces(scene, x, mi.Vector3f(ray.d), gid, beta, L, key, ev,
-                                  albedo, emission, h)
-        return dr.select(active, L, 0.0), active, []
+                L, f = self._bounces(scene, x, mi.Vector3f(d), gid, beta, L, key, ev & ~fault,
+                                     albedo, emission, h)
+                fault |= f
+        return L, fault
 
     def _bounces(self, scene, x, d, gid, beta, L, key, active, albedo, emission, h=None):
         """Multiple scattering: events 2 .. max_depth - 1 (phase sampled exactly; a hair
@@ -180,29 +239,32 @@ class ShellNoiseLit(ShellNoiseEA):
         tr = self.tracer
         h = mi.Float(0.0) if h is None else h
 
-        def body(depth, x, d, gid, beta, L, act, h):
-            k = hashing.pcg(key + depth * 0x9E3779B9)
+        def body(depth, x, d, gid, beta, L, act, h, fault):
+            k = streams.vertex_key(key, depth)
             t_axis = self._axis(gid, act)
-            n = 1 << 22
+            n = streams.PHASE
             wo, wgt, _ = self.phase.sample(d, uniform(k, n), uniform(k, n + 1), t_axis,
                                            uniform(k, n + 2), uniform(k, n + 3), h)
             beta = beta * wgt
-            A, ev, t, col, g2 = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
-                                               self._skip(gid, act))
-            ev &= act
+            A, ev, t, col, g2, f = tr.first_event(x, wo, mi.Float(dr.inf), k, act,
+                                                  self._skip(gid, act), checked=True)
+            fault |= f
+            ev &= act & ~f
             w = one_minus_exp(A)
             L += dr.select(ev, beta * w * emission * col, 0.0)
             beta = dr.select(ev, beta * w * albedo * col, 0.0)
             x_prev = x
             x = dr.select(ev, x + t * wo, x)
-            h2 = self._offset(k, 1 << 23)
-            L += beta * self._direct(scene, x, wo, g2, k, 1 << 21, ev, x_prev, h2)
-            act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1)
-            return depth + 1, x, wo, g2, beta, L, act, (h if h2 is None else h2)
-        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active), h),
-                              lambda depth, x, d, gid, beta, L, act, h: act, body,
-                              label="bounces")
-        return state[5]
+            h2 = self._offset(k, streams.LIT_OFFSET)
+            Ld, f = self._direct(scene, x, wo, g2, k, streams.LIGHT, ev, x_prev, h2)
+            L += beta * Ld
+            fault |= f
+            act = ev & (dr.max(beta) > 0) & (depth + 1 < self.max_depth - 1) & ~f
+            return depth + 1, x, wo, g2, beta, L, act, (h if h2 is None else h2), fault
+        state = dr.while_loop((mi.UInt32(1), x, d, gid, beta, L, mi.Bool(active), h,
+                               mi.Bool(False)), lambda depth, x, d, gid, beta, L, act, *_: act,
+                              body, label="bounces")
+        return state[5], state[8]
 
     def to_string(self):
         return (f"ShellNoiseLit[albedo={self.albedo}, phase={self.phase.kind}, "

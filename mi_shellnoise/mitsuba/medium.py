@@ -42,9 +42,8 @@ for Mitsuba's own ``volpath`` / ``prbvolpath``.
    - For ``volpath`` only: ``grid`` (default): n_a from the candidate grid of the Gaussians
      (``Tracer.noise_at``); ``impulses``: from the procedural definition of a scene TOML, the
      impulses of the 27 neighbour cells generated at every lookup (``impulses.DeviceShell``,
-     the Dr.Jit twin of the model's impulses): about 10x less device memory, and far
-     slower per lookup (lichen: 0.03 against 2.1 M points/s, ``shellnoise bench reference
-     lichen --lookup-only``, 2-core CPU, Dr.Jit LLVM). Or ``set_noise``.
+     the Dr.Jit twin of the model's impulses): about 10x less device memory, and one to two
+     orders of magnitude slower per lookup (docs/REFERENCE.md). Or ``set_noise``.
      ``shellnoise_path`` needs the grid (closed forms along rays).
 
 **As a scene object** (the way to put fur and grass in one's own scene). Mitsuba 3.9 lets
@@ -59,7 +58,10 @@ noises (fur on a character and grass on its ground) are several children.
 ``mi.traverse(scene)`` exposes ``NAME.density_scale``, ``NAME.albedo``, ``NAME.tint`` and the
 phase's parameters (``NAME.g``, ``NAME.beta``, or the hair's ``NAME.eumelanin``, ...); editing them
 and calling ``params.update()`` changes the next render without rebuilding the noise (the
-records' prefactors and colours are rescaled on the device; the candidate grid is kept).
+records' prefactors and colours are rescaled on the device; the candidate grid is kept) and
+without recompiling (the values are opaque device arrays, ``params``). ``albedo`` and ``tint``
+are differentiable; ``density_scale`` and the phase's parameters are not, and refuse gradient
+tracking in one line (``params.NotDifferentiableError``; docs/REFERENCE.md lists them).
 
 .. code-block:: python
 
@@ -104,15 +106,23 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import FlatKernelError
+from .errors import FlatKernelError
 from .data import load_gaussians
 from .ea_integrator import _rgb
 from .gaussian import GaussianRecords
 from .grid import DEFAULT_CELL_FACTOR, CandidateGrid, spatial_order
+from .params import DIFF, NONDIFF, check_grad, opaque, refuse_grad
 from .phase import Phase
 from .tracer import Tracer
 
-NONDIFF = mi.ParamFlags.NonDifferentiable
+# the traversed parameters with a derivative (tests/test_mitsuba_traverse.py checks each
+# against finite differences); the others refuse gradient tracking, saying why
+DIFFERENTIABLE = ("albedo", "tint")
+NOT_DIFFERENTIABLE = {
+    "density_scale": "it scales the extinction every exact walk reads through gathers inside "
+                     "Dr.Jit symbolic loops, which have no reverse-mode derivative",
+    "tint": "it scales the kernel colours that the walks gather inside symbolic loops",
+}
 
 
 def check_volumetric(gs):
@@ -193,9 +203,10 @@ class ShellNoiseMedium(mi.Medium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.phase = phase
-        self.albedo = mi.Color3f(_rgb(props, "albedo", 0.8))
-        self.tint = mi.Color3f(_rgb(props, "tint", 1.0))
-        self.density_scale = mi.Float(float(props.get("density_scale", 1.0)))
+        # look-dev parameters in device memory (opaque): an edit changes data, not kernels
+        self.albedo = opaque(mi.Color3f(_rgb(props, "albedo", 0.8)))
+        self.tint = opaque(mi.Color3f(_rgb(props, "tint", 1.0)))
+        self.density_scale = opaque(mi.Float(float(props.get("density_scale", 1.0))))
         self.emission = float(props.get("emission", -1.0))
         self.cell_factor = float(props.get("cell_factor", DEFAULT_CELL_FACTOR))
         tw = props.get("to_world", None)
@@ -234,6 +245,35 @@ class ShellNoiseMedium(mi.Medium):
         self._apply_look()
         return self
 
+    def set_source(self, source, budget: int | None = None, cell_factor=None):
+        """Render-time generation: trace the regions of ``source`` (a
+        ``mi_shellnoise.regions`` source, in this scene's coordinates) generated when a
+        walk of ``shellnoise_path`` first reaches them, into a pool of at most ``budget``
+        bytes (default: the memory budget, ``resources.budget``). ``volpath`` has no such
+        walks: it gets the explicit Gaussians when it first asks (``majorant``)."""
+        from .. import resources
+        from .pool import paged_tracer
+        if budget is None:
+            budget = resources.budget()[0]
+        cf = self.cell_factor if cell_factor is None else cell_factor
+        self.source = source
+        self.tracer = paged_tracer(source, budget, cf, with_axis=self.phase.needs_axis)
+        self.empty = len(self.tracer.grid.pool.occupied) == 0
+        self.flat_count = 1 if source.has_sheets else 0
+        self.count = 0
+        self.sheet = None
+        lat = self.tracer.grid.pool.lattice
+        lo = np.asarray(lat.origin, float)
+        self.bbox_lo, self.bbox_hi = lo.tolist(), (lo + lat.res * lat.cell).tolist()
+        self._majorant = None
+        self._apply_look()
+        return self
+
+    @property
+    def paged(self) -> bool:
+        """Regions generated at render time (``set_source``)."""
+        return self.tracer is not None and self.tracer.grid.paged
+
     def set_noise(self, sn):
         """For volpath: evaluate n_a from the procedural ``ShellNoise`` ``sn``, generating the
         impulses of the 27 neighbour cells at each lookup (no density_scale / tint). The
@@ -252,6 +292,11 @@ class ShellNoiseMedium(mi.Medium):
         if self.tracer is None:
             return
         rec = self.tracer.rec
+        if self.paged:               # applied as the records are read
+            rec.density_scale = dr.maximum(mi.Float(self.density_scale), 0.0)
+            rec.tint = dr.maximum(mi.Color3f(self.tint), 0.0)
+            self._majorant = None
+            return
         rec.pref = self._pref0 * dr.maximum(self.density_scale, 0.0)
         n = self.count
         tint = dr.maximum(self.tint, 0.0)
@@ -266,8 +311,18 @@ class ShellNoiseMedium(mi.Medium):
     def check_volumetric(self):
         check_volumetric(self.gaussians)
 
+    def _explicit_for_volpath(self):
+        """A paged medium asked for point densities (``volpath``): the explicit Gaussians
+        of its whole source (``volpath`` samples anywhere in one megakernel)."""
+        gs = self.source.all_gaussians()
+        look = (self.density_scale, self.tint)
+        self.to_world, self.density_scale, self.tint = None, look[0], look[1]
+        self.set_gaussians(gs)
+
     @property
     def majorant(self) -> float:
+        if self.paged:
+            self._explicit_for_volpath()
         if self._majorant is None:
             self._majorant = 0.0 if self.tracer is None else majorant_bound(self.tracer)
         if self.tracer is None and self.shell is None:
@@ -276,30 +331,25 @@ class ShellNoiseMedium(mi.Medium):
 
     # ----------------------------------------------------------- look-dev parameters
     def traverse(self, cb):
-        cb.put("density_scale", self.density_scale, NONDIFF)
-        cb.put("albedo", self.albedo, NONDIFF)
-        cb.put("tint", self.tint, NONDIFF)
-        if self.phase.kind == "hair":
-            from ..model.fibre import KEYS
-            self._hair = {k: mi.Float(float(getattr(self.phase.hair, k))) for k in KEYS}
-            for k, v in self._hair.items():
-                cb.put(k, v, NONDIFF)
-        elif self.phase.kind == "hg":
-            self._g = mi.Float(self.phase.g)
-            cb.put("g", self._g, NONDIFF)
-        elif self.phase.kind == "fibre":
-            self._beta = mi.Float(self.phase.beta)
-            cb.put("beta", self._beta, NONDIFF)
+        for name, value in self._look().items():
+            cb.put(name, value, DIFF if name in DIFFERENTIABLE else NONDIFF)
+
+    def _look(self) -> dict:
+        """The traversed parameters: name -> the device value the kernels read."""
+        out = {"density_scale": self.density_scale, "albedo": self.albedo, "tint": self.tint}
+        out.update(self.phase.params())
+        return out
 
     def parameters_changed(self, keys=[]):
-        if self.phase.kind == "hair" and any(k in getattr(self, "_hair", {}) for k in keys):
-            from ..model.fibre import HairParams
-            self.phase.set_hair(HairParams.from_dict({k: float(v[0]) for k, v in
-                                                      self._hair.items()}))
-        if "g" in keys:
-            self.phase.g = float(self._g[0])
-        if "beta" in keys:
-            self.phase.beta = float(self._beta[0])
+        look = self._look()
+        for k in keys or look:
+            if k in look and k not in DIFFERENTIABLE:
+                refuse_grad("shellnoise", k, look[k], NOT_DIFFERENTIABLE.get(k, "phase"))
+            elif k in look:
+                check_grad("shellnoise", k, look[k])
+            if k in look:
+                opaque(look[k])
+        self.phase.parameters_changed(keys)
         if any(k in keys for k in ("density_scale", "tint")) or not keys:
             self._apply_look()
 

@@ -19,6 +19,7 @@ process renders with the same spp, pass_spp and seed (``reference.run_passes``).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import sys
@@ -29,7 +30,8 @@ import numpy as np
 
 from .. import farm as farm_mod
 from .. import imageio
-from .reference import merge_pass, pass_image, plan_passes, read_resume
+from . import set_threads
+from .reference import merge_pass, pass_image, plan_passes, read_resume, write_render
 
 
 def sidecar_dir(out: str) -> str:
@@ -48,6 +50,13 @@ def save_pass(side: str, k: int, img, header: dict) -> None:
         with open(tmp, "wb") as fh:
             np.savez(fh, image=np.asarray(img, np.float32),
                      header=np.array(json.dumps(header, sort_keys=True)))
+
+
+def glob_passes(side: str) -> list[str]:
+    """The pass files in the sidecar folder ``side``."""
+    if not os.path.isdir(side):
+        return []
+    return [n for n in os.listdir(side) if n.startswith("pass_") and n.endswith(".npz")]
 
 
 def load_sidecar(side: str, header: dict, plan: dict) -> dict:
@@ -72,14 +81,16 @@ def load_sidecar(side: str, header: dict, plan: dict) -> dict:
 
 
 def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int,
-                k: int, n: int, seed: int, noise_only: bool = False) -> dict:
+                k: int, n: int, seed: int, noise_only: bool = False,
+                generation: str = "render") -> dict:
     """Task: pass k (n spp) on this worker's tracer, built on its first pass."""
-    farm_mod.set_threads(threads)
+    set_threads(threads)
 
     def build():
         from .reference import Reference
-        return Reference(farm_mod.get(scene_h), method, variant, gaussians=farm_mod.get(gs_h),
-                         noise_only=noise_only)
+        gs = None if gs_h is None else farm_mod.get(gs_h)
+        return Reference(farm_mod.get(scene_h), method, variant, gaussians=gs,
+                         noise_only=noise_only, generation=generation)
 
     t0 = time.perf_counter()
     r, built = farm_mod.worker_cache(key, build)
@@ -92,12 +103,12 @@ def render_pass(key: str, scene_h, gs_h, method: str, variant: str, threads: int
 def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, pass_spp: int,
                     seed: int, header: dict, resume: bool = False, quiet: bool = False,
                     png: str | None = None, write_every: float = 5.0,
-                    noise_only: bool = False) -> dict:
+                    noise_only: bool = False, generation: str = "render") -> dict:
     """``run_passes`` on a farm (``method``: resolved, not ``auto``); see the module doc."""
     import copy
     from tqdm import tqdm
     side = sidecar_dir(out)
-    mean, done, k0, seconds = read_resume(out, header) if resume else (None, 0, 0, 0.0)
+    mean, done, k0, seconds = read_resume(out, header, spp) if resume else (None, 0, 0, 0.0)
     if not resume and os.path.isdir(side):
         shutil.rmtree(side)
     plan = plan_passes(spp, pass_spp, done, k0)
@@ -115,16 +126,17 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
         """Merge the finished passes that continue the prefix; write the EXR when it grew and
         ``write_every`` seconds went by (or the render is complete), then drop the passes it
         now holds from the sidecar."""
-        k = next_k
+        k, prefix = next_k, None
         while k in have:
             img, s = have.pop(k)
+            if spp_of[k] < pass_spp:                 # the short last pass (write_render)
+                prefix = (mean, done, k, seconds)
             mean, done, seconds = merge_pass(mean, done, img, spp_of[k]), done + spp_of[k], \
                 seconds + s
             k += 1
         now = time.perf_counter()
         if k > written["k"] and (k == total or now - written["t"] >= write_every):
-            imageio.write_exr(out, mean, dict(header, spp=done, passes=k,
-                                                seconds=f"{seconds:.3f}"))
+            write_render(out, mean, header, done, k, seconds, prefix)
             for j in range(written["k"], k):
                 if os.path.exists(_pass_path(side, j)):
                     os.unlink(_pass_path(side, j))
@@ -133,15 +145,19 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
 
     next_k, mean, done, seconds = advance(k0, mean, done, seconds)
     if todo:
-        gs = scene.noise().gaussians()
+        # a procedural noise is generated on each worker as its walks reach it (the same
+        # image: regions' lists do not depend on what is resident); explicit Gaussians travel
+        procedural = not scene.explicit and method in ("path", "ea", "lit") and \
+            generation == "render"
+        gs = None if procedural else scene.noise().gaussians()
         bare = copy.copy(scene)
         bare._noise = None                          # the Gaussians travel on their own
         if bare.path != "<memory>":                 # workers may run in another folder
             bare.path = os.path.abspath(bare.path)
-        scene_h, gs_h = farm.put(bare), farm.put(gs)
+        scene_h, gs_h = farm.put(bare), (None if gs is None else farm.put(gs))
         key = f"{header['scene_hash']}/{header['method']}/{variant}/{header['resolution']}"
-        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed, noise_only)
-                for k, n in todo]
+        args = [(key, scene_h, gs_h, method, variant, farm.threads, k, n, seed, noise_only,
+                 generation) for k, n in todo]
         bar = tqdm(total=total, initial=total - len(todo), unit="pass", disable=quiet,
                    file=sys.stderr, desc=os.path.basename(out))
         try:
@@ -159,6 +175,12 @@ def run_farm_passes(farm, scene, method: str, variant: str, out: str, spp: int, 
                 bar.update(1)
         except farm_mod.FarmError as e:
             msg = str(e)
+            if isinstance(e, farm_mod.HeadLost):    # what finished is on disk: say so
+                written["t"] = -math.inf            # the merged prefix into the EXR now
+                advance(next_k, mean, done, seconds)
+                kept = written["k"] + len(glob_passes(side))
+                msg += (f"; the {kept} finished pass(es) are kept ({out}, {side}/): run the "
+                        "same command with --resume to finish")
             path = getattr(scene, "path", "")
             raise farm_mod.FarmError(msg if not path or msg.startswith(path) else
                                      f"{path}: {msg}") from None

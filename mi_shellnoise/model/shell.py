@@ -36,6 +36,8 @@ class ShellNoise:
     explicit: GaussianSet | None = None
     mesh: object = None
     field_defs: dict = field(default_factory=dict)
+    settings: object = None          # settings.Settings of the scene (None: the current ones)
+    progress: object = None          # progress.bar for long expansions (None: none shown)
 
     # the arrays the ports read -------------------------------------------------
     @property
@@ -77,7 +79,7 @@ class ShellNoise:
             return
         d = float(np.mean(self.fields["density"])) if len(self) else 0.0
         est = resources.estimate(self.mesh, self.params, len(self.kernel), d)
-        resources.check(est, stage, where=getattr(self, "source", ""))
+        resources.check(est, stage, where=getattr(self, "source", ""), settings=self.settings)
 
     def impulses(self) -> imp_mod.Impulses:
         if self.cells is None:
@@ -85,7 +87,8 @@ class ShellNoise:
         self.check_resources("impulses")
         return imp_mod.generate(self.cells.ijk, self.h, self.cells.P_local, self.cells.N,
                                 self.T, self.fields, self.params, self.profile,
-                                cut=self.cells.cut, slot=self.cells.slot)
+                                cut=self.cells.cut, slot=self.cells.slot,
+                                progress=self.progress)
 
     def gaussians(self) -> GaussianSet:
         """The explicit world-space Gaussians of the noise (one row per Gaussian)."""
@@ -102,30 +105,54 @@ class ShellNoise:
 
     def bake(self, time: float | None = None):
         """(Re)evaluate the fields at every cell's surface point, e.g. a wind field at ``time``."""
-        c, m = self.cells, self.mesh
-        P, N = c.P, c.N
-        faces = np.asarray(m.faces) if m is not None else None
-        ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in self.field_defs.items()}
-        d = ev["density"][:, 0]
-        self.fields = {
-            "density": np.clip(d, 0.0, 1.0),
-            "bend": np.radians(ev["bend"][:, 0]),
-            "spin": np.radians(ev["spin"][:, 0]),
-            "scale": ev["scale"],
-            "tint": ev["colour"],
-        }
-        if np.any(ev["scale"] <= 0):
-            bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
-            raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
-                             f"x = {P[bad].tolist()}")
-        if np.any(ev["colour"] < 0):
-            raise FieldError("fields.colour: must be >= 0")
-        orient = ev.get("orientation")
-        self.T = cells_mod.tangent_frame(N, orient)
+        self.fields, self.T = bake_fields(self.field_defs, self.cells, self.mesh, time,
+                                          self.params, self.kernel)
         return self
 
     def check_cell_size(self):
         check_cell_size(self.params, self.kernel, float(np.max(self.fields["scale"])))
+
+
+def check_derived(params, kernel, scale, colour, P=None):
+    """The Gaussians the fields make must stay in range (``impulses.derived_fault``):
+    refused (``FieldError`` naming the field) rather than rendered as nothing or as NaN."""
+    w = max(abs(float(v)) for v in params.weight)
+    fault = imp_mod.derived_fault(kernel, scale, w, colour, params.scale_jitter)
+    if fault is not None:
+        i, name, msg = fault
+        key = "fields.scale" if name == "scale" else "fields.colour"
+        val = (scale if name == "scale" else colour)[i]
+        at = "" if P is None else f" at x = {_short(P[i])}"
+        raise FieldError(f"{key}: {_short(val)}{at} {msg}")
+
+
+def bake_fields(field_defs: dict, cells, mesh, time: float | None = None, params=None,
+                kernel=None):
+    """(fields, T): the control fields evaluated at the cells' surface points (density in
+    [0, 1], bend and spin in radians, scale, tint; per-cell arrays) and the tangent frames
+    (docs/MODEL.md s7); the same values for any subset of a shell's cells. With ``params``
+    and ``kernel``, the Gaussians they make are checked in range (``check_derived``)."""
+    c, m = cells, mesh
+    P, N = c.P, c.N
+    faces = np.asarray(m.faces) if m is not None else None
+    ev = {k: f.eval(P, N, c.face, c.bary, faces, time) for k, f in field_defs.items()}
+    d = ev["density"][:, 0]
+    fields = {
+        "density": np.clip(d, 0.0, 1.0),
+        "bend": np.radians(ev["bend"][:, 0]),
+        "spin": np.radians(ev["spin"][:, 0]),
+        "scale": ev["scale"],
+        "tint": ev["colour"],
+    }
+    if np.any(ev["scale"] <= 0):
+        bad = np.nonzero(np.any(ev["scale"] <= 0, 1))[0][0]
+        raise FieldError(f"fields.scale: must be > 0, got {ev['scale'][bad].tolist()} at "
+                         f"x = {P[bad].tolist()}")
+    if np.any(ev["colour"] < 0):
+        raise FieldError("fields.colour: must be >= 0")
+    if params is not None and kernel is not None:
+        check_derived(params, kernel, ev["scale"], ev["colour"], P)
+    return fields, cells_mod.tangent_frame(N, ev.get("orientation"))
 
 
 def check_cell_size(params, kernel: Kernel, max_scale: float):
@@ -139,34 +166,45 @@ def check_cell_size(params, kernel: Kernel, max_scale: float):
             f"neighbours; the smallest valid cell_size is {reach:.6g}")
 
 
+def _short(v) -> str:
+    return "[" + ", ".join(f"{float(x):.6g}" for x in np.ravel(v)) + "]"
+
+
 def explicit_bytes(n_gaussians: int) -> int:
     """Memory of an explicit Gaussian list: mean 3 + covariance 6 + mass 1 + colour 3 floats."""
     return int(n_gaussians) * 13 * 4
 
 
-def parse_fields(field_specs: dict, mesh=None, base_dir: str = ".") -> dict:
+def parse_fields(field_specs: dict, mesh=None, base_dir: str = ".", settings=None) -> dict:
     """The scene's ``[fields]`` as ``fields.Field`` objects, defaults filled in (fields.KINDS);
-    per-vertex fields checked against ``mesh``'s file vertices when it is given."""
+    per-vertex fields checked against ``mesh``'s file vertices when it is given; files read
+    under ``settings``."""
     vmap = mesh.metadata.get("vertex_map") if mesh is not None else None
     nsrc = mesh.metadata.get("source_vertices") if mesh is not None else None
     out = {}
     for name, (comps, default) in KINDS.items():
         spec = field_specs.get(name, default)
         if spec is not None:
-            out[name] = Field(name, spec, comps, base_dir, nsrc, vmap)
+            out[name] = Field(name, spec, comps, base_dir, nsrc, vmap, settings)
     return out
 
 
 def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, profile,
-          base_dir: str = ".", time: float | None = None, cells=None) -> ShellNoise:
+          base_dir: str = ".", time: float | None = None, cells=None,
+          settings=None, progress=None) -> ShellNoise:
     """Cells over ``mesh`` and fields baked at them: the procedural definition. ``cells``:
-    those cells instead of new ones (an edit that keeps them: new parameters or fields)."""
-    defs = parse_fields(field_specs, mesh, base_dir)
+    those cells instead of new ones (an edit that keeps them: new parameters or fields);
+    ``settings``: the scene's (the sandbox of field files, the memory budget); ``progress``:
+    shown while the cells and impulses are made (``cells.shell_cells``)."""
+    defs = parse_fields(field_specs, mesh, base_dir, settings)
     if defs["scale"].kind == "constant":      # fail before paying for the cells
         check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
-    sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs)
-    sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height) if cells is None \
-        else cells
+        if defs["colour"].kind == "constant":
+            check_derived(params, kernel, defs["scale"].value[None], defs["colour"].value[None])
+    sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs, settings=settings,
+                    progress=progress)
+    sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height, progress) \
+        if cells is None else cells
     sn.bake(time)
     sn.check_cell_size()
     return sn
