@@ -114,6 +114,9 @@ def configure(p):
                         "where the scene has an environment; 0: the environment unshadowed)")
     p.add_argument("--no-shadows", action="store_true", dest="no_shadows",
                    help="lit, but without shadow maps")
+    p.add_argument("--single-scattering", action="store_true", dest="single_scattering",
+                   help="lit, single scattering only (default: multiple scattering between "
+                        "strands and blades by the dual scattering approximation)")
     p.add_argument("--png", action="store_true", help="also write a PNG next to an EXR")
     p.add_argument("--json", action="store_true", help="print the frame's stats as JSON")
 
@@ -155,7 +158,8 @@ def run(args) -> int:
         r = Renderer(src, sc.camera, sc.background)
         if not args.unlit:
             r.set_shot(sc, layers=args.shadow_layers, size=args.shadow_size,
-                       shadows=not args.no_shadows, env_shadows=args.env_shadows)
+                       shadows=not args.no_shadows, env_shadows=args.env_shadows,
+                       multiple=not args.single_scattering)
         img = r.render(args.method, **knobs)
     except ValueError as e:
         msg = str(e)

@@ -23,8 +23,9 @@ A scene with emitters or surfaces (``[[light]]``, ``[environment]``, ``[body]``,
 4. The method renders the noise over black; the renderer composites it over step 3:
    rgb + (1 - alpha) L_surface.
 
-Approximations, each measured by the validation suite against the lit reference: single
-scattering only (no multiple scattering between Gaussians); lighting constant over each
+Approximations, each measured by the validation suite against the lit reference: multiple
+scattering between Gaussians by the dual scattering approximation on the opacity maps
+(``multiple``, default on; shaders/shade.comp; off: single scattering only); lighting constant over each
 Gaussian (evaluated at its mean); shadows quantised to the map's texels and layers; area lights
 as point lights at their centroid (cosine falloff); surfaces diffuse (a plastic or conductor
 BSDF is drawn with its diffuse reflectance). The environment's occlusion: ``env_shadows = K``
@@ -95,7 +96,7 @@ class Lighting:
     ``shadows=False`` turns shadow maps off (every light unshadowed)."""
 
     def __init__(self, scene, layers: int = 16, size: int | None = None, shadows: bool = True,
-                 deep: bool = True, env_shadows: int = ENV_SHADOWS):
+                 deep: bool = True, env_shadows: int = ENV_SHADOWS, multiple: bool = True):
         if layers not in SHADOW_LAYERS:
             raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
         if size is not None and not (16 <= int(size) <= 4096):
@@ -108,6 +109,7 @@ class Lighting:
             raise ValueError(f"environment shadows: expected 0 to {MAX_ENV_SHADOWS} directions, "
                              f"got {env_shadows!r}")
         self.env_shadows = int(env_shadows)
+        self.multiple = bool(multiple)  # dual scattering (shade.comp)
         self.scene = scene
         self.lights = list(getattr(scene, "lights", []) or [])[:MAX_LIGHTS]
         self.environment = getattr(scene, "environment", None)
@@ -174,7 +176,7 @@ class Lighting:
                 "sh_env": self.sh.astype(np.float32), "has_env": self.environment is not None,
                 "phase_kind": self.phase[0], "phase_g": self.phase[1],
                 "phase_beta": self.phase[2], "albedo": self.albedo,
-                "emission": self.emission}
+                "emission": self.emission, "multiple": self.multiple}
 
     @property
     def emitters(self) -> bool:
@@ -325,16 +327,29 @@ class Lighting:
         a = S.sum((1, 2)) * (2.0 / n) * (np.pi / n) * 2.0
         return S, a
 
+    def hair_albedos(self, n: int = HAIR_LUT):
+        """A strand's forward- and back-scattering albedos (a_f, a_b), rgb, for the dual
+        scattering (shade.comp): the far field integrated over the azimuths beyond and within
+        pi / 2 of the incident direction's continuation, averaged over inclinations."""
+        S = self._hair_table()[0]
+        w = (2.0 / n) * (np.pi / n) * 2.0
+        af = S[:, :, n // 2:].sum((1, 2)).mean(0) * w
+        ab = S[:, :, :n // 2].sum((1, 2)).mean(0) * w
+        return af, ab
+
+    def _hair_table(self):
+        key = tuple(sorted(vars(self.hair).items()))
+        if key not in _HAIR_TABLES:            # 2-3 s of numpy: once per hair per process
+            _HAIR_TABLES.clear()
+            _HAIR_TABLES[key] = self.hair_table()
+        return _HAIR_TABLES[key]
+
     def _bind_hair(self, ctx):
         """The hair table as a 3D texture at unit 0 and its albedo as a 2D one at unit 1 (the
         shading pass is a compute shader: the fragment passes' units 0-2 are free there)."""
         import moderngl
         if self._hair_tex is None:
-            key = tuple(sorted(vars(self.hair).items()))
-            if key not in _HAIR_TABLES:            # 2-3 s of numpy: once per hair per process
-                _HAIR_TABLES.clear()
-                _HAIR_TABLES[key] = self.hair_table()
-            S, a = _HAIR_TABLES[key]
+            S, a = self._hair_table()
             n = S.shape[0]
             lut = np.zeros((n, n, n, 4), np.float32)
             lut[..., :3] = np.transpose(S, (2, 1, 0, 3))     # texture (x, y, z) = (si, so, dphi)
@@ -490,6 +505,8 @@ class Lighting:
         context.set_uniforms(cs, {**r.uniforms(), **self.uniforms})
         if self.hair is not None:
             self._bind_hair(r.ctx)
+            af, ab = self.hair_albedos()
+            context.set_uniforms(cs, {"ms_af": tuple(map(float, af)), "ms_ab": tuple(map(float, ab))})
         r.buffers["gaussians"].bind_to_storage_buffer(0)
         r.buffers["gaussians_lit"].bind_to_storage_buffer(11)
         context.dispatch(cs, n)

@@ -163,13 +163,16 @@ class Renderer:
         if shot is not None:
             self.set_shot(shot, **lighting)
 
-    def set_shot(self, scene, layers=16, size=None, shadows=True, deep=True, env_shadows=None):
+    def set_shot(self, scene, layers=16, size=None, shadows=True, deep=True, env_shadows=None,
+                 multiple=True):
         """Light the noise with a scene's lights, environment and surfaces (lighting.py);
-        a scene with none of them renders unlit, exactly as without a shot."""
+        a scene with none of them renders unlit, exactly as without a shot. ``multiple``: the
+        dual scattering approximation of multiple scattering (off: single scattering)."""
         from .lighting import Lighting
         from .lighting import ENV_SHADOWS
         lt = Lighting(scene, layers=layers, size=size, shadows=shadows, deep=deep,
-                      env_shadows=ENV_SHADOWS if env_shadows is None else env_shadows)
+                      env_shadows=ENV_SHADOWS if env_shadows is None else env_shadows,
+                      multiple=multiple)
         self.lighting = lt if lt.active else None
 
     # ------------------------------------------------------------------ content

@@ -1,5 +1,7 @@
 """Realtime lighting (realtime/lighting.py): surfaces, lit Gaussians, shadow maps, against closed
 forms; an unlit scene renders exactly as before."""
+import os
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,8 @@ pytest.importorskip("moderngl")
 from realtime import context  # noqa: E402
 from realtime.lighting import sh9, sh_basis  # noqa: E402
 from realtime.renderer import Renderer  # noqa: E402
+
+SCENES = os.path.join(os.path.dirname(S.__file__), "scenes")
 
 SHOT = """
 [mesh]
@@ -95,10 +99,11 @@ def test_surface_under_environment_and_sun():
 
 def test_lit_gaussian_matches_single_scattering():
     """A thin isolated Gaussian under a sun, isotropic phase: the pixel through its centre is
-    albedo c E / (4 pi) (1 - e^-tau) up to its own shadow (T at its mean, tau_l / 2)."""
+    albedo c E / (4 pi) (1 - e^-tau) up to its own shadow (T at its mean, tau_l / 2); single
+    scattering (multiple off)."""
     text = SHOT + SUN.format(dx=0.0, dy=0.0) + "[material]\nalbedo = [0.8, 0.8, 0.8]\n"
     gs = one_gaussian(mass=2e-4, scale=0.05)
-    img, r = render(text, gs)
+    img, r = render(text, gs, multiple=False)
     tau = 2e-4 / (2 * np.pi * 0.05 ** 2) * 0.9973      # line through the centre, r_c = 3
     c = np.array([1.0, 0.5, 0.25])
     alpha = img[15:17, 15:17, 3:]                      # the pixels' own opacity (< 1 - e^-tau)
@@ -337,10 +342,17 @@ def test_a_lone_gaussian_under_the_sky_is_the_path_tracers(shape):
                      [[0.2, 0.2, 0.2 if shape == "volume" else 0.0]], [0.5], [[1.0, 1.0, 1.0]])
     want = Reference(sc, gaussians=gs).render(512, 0)[12:20, 12:20].mean()
     for k in (0, 8):
-        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
+        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k,
+                     multiple=False)
         got = r.render("sorted")[12:20, 12:20, :3].mean()
         r.release()
         assert abs(got / want - 1.0) < 0.08, (shape, k, got, want)
+        # the dual scattering finds no neighbourhood round a lone Gaussian: next to nothing
+        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
+        ms = r.render("sorted")[12:20, 12:20, :3].mean()
+        r.release()
+        print(shape, k, got, ms)
+        assert 1.0 <= ms / got < 1.05, (shape, k, ms, got)
 
 
 def test_kernels_on_a_slanted_surface_keep_their_part_in_front():
@@ -417,3 +429,30 @@ def test_vertex_normals_that_cancel_fall_back_to_a_face_normal():
     assert np.linalg.norm(np.asarray(m.vertex_normals)[0]) < 0.5        # they cancel
     n = _vertex_normals(m)
     assert np.allclose(np.linalg.norm(n, axis=1), 1) and np.allclose(n[0], m.face_normals[0])
+
+
+@pytest.mark.slow
+def test_dual_scattering_adds_the_light_of_higher_orders():
+    """The packaged grass_lit shot at 32x32: over the grass, single scattering (multiple off)
+    gives the path tracer's max_depth 2 image (within 8 %), and the dual scattering (shade.comp,
+    the default) the light of max_depth 8 (within 10 %), each nearer its own reference than the
+    other; 96x96 figures in docs/REALTIME.md."""
+    pytest.importorskip("mitsuba")
+    from mi_shellnoise.mitsuba.reference import Reference
+    sc = S.load(os.path.join(SCENES, "grass_lit.toml")).with_camera(resolution=(32, 32))
+    refs = {}
+    for depth in (2, 8):
+        sc.render = dict(sc.render, max_depth=depth)
+        refs[depth] = Reference(sc).render(32, 5)
+    got = {}
+    for multiple in (False, True):
+        r = Renderer(sc.noise(), sc.camera, sc.background, shot=sc, multiple=multiple)
+        img = r.render("sorted")
+        grass = img[..., 3] > 0.5
+        got[multiple] = img[grass][:, :3].mean()
+        r.release()
+    want = {d: refs[d][grass].mean() for d in refs}
+    assert abs(got[False] / want[2] - 1) < 0.08, (got, want)
+    assert abs(got[True] / want[8] - 1) < 0.10, (got, want)
+    assert abs(got[True] - want[8]) < abs(got[False] - want[8])
+    assert abs(got[False] - want[2]) < abs(got[True] - want[2])

@@ -30,7 +30,7 @@ import numpy as np
 SWEEP_SEED = 1 << 20          # reference-family sweep points use seeds the references never use
 # lit cases' knobs (realtime/lighting.py) and the values a point that names none renders with
 SHOT_DEFAULTS = {"shadow_layers": 16, "shadow_size": None, "shadows": True, "shadow_deep": True,
-                 "env_shadows": 0}
+                 "env_shadows": 0, "multiple": True}
 SHOT_KNOBS = tuple(SHOT_DEFAULTS)
 ADAPTER_KNOBS = ("kernels",)           # the suite's own knob (kernel_subset), not a renderer's
 
@@ -85,7 +85,8 @@ class _RealtimeSession:
             k = {**SHOT_DEFAULTS, **dict(shot)}   # lit case: the shot with this point's knobs
             r.set_shot(self.case.scene_obj(), layers=int(k["shadow_layers"]),
                        size=k["shadow_size"], shadows=bool(k["shadows"]),
-                       deep=bool(k["shadow_deep"]), env_shadows=int(k["env_shadows"]))
+                       deep=bool(k["shadow_deep"]), env_shadows=int(k["env_shadows"]),
+                       multiple=bool(k["multiple"]))
             r._shot_knobs = shot
         return r
 

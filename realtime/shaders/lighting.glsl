@@ -265,7 +265,7 @@ float env_visible_soft(vec3 x, vec3 n, float offset, float w[8], float jitter) {
             for (int i = 0; i < TAPS; ++i) {
                 float a = 2.39996323 * (float(i) + jitter), r = sqrt((float(i) + 0.5) / float(TAPS));
                 vec3 q = cone_tap(y, n, l, pen * r * (cos(a) * sm_r[l] + sin(a) * sm_u[l]));
-                v += noise_T(l, q) * surface_V(l, q);
+                v += noise_T(l, q + (x - y)) * surface_V(l, q);   // the noise's at the surface
             }
             v /= float(TAPS);
         }

@@ -23,6 +23,31 @@ uniform float emission;
 // environment term.
 layout(binding = 0) uniform sampler3D hair_lut;
 layout(binding = 1) uniform sampler2D hair_albedo;
+// Multiple scattering (multiple = true): the dual scattering approximation (Zinke, Yuksel, Weber,
+// Keyser 2008) on the opacity maps. The maps give the optical depth tau between a Gaussian and a
+// light; a strand crossed on the way has about this Gaussian's own depth tau_s along the light,
+// so n = tau / tau_s strands lie in front (the front count). Each lets through e^-tau_s and
+// scatters forward a_f of what it intercepts, so the light reaching the Gaussian directly or
+// after forward scattering is T_f = (e^-tau_s + (1 - e^-tau_s) a_f)^n (global multiple
+// scattering; single scattering keeps e^-tau of it). The part beyond e^-tau arrives spread
+// about the light's direction and is scattered with the phase's mean (its lobes widened past
+// their widths); the neighbourhood scatters back A_b = a_b a_f^2 / (1 - a_f^2)
+// + a_b^3 a_f^2 / (1 - a_f^2)^3 of T_f (local multiple scattering, density factor d_b = 0.7)
+// where strands lie around it, taken as the fraction 1 - e^-tau of the light they intercept
+// (a lone Gaussian has no neighbourhood), also with the mean phase. a_f, a_b: hair, the fibre model's far field integrated over the
+// forward and backward half of the azimuths (lighting.py, averaged over inclinations);
+// other phases, the albedo times the forward fraction of the phase ((1 + g) / 2).
+uniform bool multiple;
+uniform vec3 ms_af;              // hair: forward-scattering albedo of one strand (rgb)
+uniform vec3 ms_ab;              // hair: back-scattering albedo
+const float MS_DB = 0.7;
+vec3 ms_light(float Tn, float tau_s, vec3 af, vec3 ab) {
+    float tau = -log(clamp(Tn, 1e-30, 1.0)), ts = max(tau_s, 0.05), es = exp(-ts);
+    vec3 Tf = exp(tau / ts * log(max(es + (1.0 - es) * af, vec3(1e-30))));
+    vec3 af2 = af * af, q = max(1.0 - af2, vec3(1e-3));
+    vec3 Ab = ab * af2 / q + ab * ab * ab * af2 / (q * q * q);
+    return max(Tf - vec3(Tn), vec3(0.0)) + MS_DB * (1.0 - Tn) * Ab * Tf;
+}
 
 vec3 hair_phase(vec3 wi, vec3 wo, vec3 t) {
     float si = clamp(dot(wi, t), -1.0, 1.0), so = clamp(dot(wo, t), -1.0, 1.0);
@@ -90,16 +115,26 @@ void main() {
     vec3 n = g.c2.xyz;                                   // a sheet's normal (scale 0 axis)
     float tc = centre_tau(g, v, 0.0);
     vec3 Ls = vec3(0.0);
+    // multiple scattering: a strand's forward and backward albedos, the mean phase (x 4 pi)
+    vec3 rho = albedo * g.colour.rgb;
+    vec3 af = phase_kind == 3 ? ms_af : rho * (phase_kind == 1 ? 0.5 * (1.0 + phase_g) : 0.5);
+    vec3 ab = phase_kind == 3 ? ms_ab : rho - af;
+    vec3 pm = phase_kind == 3
+              ? texture(hair_albedo, vec2(0.5 * clamp(dot(-v, axis), -1.0, 1.0) + 0.5, 0.5)).rgb
+              : vec3(1.0);
+    if (phase_kind == 3) { af *= rho; ab *= rho; }
     for (int l = 0; l < n_lights; ++l) {
         vec3 wl;
         float dist;
         vec3 E = light_at(l, mu, wl, dist);
         if (!any(greaterThan(E, vec3(0.0)))) continue;
-        float V = shadow(l, mu);
-        if (V > 0.0 && tc > 0.0) {
-            if (l < n_shadowed) V = min(V * own_share(g, wl, l), 1.0);
-            V *= own_factor(sheet, n, tc, centre_tau(g, wl, 0.0), v, wl);
-        }
+        float Tn = l < n_shadowed ? noise_T(l, mu) : 1.0;
+        float Vs = l < n_shadowed ? surface_V(l, mu) : 1.0;
+        float tl = centre_tau(g, wl, 0.0);
+        if (l < n_shadowed && tc > 0.0) Tn = min(Tn * own_share(g, wl, l), 1.0);
+        float V = Tn * Vs;
+        if (V > 0.0 && tc > 0.0) V *= own_factor(sheet, n, tc, tl, v, wl);
+        if (multiple && Vs > 0.0) Ls += E * Vs * ms_light(Tn, tl, af, ab) * pm / (4.0 * PI);
         Ls += E * V * (phase_kind == 3 ? hair_phase(-v, wl, axis) : vec3(phase_eval(-wl, -v, axis)));
     }
     if (has_env) {
@@ -121,7 +156,16 @@ void main() {
                 w[k] = k < n_env_own ? p * env_lum[k] : 0.0;
             }
             if (n_env > 0) {
-                amb *= env_visible(mu, vec3(0.0), 0.0, w, own, fac);
+                vec3 ms = vec3(0.0);       // what the occluders scatter on (as for the lights)
+                float lum = 0.0;
+                for (int k = 0; multiple && k < n_env; ++k) {
+                    int l = n_shadowed + k;
+                    float Tn = min(noise_T(l, mu) * own[k], 1.0), Vs = surface_V(l, mu);
+                    ms += env_lum[k] * Vs * ms_light(Tn, centre_tau(g, env_dir[k], 0.0), af, ab);
+                    lum += env_lum[k];
+                }
+                if (lum > 0.0) ms *= sh_eval(v, vec3(1.0, 0.0, 0.0)) * pm / lum;
+                amb = amb * env_visible(mu, vec3(0.0), 0.0, w, own, fac) + ms;
             } else {                       // unshadowed: its own attenuation alone
                 float num = 0.0, den = 0.0;
                 for (int k = 0; k < 8; ++k) { num += w[k] * fac[k]; den += w[k]; }

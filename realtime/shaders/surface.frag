@@ -37,7 +37,12 @@ void main() {
         float d;
         vec3 Li = light_at(l, v_pos, wl, d);
         float c = dot(n, wl);
-        if (c > 0.0 && any(greaterThan(Li, vec3(0.0)))) E += Li * c * shadow(l, lookup_point(v_pos, n, normal_offset, wl));
+        if (c > 0.0 && any(greaterThan(Li, vec3(0.0)))) {
+            // the surfaces' map from above the surface (no acne), the noise's at the surface
+            // itself: the offset (two texels) lifts it over fur shorter than that
+            float V = l < n_shadowed ? noise_T(l, v_pos) * surface_V(l, lookup_point(v_pos, n, normal_offset, wl)) : 1.0;
+            E += Li * c * V;
+        }
     }
     if (has_env) {
         vec3 Ee = sh_eval(n, vec3(PI, 2.0 * PI / 3.0, PI / 4.0));
