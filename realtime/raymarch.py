@@ -147,6 +147,8 @@ def grid(r, timer, filt, step, step_rel):
             st = float(step) if step else step_rel * c
             if not (np.isfinite(st) and st > 0):
                 raise ValueError(f"step must be a positive number, got {step}")
+            if r.generator is None:    # explicit sets: a cell spans a median list's support
+                c = (1.0001 * c + st) * (1 + 1e-6)          # as grown below (CellGrid)
             g = CellGrid(r.ctx, mean, R, sf, r.truncation, 0.5 * st, c)
             g.step = st
             return g
@@ -168,6 +170,12 @@ def render(r, timer, step=None, lowpass=None, t_stop=1e-4, step_rel=None, footpr
         raise ValueError(f"step must be a positive number, got {step}")
     if not (np.isfinite(t_stop) and 0 <= t_stop < 1):
         raise ValueError(f"t_stop must be in [0, 1), got {t_stop}")
+    if step is not None:               # refused before anything is built (the grid holds
+        lo, hi = r.bounds              # the content's box: its diagonal is at least this)
+        n_min = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))) / float(step)
+        if n_min > MAX_SAMPLES:
+            raise ValueError(f"step {float(step):g} is too small for the grid: a ray would take "
+                             f"{n_min:.3g} bins (at most {MAX_SAMPLES}, float32 indices)")
     prog = r.program("raymarch.comp")
     context.set_uniforms(prog, r.uniforms(0, **filt))
     r.footprint_pass(prog)              # the filter's factors, which the lists are built from

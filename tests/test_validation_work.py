@@ -76,13 +76,15 @@ def test_counting_leaves_the_next_frame_unchanged_and_repeats_exactly():
 
 def _march_hand_count(r, step: float, list_len: int) -> int:
     """Iterations of raymarch.comp on a one-cell grid: every ray that meets the cell walks
-    segments of at most 8 lattice samples (at least one), each costing its list's Gaussians
-    plus one compositing; a ray that misses costs none."""
+    segments from the bin holding the ray's entry, each of at most 8 bins up to the first bin
+    centred past the exit (at least one), while a segment starts before the exit (so the bin
+    straddling the grid's end gets one), each costing its list's Gaussians plus one
+    compositing; a ray that misses costs none."""
     g = r.grid
     assert list(g.dims) == [1, 1, 1]
     ii, jj = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     d = CAM.ray_directions(ii.ravel(), jj.ravel())
-    o = np.asarray(CAM.origin, float)
+    o = np.asarray(CAM.origin, float) - r.anchor     # the grid is in the GPU's frame
     lo = np.asarray(g.lo, float)
     hi = lo + g.c
     with np.errstate(divide="ignore"):
@@ -90,10 +92,18 @@ def _march_hand_count(r, step: float, list_len: int) -> int:
     ta, tb = (lo - o) * inv, (hi - o) * inv
     t_in = np.maximum(np.minimum(ta, tb).max(1), 0.0)
     t_out = np.maximum(ta, tb).min(1)
-    k0 = np.maximum(np.ceil(t_in / step - 0.5), 0)
-    k1 = np.ceil(t_out / step - 0.5)
-    segments = np.ceil(np.maximum(k1 - k0, 1) / 8)
-    return int(((list_len + 1) * segments * (t_in < t_out)).sum())
+    f = np.float32                       # the shader's float32 arithmetic at the bin edges
+    t_in, t_out, step = f(t_in), f(t_out), f(step)
+    k = np.maximum(np.floor(t_in / step), f(0))
+    k1 = np.ceil(t_out / step - f(0.5))
+    segments = np.zeros(len(k))
+    while True:
+        going = (t_in < t_out) & (k * step < t_out)
+        if not going.any():
+            break
+        segments += going
+        k = np.where(going, k + np.clip(k1 - k, 1, 8), k)
+    return int(((list_len + 1) * segments).sum())
 
 
 @pytest.mark.parametrize("n, step_rel", [(1, 0.25), (1, 0.05), (2, 0.25)])
@@ -103,5 +113,7 @@ def test_march_iterations_match_hand_counts(n, step_rel):
     step = r.last_stats["passes"]["raymarch"]["step"]
     assert got["march_iterations"] == _march_hand_count(r, step, n) > 0
     assert got["fragments"] == got["splats"] == 0
-    assert got["gaussian_evaluations"] == got["march_iterations"]
+    # raymarch filters by the pixel footprint: one pre-pass evaluation per kernel
+    assert got["footprints"] == n
+    assert got["gaussian_evaluations"] == got["march_iterations"] + got["footprints"]
     r.release()

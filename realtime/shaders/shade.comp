@@ -34,9 +34,10 @@ layout(binding = 1) uniform sampler2D hair_albedo;
 // their widths); the neighbourhood scatters back A_b = a_b a_f^2 / (1 - a_f^2)
 // + a_b^3 a_f^2 / (1 - a_f^2)^3 of T_f (local multiple scattering, density factor d_b = 0.7)
 // where strands lie around it, taken as the fraction 1 - e^-tau of the light they intercept
-// (a lone Gaussian has no neighbourhood), also with the mean phase. a_f, a_b: hair, the fibre model's far field integrated over the
-// forward and backward half of the azimuths (lighting.py, averaged over inclinations);
-// other phases, the albedo times the forward fraction of the phase ((1 + g) / 2).
+// (a lone Gaussian has no neighbourhood), also with the mean phase. a_f, a_b: hair, the fibre
+// model's far field integrated over the forward and backward half of the azimuths (lighting.py,
+// averaged over inclinations); other phases, the albedo times the forward fraction of the
+// phase ((1 + g) / 2). A sheet's tau_s: twice its face-on depth (below).
 uniform bool multiple;
 uniform vec3 ms_af;              // hair: forward-scattering albedo of one strand (rgb)
 uniform vec3 ms_ab;              // hair: back-scattering albedo
@@ -123,6 +124,9 @@ void main() {
               ? texture(hair_albedo, vec2(0.5 * clamp(dot(-v, axis), -1.0, 1.0) + 0.5, 0.5)).rgb
               : vec3(1.0);
     if (phase_kind == 3) { af *= rho; ab *= rho; }
+    // a sheet crossed on the way: its depth face-on doubled (the mean over orientations of
+    // 1 / |cos|, capped), not this sheet's along the light (edge-on it is a hundred times more)
+    float tau_cross = sheet ? 2.0 * centre_tau(g, n, 0.0) : 0.0;
     for (int l = 0; l < n_lights; ++l) {
         vec3 wl;
         float dist;
@@ -134,7 +138,7 @@ void main() {
         if (l < n_shadowed && tc > 0.0) Tn = min(Tn * own_share(g, wl, l), 1.0);
         float V = Tn * Vs;
         if (V > 0.0 && tc > 0.0) V *= own_factor(sheet, n, tc, tl, v, wl);
-        if (multiple && Vs > 0.0) Ls += E * Vs * ms_light(Tn, tl, af, ab) * pm / (4.0 * PI);
+        if (multiple && Vs > 0.0) Ls += E * Vs * ms_light(Tn, sheet ? tau_cross : tl, af, ab) * pm / (4.0 * PI);
         Ls += E * V * (phase_kind == 3 ? hair_phase(-v, wl, axis) : vec3(phase_eval(-wl, -v, axis)));
     }
     if (has_env) {
@@ -161,7 +165,7 @@ void main() {
                 for (int k = 0; multiple && k < n_env; ++k) {
                     int l = n_shadowed + k;
                     float Tn = min(noise_T(l, mu) * own[k], 1.0), Vs = surface_V(l, mu);
-                    ms += env_lum[k] * Vs * ms_light(Tn, centre_tau(g, env_dir[k], 0.0), af, ab);
+                    ms += env_lum[k] * Vs * ms_light(Tn, sheet ? tau_cross : centre_tau(g, env_dir[k], 0.0), af, ab);
                     lum += env_lum[k];
                 }
                 if (lum > 0.0) ms *= sh_eval(v, vec3(1.0, 0.0, 0.0)) * pm / lum;
