@@ -23,8 +23,9 @@ A scene with emitters or surfaces (``[[light]]``, ``[environment]``, ``[body]``,
 4. The method renders the noise over black; the renderer composites it over step 3:
    rgb + (1 - alpha) L_surface.
 
-Approximations, each measured by the validation suite against the lit reference: single
-scattering only (no multiple scattering between Gaussians); lighting constant over each
+Approximations, each measured by the validation suite against the lit reference: multiple
+scattering between Gaussians by the dual scattering approximation on the opacity maps
+(``multiple``, default on; shaders/shade.comp; off: single scattering only); lighting constant over each
 Gaussian (evaluated at its mean); shadows quantised to the map's texels and layers; area lights
 as point lights at their centroid (cosine falloff); surfaces diffuse (a plastic or conductor
 BSDF is drawn with its diffuse reflectance). The environment's occlusion: ``env_shadows = K``
@@ -50,6 +51,7 @@ _HAIR_TABLES: dict = {}
 HAIR_LUT = 32          # samples per axis of the hair phase table (sin theta_i, sin theta_o, dphi)
 TYPES = {"directional": 0, "point": 1, "spot": 2, "area": 3}
 SHADOW_LAYERS = (4, 8, 12, 16)
+CLIP_SUB = 4           # sub-pixels per pixel side of the surface-plane map (noise clipping)
 
 
 def sh9(environment, n: int = 4096) -> np.ndarray:
@@ -94,7 +96,7 @@ class Lighting:
     ``shadows=False`` turns shadow maps off (every light unshadowed)."""
 
     def __init__(self, scene, layers: int = 16, size: int | None = None, shadows: bool = True,
-                 deep: bool = True, env_shadows: int = ENV_SHADOWS):
+                 deep: bool = True, env_shadows: int = ENV_SHADOWS, multiple: bool = True):
         if layers not in SHADOW_LAYERS:
             raise ValueError(f"shadow layers: expected one of {SHADOW_LAYERS}, got {layers!r}")
         if size is not None and not (16 <= int(size) <= 4096):
@@ -107,6 +109,7 @@ class Lighting:
             raise ValueError(f"environment shadows: expected 0 to {MAX_ENV_SHADOWS} directions, "
                              f"got {env_shadows!r}")
         self.env_shadows = int(env_shadows)
+        self.multiple = bool(multiple)  # dual scattering (shade.comp)
         self.scene = scene
         self.lights = list(getattr(scene, "lights", []) or [])[:MAX_LIGHTS]
         self.environment = getattr(scene, "environment", None)
@@ -125,6 +128,10 @@ class Lighting:
             self.hair = fibre.HairParams.from_dict({k: v for k, v in ph.items() if k != "type"})
         self._hair_tex = None
         self.sh = sh9(self.environment) if self.environment is not None else np.zeros((9, 3))
+        # the reference's rule (mitsuba/path_integrator.choose_kernel, the medium's
+        # ``emission`` default): the noise emits its colours c_i (Eq. 5) when the scene has no
+        # emitter, else it only scatters; surfaces are then unlit (black) occluders
+        self.emission = 0.0 if self.emitters else 1.0
         self._surf_vbo = None
         self._env_cache = None
         self._maps: dict = {}           # shadow map textures per (context, light, size, layers)
@@ -134,8 +141,11 @@ class Lighting:
         return bool(self.lights) or self.environment is not None or bool(self.surfaces)
 
     # ------------------------------------------------------------------ uniforms
-    def light_uniforms(self) -> dict:
+    def light_uniforms(self, anchor=(0.0, 0.0, 0.0)) -> dict:
+        """The lights, environment and material as uniforms; positions relative to ``anchor``
+        (the renderer's GPU frame)."""
         n = len(self.lights)
+        anchor = np.asarray(anchor, np.float64)
         ty, rgb = np.zeros(MAX_LIGHTS, np.int32), np.zeros((MAX_LIGHTS, 3), np.float32)
         a, b = np.zeros((MAX_LIGHTS, 4), np.float32), np.zeros((MAX_LIGHTS, 4), np.float32)
         for i, L in enumerate(self.lights):
@@ -145,7 +155,7 @@ class Lighting:
                 a[i, :3] = d / np.linalg.norm(d)
                 rgb[i] = L.irradiance
             elif L.type in ("point", "spot"):
-                a[i, :3] = L.position
+                a[i, :3] = np.asarray(L.position, np.float64) - anchor
                 rgb[i] = L.irradiance
                 if L.type == "spot":
                     d = np.asarray(L.direction, float)
@@ -158,7 +168,7 @@ class Lighting:
                 tri = v[f]
                 cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
                 area = 0.5 * np.linalg.norm(cr, axis=1)
-                a[i, :3] = (tri.mean(1) * area[:, None]).sum(0) / max(area.sum(), 1e-30)
+                a[i, :3] = (tri.mean(1) * area[:, None]).sum(0) / max(area.sum(), 1e-30) - anchor
                 nrm = cr.sum(0)
                 b[i, :3] = nrm / max(np.linalg.norm(nrm), 1e-30)
                 rgb[i] = np.asarray(L.radiance, float) * area.sum()
@@ -166,7 +176,7 @@ class Lighting:
                 "sh_env": self.sh.astype(np.float32), "has_env": self.environment is not None,
                 "phase_kind": self.phase[0], "phase_g": self.phase[1],
                 "phase_beta": self.phase[2], "albedo": self.albedo,
-                "emission": 0.0 if self.emitters else 1.0}
+                "emission": self.emission, "multiple": self.multiple}
 
     @property
     def emitters(self) -> bool:
@@ -176,13 +186,18 @@ class Lighting:
         return bool(self.lights) or self.environment is not None
 
     # ------------------------------------------------------------------ surfaces
-    def surface_vbo(self, ctx):
-        """Non-indexed triangles (position, normal, reflectance) of every visible surface."""
+    def surface_vbo(self, ctx, anchor=(0.0, 0.0, 0.0)):
+        """Non-indexed triangles (position relative to ``anchor``, normal, reflectance) of
+        every visible surface."""
+        anchor = tuple(float(a) for a in anchor)
+        if self._surf_vbo is not None and self._surf_vbo[2] != anchor:
+            self._surf_vbo[0].release()
+            self._surf_vbo = None
         if self._surf_vbo is None and self.surfaces:
             parts = []
             for s in self.surfaces:
                 v, f, n = s.mesh()
-                tri = v[f]
+                tri = v[f] - np.asarray(anchor)
                 if n is None:
                     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
                     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
@@ -193,24 +208,28 @@ class Lighting:
                 parts.append(np.concatenate([tri, nt, np.broadcast_to(rho, tri.shape)], 2)
                              .reshape(-1, 9))
             data = np.concatenate(parts).astype(np.float32)
-            self._surf_vbo = (ctx.buffer(data.tobytes()), len(data))
+            self._surf_vbo = (ctx.buffer(data.tobytes()), len(data), anchor)
         return self._surf_vbo
 
-    def surface_bounds(self, casters_only=False):
-        """(lo, hi) of the surfaces; ``casters_only`` leaves out planes (a floor shadows
-        nothing above it, and its size would waste the shadow map)."""
+    def surface_bounds(self, casters_only=False, anchor=(0.0, 0.0, 0.0)):
+        """(lo, hi) of the surfaces relative to ``anchor``; ``casters_only`` leaves out planes
+        (a floor shadows nothing above it, and its size would waste the shadow map)."""
         bs = [s.bounds() for s in self.surfaces
               if not (casters_only and np.ptp(s.vertices, 0).min() < 1e-9)]
         if not bs:
             return None
-        return np.min([b[0] for b in bs], 0), np.max([b[1] for b in bs], 0)
+        a = np.asarray(anchor, np.float64)
+        return np.min([b[0] for b in bs], 0) - a, np.max([b[1] for b in bs], 0) - a
 
     # ------------------------------------------------------------------ shadow maps
-    def env_directions(self):
+    def env_directions(self, own=False):
         """Up to ``env_shadows`` directions towards the environment (a spherical Fibonacci
         set) and its SH radiance's luminance from each: the occlusion of the environment is
-        estimated from their shadow maps."""
+        estimated from their shadow maps. ``own``: the directions a Gaussian's own attenuation
+        of the environment is averaged over (those, else ``ENV_SHADOWS`` unshadowed ones)."""
         k = self.env_shadows if (self.environment is not None and self.shadows) else 0
+        if own and k == 0 and self.environment is not None:
+            k = ENV_SHADOWS
         if k == 0:
             return np.zeros((0, 3)), np.zeros(0)
         i = np.arange(k) + 0.5
@@ -221,16 +240,18 @@ class Lighting:
         L = np.maximum(sh_basis(d) @ self.sh, 0.0)
         return d, L @ np.array([0.2126, 0.7152, 0.0722])
 
-    def shadow_frames(self, noise_bounds):
+    def shadow_frames(self, noise_bounds, anchor=(0.0, 0.0, 0.0)):
         """Per shadow-map tile (the first ``MAX_LIGHT_SHADOWS`` lights, then the environment
         directions): its orthographic frame over the casters (noise + non-plane surfaces; a
-        plane's depth is kept in the surface depth range), as uniforms."""
+        plane's depth is kept in the surface depth range), as uniforms; everything relative
+        to ``anchor`` (``noise_bounds`` already are)."""
         lo, hi = [np.asarray(b, float) for b in noise_bounds]
-        sb = self.surface_bounds(casters_only=True)
+        anchor = np.asarray(anchor, np.float64)
+        sb = self.surface_bounds(casters_only=True, anchor=anchor)
         if sb is not None:
             lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
         corners = _box_corners(lo, hi)
-        ab = self.surface_bounds()
+        ab = self.surface_bounds(anchor=anchor)
         everything = corners if ab is None else np.concatenate([corners, _box_corners(*ab)])
         dirs = []
         for L in self.lights[:MAX_LIGHT_SHADOWS] if self.shadows else []:
@@ -238,7 +259,7 @@ class Lighting:
                 dirs.append(np.asarray(L.direction, float))
             else:                                   # towards the casters' centre (approximate)
                 src = np.asarray(L.position if L.type != "area" else
-                                 L.surface.vertices.mean(0), float)
+                                 L.surface.vertices.mean(0), float) - anchor
                 dirs.append(0.5 * (lo + hi) - src)
         dirs += [-w for w in self.env_directions()[0]]
         frames = []
@@ -266,8 +287,11 @@ class Lighting:
                "sm_r": np.zeros((n, 3), np.float32), "sm_u": np.zeros((n, 3), np.float32),
                "sm_d": np.zeros((n, 3), np.float32), "sm_box": np.zeros((n, 4), np.float32),
                "sm_depth": np.zeros((n, 4), np.float32), "sm_surf": np.zeros((n, 2), np.float32),
+               "sm_sigma": np.zeros(n, np.float32),
                "env_dir": np.zeros((8, 3), np.float32), "env_lum": np.zeros(8, np.float32)}
-        out["env_dir"][:len(dirs)], out["env_lum"][:len(dirs)] = dirs, lum
+        own, own_lum = self.env_directions(own=True)
+        out["env_dir"][:len(own)], out["env_lum"][:len(own)] = own, own_lum
+        out["n_env_own"] = len(own)
         # each direction stands for a cone of 4 pi / K sr: cos(half-angle) = 1 - 2 / K
         c = 1.0 - 2.0 / max(len(dirs), 2)
         out["env_cone_tan"] = float(np.sqrt(max(1.0 - c * c, 0.0)) / max(c, 1e-3))
@@ -279,6 +303,7 @@ class Lighting:
             bias = 1.5 * f["texel"] / (f["s_hi"] - f["s_lo"]) + 1e-5
             out["sm_depth"][i] = (f["s_start"], f["dz"], self.layers, bias)
             out["sm_surf"][i] = (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))
+            out["sm_sigma"][i] = f["texel"] * (1.0 / 12.0) ** 0.5   # the osm pass's filter
         return out
 
     def hair_table(self, n: int = HAIR_LUT):
@@ -302,16 +327,29 @@ class Lighting:
         a = S.sum((1, 2)) * (2.0 / n) * (np.pi / n) * 2.0
         return S, a
 
+    def hair_albedos(self, n: int = HAIR_LUT):
+        """A strand's forward- and back-scattering albedos (a_f, a_b), rgb, for the dual
+        scattering (shade.comp): the far field integrated over the azimuths beyond and within
+        pi / 2 of the incident direction's continuation, averaged over inclinations."""
+        S = self._hair_table()[0]
+        w = (2.0 / n) * (np.pi / n) * 2.0
+        af = S[:, :, n // 2:].sum((1, 2)).mean(0) * w
+        ab = S[:, :, :n // 2].sum((1, 2)).mean(0) * w
+        return af, ab
+
+    def _hair_table(self):
+        key = tuple(sorted(vars(self.hair).items()))
+        if key not in _HAIR_TABLES:            # 2-3 s of numpy: once per hair per process
+            _HAIR_TABLES.clear()
+            _HAIR_TABLES[key] = self.hair_table()
+        return _HAIR_TABLES[key]
+
     def _bind_hair(self, ctx):
         """The hair table as a 3D texture at unit 0 and its albedo as a 2D one at unit 1 (the
         shading pass is a compute shader: the fragment passes' units 0-2 are free there)."""
         import moderngl
         if self._hair_tex is None:
-            key = tuple(sorted(vars(self.hair).items()))
-            if key not in _HAIR_TABLES:            # 2-3 s of numpy: once per hair per process
-                _HAIR_TABLES.clear()
-                _HAIR_TABLES[key] = self.hair_table()
-            S, a = _HAIR_TABLES[key]
+            S, a = self._hair_table()
             n = S.shape[0]
             lut = np.zeros((n, n, n, 4), np.float32)
             lut[..., :3] = np.transpose(S, (2, 1, 0, 3))     # texture (x, y, z) = (si, so, dphi)
@@ -344,8 +382,8 @@ class Lighting:
         ctx = r.ctx
         self.size = self.fixed_size or int(np.clip(2 * max(r.camera.width, r.camera.height), 128, 1024))
         self.span = self.depth_span(r)
-        frames = self.shadow_frames(r.bounds)
-        self.uniforms = {**self.light_uniforms(), **self.frame_uniforms(frames)}
+        frames = self.shadow_frames(r.bounds, r.anchor)
+        self.uniforms = {**self.light_uniforms(r.anchor), **self.frame_uniforms(frames)}
         atlas = self._atlas(r, max(len(frames), 1))
         self._clear(r, atlas)
         for i, f in enumerate(frames):
@@ -402,18 +440,34 @@ class Lighting:
         fbo.release()
 
     def _shadow_pass(self, r, f, i, atlas):
-        """Tile i of the atlases: the noise's deep opacity map and the surfaces' depths."""
+        """Tile i of the atlases: the surfaces' depths, then the noise's deep opacity map (its
+        Gaussians moved with the surfaces' depth across texels: osm.frag transport)."""
         import moderngl
         ctx = r.ctx
         texs, first, depth = atlas
         u0, v0, u1, v1 = f["box"]
         common = {"o_r": tuple(f["r"]), "o_u": tuple(f["u"]), "o_d": tuple(f["d"]),
-                  "o_box": (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0))}
+                  "o_box": (u0, v0, 1.0 / (u1 - u0), 1.0 / (v1 - v0)),
+                  "o_depth": (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))}
         view = (i * self.size, 0, self.size, self.size)
+        vbo = self.surface_vbo(ctx, r.anchor)
+        if vbo is not None:                    # surfaces: depth only
+            dfbo = ctx.framebuffer(depth_attachment=depth)
+            dfbo.use()
+            ctx.viewport = view
+            prog = self._surface_program(r)
+            context.set_uniforms(prog, {**r.uniforms(), **common, "light_view": True})
+            self._draw_surfaces(r, prog, vbo, depth_only=True)
+            dfbo.release()
         if r.n_kernels:
             prog = r.program("osm.vert", "osm.frag", {"OSM_LAYERS": self.layers})
-            u = {**r.uniforms(), **common, "o_sigma": 0.5 * f["texel"],
-                 "s_start": f["s_start"], "dz": f["dz"]}
+            # each Gaussian filtered by the texel's box (variance texel^2 / 12), as the camera's
+            # pixels filter it: the map's transmittance is the texel's mean (osm.frag)
+            sig = f["texel"] * (1.0 / 12.0) ** 0.5
+            u = {**r.uniforms(footprint=1), **common, "o_sigma": sig, "fp_ortho": True,
+                 "fp_ortho_d": tuple(f["d"]), "fp_ortho_sigma": sig,
+                 "s_start": f["s_start"], "dz": f["dz"], "o_tile": (i * self.size, self.size)}
+            depth.use(location=9)
             ctx.enable(moderngl.BLEND)
             ctx.disable(moderngl.DEPTH_TEST)
             ctx.blend_func = (moderngl.ONE, moderngl.ONE)
@@ -423,7 +477,7 @@ class Lighting:
                 ctx.viewport = view
                 context.set_uniforms(prog, {**u, "osm_pass": 1})
                 ctx.blend_equation = moderngl.MIN
-                r.draw_splats(prog, gauss=r.buffers["gaussians"])
+                r.draw_splats(prog, gauss=r.buffers["gaussians"], fp_name="footprints_light")
                 ffbo.release()
                 first.use(location=2)
             fbo = ctx.framebuffer(color_attachments=texs)
@@ -431,19 +485,9 @@ class Lighting:
             ctx.viewport = view
             context.set_uniforms(prog, {**u, "osm_pass": 2 if self.deep else 0})
             ctx.blend_equation = moderngl.FUNC_ADD
-            r.draw_splats(prog, gauss=r.buffers["gaussians"])
+            r.draw_splats(prog, gauss=r.buffers["gaussians"], fp_name="footprints_light")
             ctx.disable(moderngl.BLEND)
             fbo.release()
-        vbo = self.surface_vbo(ctx)
-        if vbo is not None:                    # surfaces: depth only
-            dfbo = ctx.framebuffer(depth_attachment=depth)
-            dfbo.use()
-            ctx.viewport = view
-            prog = self._surface_program(r)
-            context.set_uniforms(prog, {**r.uniforms(), **common, "light_view": True,
-                                        "o_depth": (f["s_lo"], 1.0 / (f["s_hi"] - f["s_lo"]))})
-            self._draw_surfaces(r, prog, vbo, depth_only=True)
-            dfbo.release()
         ctx.viewport = (0, 0, r.camera.width, r.camera.height)
 
     def _bind_maps(self, atlas):
@@ -461,6 +505,8 @@ class Lighting:
         context.set_uniforms(cs, {**r.uniforms(), **self.uniforms})
         if self.hair is not None:
             self._bind_hair(r.ctx)
+            af, ab = self.hair_albedos()
+            context.set_uniforms(cs, {"ms_af": tuple(map(float, af)), "ms_ab": tuple(map(float, ab))})
         r.buffers["gaussians"].bind_to_storage_buffer(0)
         r.buffers["gaussians_lit"].bind_to_storage_buffer(11)
         context.dispatch(cs, n)
@@ -483,7 +529,8 @@ class Lighting:
         ctx.disable(moderngl.DEPTH_TEST)
 
     def _surfaces(self, r):
-        """Radiance behind the noise (H, W, 3) and the clip distances (bound at unit 15)."""
+        """Radiance behind the noise (H, W, 3); the clip distances and planes (bound at units
+        15 and 13)."""
         import moderngl
         ctx, cam = r.ctx, r.camera
         W, H = cam.width, cam.height
@@ -497,7 +544,7 @@ class Lighting:
         dfbo.clear(3.0e38, 3.0e38, 3.0e38, 3.0e38)
         dfbo.release()
         fbo.use()
-        vbo = self.surface_vbo(ctx)
+        vbo = self.surface_vbo(ctx, r.anchor)
         if vbo is not None:
             prog = self._surface_program(r)
             near, far = self._clip_range(r)
@@ -507,20 +554,51 @@ class Lighting:
             self._draw_surfaces(r, prog, vbo)
         fbo.release()
         dist.use(location=15)
+        self._planes(r, vbo).use(location=13)
         img = context.read_rgba(colour)
         hit = img[..., 3:] > 0.5
         return np.where(hit, img[..., :3], self.miss_radiance(r))
 
+    def _planes(self, r, vbo):
+        """The plane of the surface seen at each of CLIP_SUB x CLIP_SUB sub-pixels (n . x = c,
+        camera-relative; 0: none): surface.frag plane_only, for common.glsl surface_at."""
+        import moderngl
+        ctx, cam = r.ctx, r.camera
+        sub = max(1, min(CLIP_SUB, 4096 // max(cam.width, cam.height)))
+        size = (cam.width * sub, cam.height * sub)
+        key = ("surf_plane", size)
+        if key not in r._targets:
+            tex = ctx.texture(size, 4, dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            r._targets[key] = tex
+            r._targets[("surf_plane_depth", size)] = ctx.depth_texture(size)
+        plane, depth = r._targets[key], r._targets[("surf_plane_depth", size)]
+        fbo = ctx.framebuffer(color_attachments=[plane], depth_attachment=depth)
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if vbo is not None:
+            prog = self._surface_program(r)
+            near, far = self._clip_range(r)
+            context.set_uniforms(prog, {**r.uniforms(), "light_view": False, "plane_only": True,
+                                        "z_near": near, "z_far": far})
+            ctx.viewport = (0, 0, size[0], size[1])
+            self._draw_surfaces(r, prog, vbo)
+            prog["plane_only"].value = False
+            ctx.viewport = (0, 0, cam.width, cam.height)
+        fbo.release()
+        self.clip_sub = sub
+        return plane
+
     def _normal_offset(self, r):
-        f = self.shadow_frames(r.bounds) if self.shadows else []
+        f = self.shadow_frames(r.bounds, r.anchor) if self.shadows else []
         return float(2.0 * max([x["texel"] for x in f], default=0.0))
 
     def _clip_range(self, r):
         lo, hi = r.bounds
-        sb = self.surface_bounds()
+        sb = self.surface_bounds(anchor=r.anchor)
         if sb is not None:
             lo, hi = np.minimum(lo, sb[0]), np.maximum(hi, sb[1])
-        o = np.asarray(r.camera.origin, float)
+        o = r.eye
         far = float(np.linalg.norm(np.maximum(np.abs(lo - o), np.abs(hi - o)))) * 1.01 + 1e-6
         return max(far * 1e-5, 1e-6), far
 

@@ -19,6 +19,14 @@ of each method's error-vs-time front), then the method's own keyword defaults.
 Kernels: ``group`` consecutive Gaussians of the Gaussian buffer (binding 0); a ShellNoise's
 impulses are generated and expanded on the GPU (``gpu_impulses``), so a field or kernel edit
 reruns two compute shaders and uploads no impulse; a GaussianSet is uploaded as is.
+
+Coordinates (camera-relative): the GPU holds every position relative to ``anchor`` (float64,
+world units): the point of the content's bounding box nearest the camera (on the shell's cell
+lattice for a ShellNoise), and the camera, the lights and the surfaces are moved into that
+frame in float64 on the host (``to_local``). A Gaussian at distance rho from the camera is then
+stored to float32 within about 2 rho 2^-24, wherever the scene sits. When the camera moves so
+far that the anchor's rounding would reach ``ANCHOR_SLACK`` of the finest Gaussian, the next
+frame re-anchors (re-uploads, or regenerates on the GPU). ``bounds`` are in the anchor's frame.
 """
 from __future__ import annotations
 
@@ -39,13 +47,16 @@ METHOD_KNOBS = {"instancing": _SPLAT | {"radius"},
                 "oit": _SPLAT | {"weight", "depth_unit"},
                 "hybrid": _SPLAT | {"weight", "depth_unit", "alpha_cut"},
                 "sorted": _SPLAT | {"sort", "msaa"},
-                "raymarch": frozenset({"lowpass", "supersample", "step", "step_rel", "t_stop"})}
+                "raymarch": frozenset({"lowpass", "footprint", "supersample", "step", "step_rel",
+                                       "t_stop"})}
 _PROGRAMS: dict = {}    # (context, shader files, defines) -> compiled program, shared by renderers
 _COUNTERS: dict = {}    # id(program) -> the same vertex stage with count.frag (Work)
 _BOX_TABLES: dict = {}  # (context, truncation) -> the box footprint's 3D texture
-LOWPASS = 0.3           # px^2: raymarch's default filter (its samples must resolve a sheet's
-                        # filtered thickness); the splatting methods use the pixel's own filter
+LOWPASS = 0.3           # px^2: the optical-depth filter uniforms() defaults to (passes that set
+                        # no filter of their own); the methods use the pixel's own (filter_uniforms)
 FOOTPRINTS = ("box", "gauss", "depth")         # shaders' footprint = 2, 1, 0
+ANCHOR_SLACK = 1e-3     # re-anchor when float32 rounding at the anchor's offset from the camera's
+                        # ideal one reaches this fraction of the finest Gaussian's sigma
 
 # accepted ranges of the knobs (lo, hi, integer): beyond them a frame is blank or meaningless
 RANGES = {"ns": (0, 256, True), "lowpass": (0.0, 64.0, False), "supersample": (1, 16, True),
@@ -136,7 +147,11 @@ class Renderer:
         self._cpu_downsample = False    # a lit supersampled frame: readback keeps the sub-pixels
         self._dummy = self.ctx.buffer(reserve=16)
         self._frame = 0                 # frames rendered: the footprint pre-pass's cache key
-        self._fp_key = None
+        self._fp_key = {}
+        self.anchor = np.zeros(3)       # world position of the GPU's coordinate origin
+        self._gs = None                 # the float64 GaussianSet uploaded (re-anchoring)
+        self._world_bounds = (np.zeros(3), np.zeros(3))
+        self._feature = 1.0             # the finest Gaussian's scale (re-anchoring)
         self.work = None                # a Work while count_work renders a frame
         self._count_targets: dict = {}  # viewport extent -> count_work's masked target
         if getattr(source, "explicit", None) is not None:       # explicit shell: its Gaussians
@@ -148,35 +163,68 @@ class Renderer:
         if shot is not None:
             self.set_shot(shot, **lighting)
 
-    def set_shot(self, scene, layers=16, size=None, shadows=True, deep=True, env_shadows=None):
+    def set_shot(self, scene, layers=16, size=None, shadows=True, deep=True, env_shadows=None,
+                 multiple=True):
         """Light the noise with a scene's lights, environment and surfaces (lighting.py);
-        a scene with none of them renders unlit, exactly as without a shot."""
+        a scene with none of them renders unlit, exactly as without a shot. ``multiple``: the
+        dual scattering approximation of multiple scattering (off: single scattering)."""
         from .lighting import Lighting
         from .lighting import ENV_SHADOWS
         lt = Lighting(scene, layers=layers, size=size, shadows=shadows, deep=deep,
-                      env_shadows=ENV_SHADOWS if env_shadows is None else env_shadows)
+                      env_shadows=ENV_SHADOWS if env_shadows is None else env_shadows,
+                      multiple=multiple)
         self.lighting = lt if lt.active else None
 
     # ------------------------------------------------------------------ content
     def set_gaussians(self, gs):
         """Upload an explicit GaussianSet (the explicit-impulse and fallback path)."""
         self.noise, self.generator = None, None
-        rec = gaussians.pack(gs)
+        self._gs = gs
         self.group = gaussians.group_size(gs)
         self.truncation = float(gs.truncation)
-        self._set_buffer("gaussians", rec.tobytes() if len(rec) else np.zeros(20, np.float32).tobytes())
         self.n_gaussians = len(gs)
-        mean, rad = gaussians.unpack_means(rec) if len(rec) else (np.zeros((1, 3)), np.zeros(1))
-        r = rad * self.truncation
-        self.bounds = (np.min(mean - r[:, None], 0), np.max(mean + r[:, None], 0))
+        if len(gs):
+            rad = self.truncation * np.linalg.norm(gs.frame * gs.scale[:, None, :], axis=1).max(1)
+            self._world_bounds = (np.min(gs.mean - rad[:, None], 0), np.max(gs.mean + rad[:, None], 0))
+            big = gs.scale.max(1)
+            self._feature = float(np.quantile(big[big > 0], 0.1)) if np.any(big > 0) else 1.0
+        else:
+            self._world_bounds = (np.zeros(3), np.zeros(3))
+        self._upload(self.ideal_anchor())
+
+    def _upload(self, anchor):
+        """The explicit set's records relative to ``anchor`` (float64 subtraction, then float32)."""
+        self.anchor = np.asarray(anchor, np.float64)
+        rec = gaussians.pack(self._gs, self.anchor)
+        self._set_buffer("gaussians", rec.tobytes() if len(rec) else np.zeros(20, np.float32).tobytes())
+        lo, hi = self._world_bounds
+        self.bounds = (lo - self.anchor, hi - self.anchor)
         self.grid = None
-        self._fp_key = None
+        self._fp_key = {}
+
+    def ideal_anchor(self) -> np.ndarray:
+        """The point of the content's bounding box nearest the camera (world, float64)."""
+        return np.clip(np.asarray(self.camera.origin, np.float64), *self._world_bounds)
+
+    def _reanchor(self):
+        """Re-anchor when the camera has moved so far from the anchor that float32 rounding
+        there reaches ANCHOR_SLACK of the finest Gaussian (renderer docstring)."""
+        ideal = self.ideal_anchor()
+        if np.max(np.abs(ideal - self.anchor)) * 2.0 ** -23 <= ANCHOR_SLACK * self._feature:
+            return
+        if self.generator is not None:
+            self.generator.set_anchor(ideal)
+            self._regenerate()
+        elif self._gs is not None:
+            self._upload(ideal)
 
     def set_noise(self, noise):
         """Generate a ShellNoise's impulses and Gaussians on the GPU (compute shaders)."""
         from .gpu_impulses import Generator
-        self.noise = noise
-        self.generator = Generator(self.ctx, noise)
+        self.noise, self._gs = noise, None
+        self.generator = Generator(self.ctx, noise, anchor=self.camera.origin)
+        self._world_bounds = self.generator.world_bounds
+        self._feature = self.generator.feature
         self._regenerate()
 
     def update_fields(self, fields=None):
@@ -184,6 +232,8 @@ class Renderer:
         if fields is not None:
             self.noise.fields.update(fields)
         self.generator.upload_cells(self.noise)
+        self._world_bounds = self.generator.world_bounds
+        self._feature = self.generator.feature
         self._regenerate()
 
     def update_kernel(self, kernel):
@@ -204,9 +254,10 @@ class Renderer:
         self.group = g.group
         self.truncation = g.truncation
         self.n_gaussians = g.n_gaussians
+        self.anchor = g.anchor
         self.bounds = g.bounds
         self.grid = None
-        self._fp_key = None             # the Gaussians changed in place: footprints again
+        self._fp_key = {}             # the Gaussians changed in place: footprints again
 
     def _set_buffer(self, name, data):
         old = self.buffers.pop(name, None)
@@ -224,6 +275,15 @@ class Renderer:
 
     def set_camera(self, camera):
         self.camera = camera
+
+    def to_local(self, x) -> np.ndarray:
+        """World points (..., 3) in the GPU's frame (relative to ``anchor``), float64."""
+        return np.asarray(x, np.float64) - self.anchor
+
+    @property
+    def eye(self) -> np.ndarray:
+        """The camera's origin in the GPU's frame (float64)."""
+        return self.to_local(self.camera.origin)
 
     # ------------------------------------------------------------------ GPU plumbing
     def program(self, vert, frag=None, defines=None):
@@ -255,17 +315,18 @@ class Renderer:
     def uniforms(self, ns=0, lowpass=LOWPASS, footprint=0) -> dict:
         cam = self.camera
         r, u, f = cam.basis()
-        return {"cam_o": tuple(map(float, cam.origin)), "cam_r": tuple(r), "cam_u": tuple(u),
+        return {"cam_o": tuple(map(float, self.eye)), "cam_r": tuple(r), "cam_u": tuple(u),
                 "cam_f": tuple(f), "cam_tan": float(np.tan(np.radians(cam.fov_y_deg) / 2)),
                 "viewport": (float(cam.width), float(cam.height)), "group": int(self.group),
                 "rc": self.truncation, "lowpass": float(lowpass), "ns": int(ns),
                 "footprint": int(footprint),
-                "background": self.background, "use_clip": self._clip}
+                "background": self.background, "use_clip": self._clip,
+                "clip_sub": int(getattr(self.lighting, "clip_sub", 1) or 1)}
 
     def depth_range(self):
         """(near, far) distances of the content's bounding box from the camera."""
         lo, hi = self.bounds
-        o = np.asarray(self.camera.origin, np.float64)
+        o = self.eye
         far = float(np.linalg.norm(np.maximum(np.abs(lo - o), np.abs(hi - o))))
         near = float(np.linalg.norm(np.maximum(0, np.maximum(lo - o, o - hi))))
         return max(near, 1e-6 * far, 1e-12), max(far, 1e-12)
@@ -287,14 +348,15 @@ class Renderer:
         _BOX_TABLES[key].use(location=14)
 
     FOOTPRINT_UNIFORMS = ("cam_o", "cam_r", "cam_u", "cam_f", "cam_tan", "viewport", "rc",
-                          "lowpass", "footprint")
+                          "lowpass", "footprint", "fp_ortho", "fp_ortho_d", "fp_ortho_sigma")
 
-    def footprint_pass(self, prog, gauss=None):
+    def footprint_pass(self, prog, gauss=None, name="footprints"):
         """Each kernel's pixel footprint (common.glsl kernel_footprint: mass and moment factors)
         solved once per kernel by shaders/footprint.comp with ``prog``'s own camera and filter
         uniforms, for ``prog`` to read (fp_ready) instead of solving it at each of a quad's four
         corners (splat.vert) or each pixel (oit_composite.frag). Computed once per frame and
-        uniform set (the passes of one frame share it)."""
+        uniform set (the passes of one frame share it); ``name``: the buffer (a shadow map's
+        own, orthographic footprints are kept apart from the camera's)."""
         if "fp_ready" not in prog:
             return
         vals = {k: prog[k].value for k in self.FOOTPRINT_UNIFORMS if k in prog}
@@ -304,29 +366,30 @@ class Renderer:
         buf = gauss or self.gauss_buffer
         key = (self._frame, id(buf),
                tuple((k, tuple(v) if isinstance(v, (tuple, list)) else v) for k, v in vals.items()))
-        if self._fp_key != key:
+        if self._fp_key.get(name) != key:
             size = 16 * max(self.n_gaussians, 1)
-            out = self.buffers.get("footprints")
+            out = self.buffers.get(name)
             if out is None or out.size != size:
                 if out is not None:
                     out.release()
-                out = self.buffers["footprints"] = self.ctx.buffer(reserve=size)
+                out = self.buffers[name] = self.ctx.buffer(reserve=size)
             cs = self.program("footprint.comp")
             context.set_uniforms(cs, vals)
             self.bind_box_table(cs)
             buf.bind_to_storage_buffer(0)
             out.bind_to_storage_buffer(13)
             context.dispatch(cs, self.n_kernels)
-            self._fp_key = key
+            self._fp_key[name] = key
             if self.work is not None:
                 self.work.footprints += self.n_kernels
-        self.buffers["footprints"].bind_to_storage_buffer(13)
+        self.buffers[name].bind_to_storage_buffer(13)
         prog["fp_ready"].value = True
 
-    def draw_splats(self, prog, order=None, gauss=None):
-        """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices."""
+    def draw_splats(self, prog, order=None, gauss=None, fp_name="footprints"):
+        """One quad per kernel (splat.vert); ``order``: a buffer of kernel indices; ``fp_name``:
+        the footprint buffer (footprint_pass)."""
         import moderngl
-        self.footprint_pass(prog, gauss)
+        self.footprint_pass(prog, gauss, fp_name)
         self.bind_box_table(prog)
         (gauss or self.gauss_buffer).bind_to_storage_buffer(0)
         (order or self._dummy).bind_to_storage_buffer(1)
@@ -426,6 +489,7 @@ class Renderer:
         if measured:               # the measured defaults, then the caller's knobs
             knobs = defaults.apply(method, mod.render, knobs)
         n = supersample_factor(knobs.pop("supersample", 1), self.camera, self.ctx)
+        self._reanchor()
         timer = (context.Timer if self.work is None else _CountingTimer)(self.ctx)
         self._frame += 1
         cam = self._native = self.camera

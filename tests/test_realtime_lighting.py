@@ -1,5 +1,7 @@
 """Realtime lighting (realtime/lighting.py): surfaces, lit Gaussians, shadow maps, against closed
 forms; an unlit scene renders exactly as before."""
+import os
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,8 @@ pytest.importorskip("moderngl")
 from realtime import context  # noqa: E402
 from realtime.lighting import sh9, sh_basis  # noqa: E402
 from realtime.renderer import Renderer  # noqa: E402
+
+SCENES = os.path.join(os.path.dirname(S.__file__), "scenes")
 
 SHOT = """
 [mesh]
@@ -95,10 +99,11 @@ def test_surface_under_environment_and_sun():
 
 def test_lit_gaussian_matches_single_scattering():
     """A thin isolated Gaussian under a sun, isotropic phase: the pixel through its centre is
-    albedo c E / (4 pi) (1 - e^-tau) up to its own shadow (T at its mean, tau_l / 2)."""
+    albedo c E / (4 pi) (1 - e^-tau) up to its own shadow (T at its mean, tau_l / 2); single
+    scattering (multiple off)."""
     text = SHOT + SUN.format(dx=0.0, dy=0.0) + "[material]\nalbedo = [0.8, 0.8, 0.8]\n"
     gs = one_gaussian(mass=2e-4, scale=0.05)
-    img, r = render(text, gs)
+    img, r = render(text, gs, multiple=False)
     tau = 2e-4 / (2 * np.pi * 0.05 ** 2) * 0.9973      # line through the centre, r_c = 3
     c = np.array([1.0, 0.5, 0.25])
     alpha = img[15:17, 15:17, 3:]                      # the pixels' own opacity (< 1 - e^-tau)
@@ -319,21 +324,60 @@ def test_environment_occlusion_is_on_by_default_where_there_is_an_environment():
     r.release()
 
 
-def test_a_lone_sheet_does_not_occlude_its_own_environment():
-    """One opaque sheet facing the camera under a constant sky: nothing else is there, so the
-    environment occlusion (each direction's map holds the sheet itself at its mean) must leave
-    its light as the unshadowed SH term gives it; without taking the sheet's own slab out of the
-    maps it loses e^-(tau / 2 |mu|) of every direction."""
+@pytest.mark.parametrize("shape", ["sheet", "tilted sheet", "volume"])
+def test_a_lone_gaussian_under_the_sky_is_the_path_tracers(shape):
+    """One dense Gaussian (optical depth 2 face-on) under a constant sky, nothing else: its
+    light is the environment's through its own attenuation, averaged over where it scatters
+    (shade.comp own_factor), with the environment's occlusion maps (env_shadows 8, its own share
+    of each map taken out) and without them (its own attenuation alone), as the path tracer
+    single-scatters it (max_depth 2, 512 spp): within 8 %. Before, the maps' own share was kept
+    for a volume and its own attenuation never applied: 64 % too bright unshadowed."""
+    pytest.importorskip("mitsuba")
+    from mi_shellnoise.mitsuba.reference import Reference
     sky = '[environment]\ntype = "constant"\nradiance = [1, 1, 1]\n'
-    sc = S.loads(SHOT + sky + "[material]\nalbedo = [0.8, 0.8, 0.8]\n", "shot.toml")
-    gs = GaussianSet([[0.0, 0.0, 0.0]], np.eye(3)[None], [[0.2, 0.2, 0.0]], [0.5], [[1.0, 1.0, 1.0]])
-    img = {}
+    sc = S.loads(SHOT + sky + "[material]\nalbedo = [0.8, 0.8, 0.8]\n[render]\nmax_depth = 2\n",
+                 "shot.toml")
+    frame = {"tilted sheet": [[1, 0, 0], [0, 0.6, -0.8], [0, 0.8, 0.6]]}.get(shape, np.eye(3))
+    gs = GaussianSet([[0.0, 0.0, 0.0]], np.asarray(frame, float)[None],
+                     [[0.2, 0.2, 0.2 if shape == "volume" else 0.0]], [0.5], [[1.0, 1.0, 1.0]])
+    want = Reference(sc, gaussians=gs).render(512, 0)[12:20, 12:20].mean()
     for k in (0, 8):
-        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
-        img[k] = r.render("sorted")[12:20, 12:20, :3].mean()
+        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k,
+                     multiple=False)
+        got = r.render("sorted")[12:20, 12:20, :3].mean()
         r.release()
-    assert img[0] > 0.05
-    assert abs(img[8] / img[0] - 1.0) < 0.05, (img[8], img[0])
+        assert abs(got / want - 1.0) < 0.08, (shape, k, got, want)
+        # the dual scattering finds no neighbourhood round a lone Gaussian: next to nothing
+        r = Renderer(gs, sc.camera, sc.background, shot=sc, size=128, env_shadows=k)
+        ms = r.render("sorted")[12:20, 12:20, :3].mean()
+        r.release()
+        print(shape, k, got, ms)
+        assert 1.0 <= ms / got < 1.05, (shape, k, ms, got)
+
+
+def test_kernels_on_a_slanted_surface_keep_their_part_in_front():
+    """Sub-pixel Gaussians one sigma in front of a wall seen at 60 degrees: each keeps the part
+    in front of the wall, Phi(1) = 0.84 of its optical depth, wherever it lies in its pixel (the
+    surface's plane moves with the Gaussian, common.glsl gauss_clip). Cutting every Gaussian at
+    the pixel centre's surface distance keeps about half instead: a pixel spans 0.07 of depth
+    on this wall, seven sigmas, so a Gaussian is wholly in front or wholly behind."""
+    th = np.radians(60.0)
+    n = np.array([np.sin(th), 0.0, np.cos(th)])            # the wall's normal, towards the camera
+    u, v = np.array([np.cos(th), 0.0, -np.sin(th)]), np.array([0.0, 1.0, 0.0])
+    wall = FLOOR.format(z=0.0, rho=0.0).replace("rotate = [90.0, 0.0, 0.0]",
+                                                 "rotate = [90.0, 60.0, 0.0]")
+    rng = np.random.default_rng(4)
+    k, sig = 600, 0.01
+    ab = rng.uniform(-0.7, 0.7, (k, 2))
+    mean = ab[:, :1] * u + ab[:, 1:] * v + sig * n
+    gs = GaussianSet(mean, np.tile(np.eye(3), (k, 1, 1)), np.full((k, 3), sig),
+                     np.full(k, 2e-6), np.ones((k, 3)))
+    sc_wall, sc_free = S.loads(SHOT + wall, "shot.toml"), S.loads(SHOT, "shot.toml")
+    for method in ("sorted", "oit", "hybrid", "raymarch"):
+        a = Renderer(gs, sc_wall.camera, shot=sc_wall, size=128).render(method)[..., 3]
+        b = Renderer(gs, sc_free.camera).render(method)[..., 3]
+        ratio = -np.log1p(-a).sum() / -np.log1p(-b).sum()
+        assert abs(ratio - 0.8413) < 0.04, (method, ratio)
 
 
 TRI_TWICE = "v -0.5 0 -0.5\nv 0.5 0 -0.5\nv 0 0 0.5\nf 1 3 2\nf 1 2 3\n"
@@ -385,3 +429,30 @@ def test_vertex_normals_that_cancel_fall_back_to_a_face_normal():
     assert np.linalg.norm(np.asarray(m.vertex_normals)[0]) < 0.5        # they cancel
     n = _vertex_normals(m)
     assert np.allclose(np.linalg.norm(n, axis=1), 1) and np.allclose(n[0], m.face_normals[0])
+
+
+@pytest.mark.slow
+def test_dual_scattering_adds_the_light_of_higher_orders():
+    """The packaged grass_lit shot at 32x32: over the grass, single scattering (multiple off)
+    gives the path tracer's max_depth 2 image (within 8 %), and the dual scattering (shade.comp,
+    the default) the light of max_depth 8 (within 10 %), each nearer its own reference than the
+    other; 96x96 figures in docs/REALTIME.md."""
+    pytest.importorskip("mitsuba")
+    from mi_shellnoise.mitsuba.reference import Reference
+    sc = S.load(os.path.join(SCENES, "grass_lit.toml")).with_camera(resolution=(32, 32))
+    refs = {}
+    for depth in (2, 8):
+        sc.render = dict(sc.render, max_depth=depth)
+        refs[depth] = Reference(sc).render(32, 5)
+    got = {}
+    for multiple in (False, True):
+        r = Renderer(sc.noise(), sc.camera, sc.background, shot=sc, multiple=multiple)
+        img = r.render("sorted")
+        grass = img[..., 3] > 0.5
+        got[multiple] = img[grass][:, :3].mean()
+        r.release()
+    want = {d: refs[d][grass].mean() for d in refs}
+    assert abs(got[False] / want[2] - 1) < 0.08, (got, want)
+    assert abs(got[True] / want[8] - 1) < 0.10, (got, want)
+    assert abs(got[True] - want[8]) < abs(got[False] - want[8])
+    assert abs(got[False] - want[2]) < abs(got[True] - want[2])
