@@ -168,8 +168,10 @@ class Renderer:
         """Light the noise with a scene's lights, environment and surfaces (lighting.py);
         a scene with none of them renders unlit, exactly as without a shot. ``multiple``: the
         dual scattering approximation of multiple scattering (off: single scattering)."""
+        from mi_shellnoise import guests
         from .lighting import Lighting
         from .lighting import ENV_SHADOWS
+        guests.refuse(scene, "the realtime renderer")   # one noise: never a part of the shot
         lt = Lighting(scene, layers=layers, size=size, shadows=shadows, deep=deep,
                       env_shadows=ENV_SHADOWS if env_shadows is None else env_shadows,
                       multiple=multiple)

@@ -84,8 +84,12 @@ def test_scene_defaults_agree(name):
 @pytest.mark.parametrize("name", sorted(PRODUCTION_ONLY))
 def test_production_only_scenes_are_refused_by_the_realtime_renderers(name):
     sc = scene_mod.load(os.path.join(SCENE_DIR, name + ".toml"))
-    with pytest.raises(scene_mod.SceneError, match="cell_size"):
+    with pytest.raises(scene_mod.SceneError, match="cell_size"):     # its 1e8 blades
         Renderer(sc.noise(), sc.camera, sc.background, shot=sc)
+    if sc.guests:                                                    # and its placed noises
+        with pytest.raises(scene_mod.SceneError, match="renders one noise only"):
+            Renderer(scene_mod.load(scene_mod.example_scene("grass")).noise(), sc.camera,
+                     sc.background, shot=sc)
 
 
 @pytest.mark.slow
