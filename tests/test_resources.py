@@ -167,22 +167,23 @@ def test_refused_under_an_address_space_limit_before_allocating(tmp_path):
     then, 3.83 GB since pieces split at 4 reach) is refused up front (it ran 500 s to 2.9 GB
     before the budget knew of the limit); the child's peak resident memory stays that of the
     interpreter."""
-    import resource
     import shutil
     if not shutil.which("prlimit"):
         pytest.skip("no prlimit")
     (tmp_path / "p.toml").write_text(PLANE_5E4)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    r = subprocess.run(["prlimit", "--as=4000000000", sys.executable, "-m", "mi_shellnoise",
-                        "impulses", str(tmp_path / "p.toml"), "-o", str(tmp_path / "o.npz")],
-                       capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "PYTHONPATH": os.getcwd()})
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    err = [line for line in r.stderr.splitlines() if line.strip()]
-    assert r.returncode == 2 and len(err) == 1, r.stderr
+    with open(tmp_path / "err.txt", "w") as ef:
+        child = subprocess.Popen(["prlimit", "--as=4000000000", sys.executable, "-m",
+                                  "mi_shellnoise", "impulses", str(tmp_path / "p.toml"), "-o",
+                                  str(tmp_path / "o.npz")], stdout=subprocess.DEVNULL,
+                                 stderr=ef, env={**os.environ, "PYTHONPATH": os.getcwd()})
+        _, status, usage = os.wait4(child.pid, 0)       # this child's own peak, no other's
+    child.returncode = os.waitstatus_to_exitcode(status)
+    stderr = (tmp_path / "err.txt").read_text()
+    err = [line for line in stderr.splitlines() if line.strip()]
+    assert child.returncode == 2 and len(err) == 1, stderr
     assert "GB to build, over the memory budget" in err[0] and "address-space limit" in err[0]
     assert "shell.cell_size" in err[0]
-    assert peak_kb < 600 * 1024 or peak_kb == before, peak_kb
+    assert usage.ru_maxrss < 600 * 1024, usage.ru_maxrss
     assert not (tmp_path / "o.npz").exists()
 
 
