@@ -171,19 +171,25 @@ def test_refused_under_an_address_space_limit_before_allocating(tmp_path):
     if not shutil.which("prlimit"):
         pytest.skip("no prlimit")
     (tmp_path / "p.toml").write_text(PLANE_5E4)
-    with open(tmp_path / "err.txt", "w") as ef:
-        child = subprocess.Popen(["prlimit", "--as=4000000000", sys.executable, "-m",
-                                  "mi_shellnoise", "impulses", str(tmp_path / "p.toml"), "-o",
-                                  str(tmp_path / "o.npz")], stdout=subprocess.DEVNULL,
-                                 stderr=ef, env={**os.environ, "PYTHONPATH": os.getcwd()})
-        _, status, usage = os.wait4(child.pid, 0)       # this child's own peak, no other's
-    child.returncode = os.waitstatus_to_exitcode(status)
-    stderr = (tmp_path / "err.txt").read_text()
-    err = [line for line in stderr.splitlines() if line.strip()]
-    assert child.returncode == 2 and len(err) == 1, stderr
+    hwm = tmp_path / "hwm.txt"
+    # the command's own peak, read inside it at exit (VmHWM: its image after exec; the
+    # kernel's rusage would count the pages of this test process the child was forked from)
+    code = ("import atexit, runpy, sys\n"
+            "def hwm():\n"
+            "    kb = open('/proc/self/status').read().split('VmHWM:')[1].split()[0]\n"
+            f"    open({str(hwm)!r}, 'w').write(kb)\n"
+            "atexit.register(hwm)\n"
+            "sys.argv = ['shellnoise'] + sys.argv[1:]\n"
+            "runpy.run_module('mi_shellnoise', run_name='__main__')\n")
+    r = subprocess.run(["prlimit", "--as=4000000000", sys.executable, "-c", code, "impulses",
+                        str(tmp_path / "p.toml"), "-o", str(tmp_path / "o.npz")],
+                       capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "PYTHONPATH": os.getcwd()})
+    err = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == 2 and len(err) == 1, r.stderr
     assert "GB to build, over the memory budget" in err[0] and "address-space limit" in err[0]
     assert "shell.cell_size" in err[0]
-    assert usage.ru_maxrss < 600 * 1024, usage.ru_maxrss
+    assert int(hwm.read_text()) < 600 * 1024, hwm.read_text()
     assert not (tmp_path / "o.npz").exists()
 
 
