@@ -37,6 +37,10 @@ def test_meadow_estimate_without_building(tmp_path):
     over = re.search(r"explicit Gaussians are ([\d.]+)x over it", r.stdout)
     assert over and float(over.group(1)) > 3, r.stdout
     assert cpu < 60                      # nothing built: the estimate is arithmetic
+    up = shellnoise("reference", "meadow", "-o", str(tmp_path / "u.exr"), "--generation",
+                    "upfront", limit_as=4e9)
+    assert up.returncode == 2 and "--generation render" in up.stderr, up.stderr
+    assert len(up.stderr.strip().splitlines()) == 1 and not (tmp_path / "u.exr").exists()
     rt = shellnoise("realtime", "meadow", "-o", str(tmp_path / "x.png"))
     assert rt.returncode == 2 and "renders one noise only" in rt.stderr, rt.stderr
     assert not (tmp_path / "x.png").exists()

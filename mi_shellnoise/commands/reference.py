@@ -94,6 +94,8 @@ def run(args) -> int:
     if args.farm is not None:
         return run_farm(args, sc, spp, seed)
     t = time.perf_counter()
+    from ..memory import ResourceError
+    from ..scene import SceneError
     from ..mitsuba import FlatKernelError
     try:
         r = Reference(sc, args.method, args.variant, noise_only=args.noise_only,
@@ -103,6 +105,12 @@ def run(args) -> int:
         return 2
     except MethodError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (ResourceError, SceneError) as e:      # a shell too big to expand up front
+        if args.generation != "upfront" or "GB to build" not in str(e):
+            raise
+        print(f"error: {e}; or generate it as rays reach it: --generation render (the "
+              "default)", file=sys.stderr)
         return 2
     kernel = f" (kernel {r.kernel})" if r.kernel != r.method else ""
     print(f"{args.scene}: method {r.method}{kernel}", file=sys.stderr)
