@@ -39,8 +39,6 @@ import zipfile
 
 import numpy as np
 
-from . import settings as settings_mod
-
 TMP_TAG = ".shellnoise-tmp-"
 MAX_ARRAY_BYTES = 1 << 31          # one array of a scene (a grid, per-vertex values, Gaussians)
 MAX_INPUT_BYTES = 1 << 31          # a mesh file, an image
@@ -53,27 +51,6 @@ class FileError(ValueError):
 
 
 # --------------------------------------------------------------------------- sandbox
-
-def allow(dirs) -> None:
-    """Allow scenes to read files under ``dirs`` too (``--allow-path``); cumulative. Changes
-    the settings of the running command (``settings.use``), else the process default: what
-    scenes loaded afterwards without explicit ``settings`` obey."""
-    try:
-        settings_mod.update(allow_paths=settings_mod.current().allowing(dirs).allow_paths)
-    except settings_mod.SettingsError as e:
-        raise FileError(str(e)) from None
-
-
-def allowed(settings=None) -> list[str]:
-    """The folders allowed beyond a scene's own (real paths): of ``settings``, else of the
-    current settings (``settings.current``)."""
-    return list((settings or settings_mod.current()).allow_paths)
-
-
-def reset_allowed() -> None:
-    """No folder allowed beyond a scene's own (in the current settings)."""
-    settings_mod.update(allow_paths=())
-
 
 def packaged_dirs() -> list[str]:
     """Folders of the packaged data every scene may read (the bunny, the example scenes and
@@ -90,16 +67,17 @@ def _under(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
 
 
-def input_path(base_dir: str, name, where: str, what: str = "scene", settings=None) -> str:
+def input_path(base_dir: str, name, where: str, what: str = "scene", limits=None) -> str:
     """The real path of a file named by a scene (relative to ``base_dir``, the scene's
-    folder), checked to lie under that folder, the packaged data or a folder ``settings``
-    allow (default: the current settings), and to be a regular file. ``where``: the message
-    prefix (``"s.toml: fields.density.file"``)."""
+    folder), checked to lie under that folder, the packaged data or a folder of
+    ``limits.allow_paths`` (``resources.Limits`` or ``settings.Settings``; None: no other
+    folder), and to be a regular file. ``where``: the message prefix
+    (``"s.toml: fields.density.file"``)."""
     if not isinstance(name, str) or not name or "\0" in name:
         raise FileError(f"{where}: expected a file name (a string), got {name!r}")
     base = os.path.realpath(base_dir or ".")
     real = os.path.realpath(os.path.join(base, os.path.expanduser(name)))
-    roots = [base] + packaged_dirs() + allowed(settings)
+    roots = [base] + packaged_dirs() + list(getattr(limits, "allow_paths", ()))
     if not any(_under(real, r) for r in roots):
         folder = os.path.dirname(real)
         raise FileError(f"{where}: {name!r} is {real}, outside the {what}'s folder {base}: "
@@ -165,9 +143,9 @@ def read_bytes(path: str, where: str, max_bytes: int = MAX_INPUT_BYTES) -> bytes
 _NUMERIC = "biuf"     # bool, int, unsigned, float: what a scene's arrays may hold
 
 
-def _array_from(f, avail: int, where: str, max_bytes: int, settings=None) -> np.ndarray:
+def _array_from(f, avail: int, where: str, max_bytes: int, limits=None) -> np.ndarray:
     """One .npy stream (``avail`` bytes from the current position), header checked first:
-    its size against ``max_bytes``, the file and the memory budget of ``settings`` (the array
+    its size against ``max_bytes``, the file and the memory budget of ``limits`` (the array
     and the float64 copy its reader makes) before anything is allocated."""
     start = f.tell()
     try:
@@ -191,12 +169,12 @@ def _array_from(f, avail: int, where: str, max_bytes: int, settings=None) -> np.
     if left < nbytes:
         raise FileError(f"{where}: truncated: its header claims shape {tuple(shape)} "
                         f"({nbytes} bytes) but the file holds {max(left, 0)}")
-    from . import memory
-    try:
-        memory.check_need(nbytes + 8 * count, f"its header claims shape {tuple(shape)} "
-                          f"({memory.fmt(nbytes)})", where, settings)
-    except memory.ResourceError as e:
-        raise FileError(str(e)) from None
+    if limits is not None:           # the memory budget (resources.Limits.check_need)
+        try:
+            limits.check_need(nbytes + 8 * count, f"its header claims shape {tuple(shape)} "
+                              f"({limits.fmt(nbytes)})", where)
+        except ValueError as e:
+            raise FileError(str(e)) from None
     flat = np.empty(count, dtype)
     buf = flat.view(np.uint8)
     got = 0
@@ -214,16 +192,16 @@ def _short(e) -> str:
     return str(e).splitlines()[0][:120] if str(e) else type(e).__name__
 
 
-def load_npy(path: str, where: str, max_bytes: int = MAX_ARRAY_BYTES, settings=None) -> np.ndarray:
+def load_npy(path: str, where: str, max_bytes: int = MAX_ARRAY_BYTES, limits=None) -> np.ndarray:
     """A numeric array from a .npy file (header and size checked before reading the data,
-    against ``max_bytes`` and the memory budget of ``settings``)."""
+    against ``max_bytes`` and the memory budget of ``limits``)."""
     label = where if where.endswith(str(path)) else f"{where}: {path}"
     with open_input(path, where, max(max_bytes, MAX_INPUT_BYTES)) as f:
-        return _array_from(f, os.fstat(f.fileno()).st_size, label, max_bytes, settings)
+        return _array_from(f, os.fstat(f.fileno()).st_size, label, max_bytes, limits)
 
 
 def load_npz(path: str, where: str, names, max_bytes: int = MAX_ARRAY_BYTES,
-             optional=(), settings=None) -> dict:
+             optional=(), limits=None) -> dict:
     """Arrays ``names`` (and ``optional`` ones where present; ``optional=None``: every other
     array of the file) of an .npz file, each read header first (``load_npy``'s checks)."""
     label = where if where.endswith(str(path)) else f"{where}: {path}"
@@ -249,7 +227,7 @@ def load_npz(path: str, where: str, names, max_bytes: int = MAX_ARRAY_BYTES,
                 try:
                     with z.open(info) as m:
                         out[name] = _array_from(m, info.file_size, f"{label}: {name}",
-                                                max_bytes, settings)
+                                                max_bytes, limits)
                 except FileError:
                     raise
                 except (zipfile.BadZipFile, OSError, ValueError, EOFError, RuntimeError,
@@ -544,7 +522,7 @@ def publish_dir(tmp, final, old) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-__all__ = ["FileError", "allow", "allowed", "input_path", "check_regular", "open_input",
+__all__ = ["FileError", "input_path", "check_regular", "open_input",
            "read_bytes", "load_npy", "load_npz", "load_image", "check_outputs", "atomic_path",
            "atomic_write", "write_text", "save_npz", "save_npy", "clean_stale", "umask",
            "publish_dir"]

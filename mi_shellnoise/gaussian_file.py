@@ -53,9 +53,9 @@ def write(path: str, gs: GaussianSet, camera: Camera | None = None, background=N
 def _open(path: str, where: str, settings=None) -> dict:
     """Every array of the file, each header checked before it is read (``files.load_npz``:
     a regular file, numeric types, sizes the file holds, no pickles)."""
-    from . import files
+    from . import files, resources
     try:
-        return files.load_npz(path, where, (), optional=None, settings=settings)
+        return files.load_npz(path, where, (), optional=None, limits=resources.Limits(settings))
     except files.FileError as e:
         raise GaussianFileError(str(e)) from None
 

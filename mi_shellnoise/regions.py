@@ -239,7 +239,7 @@ def definition(scene, time: float | None = None) -> Definition:
     mesh = scene.load_mesh()
     params, kernel = scene.params(), scene.kernel()
     try:
-        defs = parse_fields(scene.fields, mesh, scene.base_dir)
+        defs = parse_fields(scene.fields, mesh, scene.base_dir, scene.limits)
         if defs["scale"].kind == "constant":
             check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
         profile = scene.profile()

@@ -217,3 +217,34 @@ def _h_for(est, max_records=None, budget_bytes=None) -> float:
         per = max(est["cells"][1] - est["mesh"][1] - CHUNK_BYTES, 1.0)
         ratio = per / max(budget_bytes - est["mesh"][1] - CHUNK_BYTES, 1.0)
     return est["h"] * max(ratio, 1.0) ** 0.5 * 1.05
+
+
+class Limits:
+    """What a scene may read and spend, for the code below this module (``files`` and the
+    model import neither the settings nor the budget; they are handed one of these): the
+    folders of ``settings`` (a ``settings.Settings``; None: the current ones) and checks
+    against its memory budget, each raising ``ResourceError`` in one line."""
+
+    def __init__(self, settings=None):
+        from . import settings as settings_mod
+        self.settings = settings if settings is not None else settings_mod.current()
+
+    @property
+    def allow_paths(self) -> tuple:
+        return self.settings.allow_paths
+
+    fmt = staticmethod(fmt)
+
+    def check_need(self, need: float, what: str, where: str = "") -> None:
+        check_need(need, what, where, self.settings)
+
+    def check_mesh_file(self, path: str, size: int, text: bool, where: str = "") -> None:
+        check_mesh_file(path, size, text, where, self.settings)
+
+    def check_shell(self, shell, stage: str) -> None:
+        """A shell's (``model.shell.ShellNoise``) expansion at ``stage`` within the budget."""
+        if shell.mesh is None:
+            return
+        d = float(np.mean(shell.fields["density"])) if len(shell) else 0.0
+        est = estimate(shell.mesh, shell.params, len(shell.kernel), d)
+        check(est, stage, where=getattr(shell, "source", ""), settings=self.settings)

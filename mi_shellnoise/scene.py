@@ -128,6 +128,12 @@ class Scene:
         return os.path.dirname(os.path.abspath(self.path)) if self.path != "<memory>" else "."
 
     @property
+    def limits(self) -> "resources.Limits":
+        """What this scene may read and spend (its settings' folders and memory budget), as
+        the model and ``files`` take it."""
+        return resources.Limits(self.settings)
+
+    @property
     def explicit(self) -> bool:
         return self.mesh is None
 
@@ -190,13 +196,13 @@ class Scene:
 
     def profile(self) -> np.ndarray:
         """The distribution profile image of ``shell.profile`` (docs/MODEL.md s7)."""
-        return profile_mod.make(self.shell.get("profile"), self.base_dir, self.settings)
+        return profile_mod.make(self.shell.get("profile"), self.base_dir, self.limits)
 
     def check_fields(self):
         """Fields and profile parse (expressions, files, shapes) without the mesh: the checks
         that need no cells; SceneError naming the file."""
         try:
-            parse_fields(self.fields, None, self.base_dir, self.settings)
+            parse_fields(self.fields, None, self.base_dir, self.limits)
             self.profile()
         except (FieldError, profile_mod.ProfileError) as e:
             raise SceneError(f"{self.path}: {e}") from None
@@ -223,7 +229,7 @@ class Scene:
             elif "file" in m:
                 f = m["file"]
                 path = f if f in ("bunny", "@bunny") else self.input_path(f, "mesh.file")
-                mesh = meshes.load_mesh(path, self.settings)
+                mesh = meshes.load_mesh(path, self.limits)
             else:
                 raise SceneError(f"{self.path}: mesh: expected file = \"...\" or shape = "
                                  "\"plane\"|\"sphere\"|\"torus\"")
@@ -258,7 +264,7 @@ class Scene:
         under the scene's folder, the packaged assets or an ``--allow-path`` folder)."""
         try:
             return files.input_path(self.base_dir, name, f"{self.path}: {key}",
-                                    settings=self.settings)
+                                    limits=self.limits)
         except files.FileError as e:
             raise SceneError(str(e)) from None
 
@@ -307,7 +313,7 @@ class Scene:
                 params, kern = self.params(), self.kernel()
                 self.check_resources(mesh, params, len(kern))    # before the cells exist
                 sn = build(mesh, params, kern, self.fields, prof, self.base_dir, t,
-                           settings=self.settings, progress=progress.bar)
+                           limits=self.limits, progress=progress.bar)
                 sn.source = self.path
         except (FieldError, CellSizeError, profile_mod.ProfileError) as e:
             raise SceneError(f"{self.path}: {e}") from None
@@ -394,7 +400,7 @@ class Scene:
             h.update(g.scene.content_hash().encode())
         for key, f in _file_keys(self.raw):
             try:                 # only what the sandbox lets the scene read, never a FIFO
-                p = files.input_path(self.base_dir, f, key, settings=self.settings)
+                p = files.input_path(self.base_dir, f, key, limits=self.limits)
             except files.FileError:
                 continue
             with files.open_input(p, key) as fh:

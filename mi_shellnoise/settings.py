@@ -8,7 +8,7 @@ the folders a scene may read beyond its own (``--allow-path``) and the memory bu
   worker): nothing of it lives in a module global of the driver.
 - ``use(s)``: run a block under ``s`` (the command line runs each command so, a farm task its
   own work); ``current()``: the settings of the block that runs, else the process default.
-- The process default is what a Python user changes with ``mi_shellnoise.files.allow(DIRS)``
+- The process default is what a Python user changes with ``mi_shellnoise.settings.allow(DIRS)``
   (and ``resources.set_budget``); inside ``use`` those change the block's settings instead.
 
 This module imports nothing of the project: every layer may read it.
@@ -75,7 +75,7 @@ def use(s: Settings):
 
 def update(**changes) -> Settings:
     """Replace fields of the current settings: those of the running block inside ``use``,
-    else the process default (the Python API's ``files.allow``, ``resources.set_budget``)."""
+    else the process default (the Python API's ``allow``, ``resources.set_budget``)."""
     global _default
     new = replace(current(), **changes)
     if _current.get() is None:
@@ -89,3 +89,15 @@ def reset_default() -> None:
     """The process default back to no allowed folder and the automatic budget."""
     global _default
     _default = Settings()
+
+
+def allow(dirs) -> None:
+    """Allow scenes to read files under ``dirs`` too (``--allow-path``); cumulative. Changes
+    the settings of the running command (``use``), else the process default: what scenes
+    loaded afterwards without explicit settings obey."""
+    update(allow_paths=current().allowing(dirs).allow_paths)
+
+
+def reset_allowed() -> None:
+    """No folder allowed beyond a scene's own (in the current settings)."""
+    update(allow_paths=())

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import files
+from . import files, resources
 from .checks import SceneError, check_keys, require_number, require_vector
 from .model import meshes
 from .model.kernel import euler_xyz_deg
@@ -286,7 +286,7 @@ def _input(path, key, base_dir, name, settings=None):
     """A file the shot names, inside the scene's sandbox (``files.input_path`` under
     ``settings``)."""
     try:
-        return files.input_path(base_dir, name, f"{path}: {key}", settings=settings)
+        return files.input_path(base_dir, name, f"{path}: {key}", limits=resources.Limits(settings))
     except files.FileError as e:
         raise SceneError(str(e)) from None
 
@@ -379,7 +379,7 @@ def build_mesh(path, where, m, base_dir, shapes=OBJECT_SHAPES, settings=None):
             f = m["file"]
             p = f if f in ("bunny", "@bunny") else _input(path, f"{where}.file", base_dir, f,
                                                           settings)
-            mesh = meshes.load_mesh(p, settings)
+            mesh = meshes.load_mesh(p, resources.Limits(settings))
     except (meshes.MeshError, TypeError) as e:
         raise _err(path, f"{where}.file" if "file" in m else where, str(e)) from None
     s = float(m.get("scale", 1.0))

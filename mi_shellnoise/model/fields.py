@@ -44,7 +44,7 @@ class Field:
     """A parsed field of ``comps`` components; ``eval(P, N, face, bary, t)`` -> (C, comps)."""
 
     def __init__(self, name: str, spec, comps: int, base_dir: str = ".", n_vertices=None,
-                 vertex_map=None, settings=None):
+                 vertex_map=None, limits=None):
         self.name, self.comps, self.spec = name, comps, spec
         key = f"fields.{name}"
         self.kind = "constant"
@@ -63,7 +63,7 @@ class Field:
                     self.exprs = [Expression(s) if isinstance(s, str) else Expression(repr(float(s)))
                                   for s in spec]
             elif isinstance(spec, dict):
-                self._from_table(key, spec, base_dir, n_vertices, vertex_map, settings)
+                self._from_table(key, spec, base_dir, n_vertices, vertex_map, limits)
             else:
                 raise FieldError(f"{key}: expected a number, a list, an expression string or a "
                                  f"table, got {type(spec).__name__}")
@@ -74,7 +74,7 @@ class Field:
             raise FieldError(f"{key}: expected finite numbers in [{-MAX_VALUE:g}, "
                              f"{MAX_VALUE:g}], got {self.value.tolist()}")
 
-    def _from_table(self, key, spec, base_dir, n_vertices, vertex_map, settings=None):
+    def _from_table(self, key, spec, base_dir, n_vertices, vertex_map, limits=None):
         kind = spec.get("type")
         allowed = {"grid": {"type", "file", "values", "bounds"},
                    "vertex": {"type", "file", "values"},
@@ -101,7 +101,7 @@ class Field:
                                   ("gust", 0.3), ("time", 0.0)):
                 self.wind[name] = _number(f"{key}.{name}", spec.get(name, default))
             return
-        data = _array(key, spec, base_dir, settings)
+        data = _array(key, spec, base_dir, limits)
         if kind == "grid":
             if "bounds" not in spec:
                 raise FieldError(f"{key}.bounds: a grid field needs bounds = [[x0,y0,z0],[x1,y1,z1]]")
@@ -189,7 +189,7 @@ def _show(v, n=60) -> str:
     return r if len(r) <= n else r[:n] + "..."
 
 
-def _array(key, spec, base_dir, settings=None):
+def _array(key, spec, base_dir, limits=None):
     from .. import files
     if "file" in spec and "values" in spec:
         raise FieldError(f"{key}: give either file or values, not both")
@@ -197,8 +197,8 @@ def _array(key, spec, base_dir, settings=None):
         if not isinstance(spec["file"], str) or not spec["file"].endswith(".npy"):
             raise FieldError(f"{key}.file: expected a .npy file, got {_show(spec['file'])}")
         try:
-            path = files.input_path(base_dir, spec["file"], f"{key}.file", settings=settings)
-            data = files.load_npy(path, f"{key}.file", settings=settings)
+            path = files.input_path(base_dir, spec["file"], f"{key}.file", limits=limits)
+            data = files.load_npy(path, f"{key}.file", limits=limits)
         except files.FileError as e:
             raise FieldError(str(e)) from None
     elif "values" in spec:

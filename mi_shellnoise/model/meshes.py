@@ -25,7 +25,7 @@ class MeshError(ValueError):
 TEXT_FORMATS = {"obj", "off", "stl", "ply"}     # may be text: decoded here, not by trimesh
 
 
-def load_mesh(path: str, settings=None) -> trimesh.Trimesh:
+def load_mesh(path: str, limits=None) -> trimesh.Trimesh:
     """Read any mesh trimesh reads (scenes are concatenated) and clean it.
 
     The file is read as bytes (a regular file only, never a FIFO) and handed to trimesh as a
@@ -33,10 +33,10 @@ def load_mesh(path: str, settings=None) -> trimesh.Trimesh:
     (UTF-8, else latin-1: the numbers are ASCII either way), and files the mesh names
     (an OBJ's ``mtllib``, textures) are not opened: only the geometry is read. What reading
     it will cost is estimated from its size (and lines) first and refused over the memory
-    budget of ``settings`` (``resources.check_mesh_file``)."""
+    budget of ``limits`` (``resources.Limits.check_mesh_file``; None: no check)."""
     import io
 
-    from .. import files, memory
+    from .. import files
     if path in ("bunny", "@bunny"):
         path = BUNNY
     if not os.path.exists(path):
@@ -49,11 +49,12 @@ def load_mesh(path: str, settings=None) -> trimesh.Trimesh:
             head = f.read(1024)
             size = os.fstat(f.fileno()).st_size
         text = ext in TEXT_FORMATS and not _binary(ext, head)
-        memory.check_mesh_file(path, size, text, path, settings)
+        if limits is not None:
+            limits.check_mesh_file(path, size, text, path)
         data = files.read_bytes(path, "mesh")
     except files.FileError as e:
         raise MeshError(str(e).split(": ", 1)[1]) from None
-    except memory.ResourceError as e:
+    except ValueError as e:          # the memory budget's ResourceError
         raise MeshError(str(e)) from None
     if text and not _utf8(data):
         data = data.decode("latin-1").encode("utf-8")

@@ -53,7 +53,7 @@ def _grid(res):
     return np.meshgrid(c, c)    # u along columns, v along rows
 
 
-def make(spec, base_dir: str = ".", settings=None, key: str = "shell.profile") -> np.ndarray:
+def make(spec, base_dir: str = ".", limits=None, key: str = "shell.profile") -> np.ndarray:
     """The (H, W) float32 profile image of a scene's profile spec."""
     if spec is None or spec == "uniform":
         return np.ones((1, 1), np.float32)
@@ -85,22 +85,22 @@ def make(spec, base_dir: str = ".", settings=None, key: str = "shell.profile") -
         n = _param(key, spec, "cells", 2, 1, RESOLUTION, integer=True)
         img = ((np.floor(u * n) + np.floor(v * n)) % 2 == 0) * 1.0
     else:
-        img = _load_image(key, spec.get("file"), base_dir, settings)
+        img = _load_image(key, spec.get("file"), base_dir, limits)
     img = np.asarray(img, np.float32)
     if not np.all(np.isfinite(img)) or img.min() < 0 or img.max() > 1:
         raise ProfileError(f"{key}: profile values must lie in [0, 1]")
     return img
 
 
-def _load_image(key, file, base_dir, settings=None):
+def _load_image(key, file, base_dir, limits=None):
     from .. import files
     if not file:
         raise ProfileError(f"{key}.file: an image profile needs file = \"....npy\" or \"....png\"")
     try:
-        path = files.input_path(base_dir, file, f"{key}.file", settings=settings)
+        path = files.input_path(base_dir, file, f"{key}.file", limits=limits)
         if path.endswith(".npy"):
             img = files.load_npy(path, f"{key}.file", MAX_IMAGE_PIXELS * 8,
-                                 settings=settings).astype(np.float64)
+                                 limits=limits).astype(np.float64)
         else:
             with files.load_image(path, f"{key}.file", MAX_IMAGE_PIXELS) as pic:
                 img = np.asarray(pic.convert("L"), np.float64) / 255.0

@@ -36,7 +36,7 @@ class ShellNoise:
     explicit: GaussianSet | None = None
     mesh: object = None
     field_defs: dict = field(default_factory=dict)
-    settings: object = None          # settings.Settings of the scene (None: the current ones)
+    limits: object = None          # resources.Limits of the scene (None: no budget check)
     progress: object = None          # progress.bar for long expansions (None: none shown)
 
     # the arrays the ports read -------------------------------------------------
@@ -73,13 +73,10 @@ class ShellNoise:
         return imp_mod.count_table(self.params.impulses_per_cell)
 
     def check_resources(self, stage: str):
-        """Refuse (resources.ResourceError) an expansion that cannot fit the memory budget."""
-        from .. import resources
-        if self.mesh is None:
-            return
-        d = float(np.mean(self.fields["density"])) if len(self) else 0.0
-        est = resources.estimate(self.mesh, self.params, len(self.kernel), d)
-        resources.check(est, stage, where=getattr(self, "source", ""), settings=self.settings)
+        """Refuse (``resources.ResourceError``) an expansion that cannot fit the memory budget
+        of ``limits`` (``resources.Limits.check_shell``)."""
+        if self.limits is not None:
+            self.limits.check_shell(self, stage)
 
     def impulses(self) -> imp_mod.Impulses:
         if self.cells is None:
@@ -175,33 +172,34 @@ def explicit_bytes(n_gaussians: int) -> int:
     return int(n_gaussians) * 13 * 4
 
 
-def parse_fields(field_specs: dict, mesh=None, base_dir: str = ".", settings=None) -> dict:
+def parse_fields(field_specs: dict, mesh=None, base_dir: str = ".", limits=None) -> dict:
     """The scene's ``[fields]`` as ``fields.Field`` objects, defaults filled in (fields.KINDS);
     per-vertex fields checked against ``mesh``'s file vertices when it is given; files read
-    under ``settings``."""
+    under ``limits``."""
     vmap = mesh.metadata.get("vertex_map") if mesh is not None else None
     nsrc = mesh.metadata.get("source_vertices") if mesh is not None else None
     out = {}
     for name, (comps, default) in KINDS.items():
         spec = field_specs.get(name, default)
         if spec is not None:
-            out[name] = Field(name, spec, comps, base_dir, nsrc, vmap, settings)
+            out[name] = Field(name, spec, comps, base_dir, nsrc, vmap, limits)
     return out
 
 
 def build(mesh, params: imp_mod.ShellParams, kernel: Kernel, field_specs: dict, profile,
           base_dir: str = ".", time: float | None = None, cells=None,
-          settings=None, progress=None) -> ShellNoise:
+          limits=None, progress=None) -> ShellNoise:
     """Cells over ``mesh`` and fields baked at them: the procedural definition. ``cells``:
     those cells instead of new ones (an edit that keeps them: new parameters or fields);
-    ``settings``: the scene's (the sandbox of field files, the memory budget); ``progress``:
+    ``limits``: the scene's ``resources.Limits`` (the sandbox of field files, the memory
+    budget; None: the scene's own folder, no budget); ``progress``:
     shown while the cells and impulses are made (``cells.shell_cells``)."""
-    defs = parse_fields(field_specs, mesh, base_dir, settings)
+    defs = parse_fields(field_specs, mesh, base_dir, limits)
     if defs["scale"].kind == "constant":      # fail before paying for the cells
         check_cell_size(params, kernel, float(np.max(defs["scale"].value)))
         if defs["colour"].kind == "constant":
             check_derived(params, kernel, defs["scale"].value[None], defs["colour"].value[None])
-    sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs, settings=settings,
+    sn = ShellNoise(params, kernel, profile, mesh=mesh, field_defs=defs, limits=limits,
                     progress=progress)
     sn.cells = cells_mod.shell_cells(mesh, params.cell_size, params.height, progress) \
         if cells is None else cells

@@ -25,6 +25,7 @@ import time as _time
 
 import numpy as np
 
+from .. import settings as settings_mod
 from ..imageio import read_exr
 
 TQDM = re.compile(r"(\d+)/(\d+)")
@@ -62,8 +63,8 @@ class ReferenceJob:
         self.out = os.path.join(self._dir, "reference.exr")
         # the temporary scene names the document's files by absolute path: allow its folder
         # (and what this process was allowed) in the child's sandbox
-        from .. import files
-        allow = [a for d in [doc.base_dir] + files.allowed() for a in ("--allow-path", d)]
+        dirs = [doc.base_dir] + list(settings_mod.current().allow_paths)
+        allow = [a for d in dirs for a in ("--allow-path", d)]
         cmd = self.command + [scene, "-o", self.out, "--spp", str(int(spp)),
                               "--pass-spp", str(int(min(pass_spp, spp)))] + allow + list(extra)
         self.spp, self.spp_done, self.progress = int(spp), 0, 0.0

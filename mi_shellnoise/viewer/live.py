@@ -103,7 +103,8 @@ class Live:
             if any(not _eq(old.shell.get(k), new.shell.get(k)) for k in PARAM_KEYS) or \
                     not _eq(old.fields, new.fields):
                 trial = build(noise.mesh, new.params(), noise.kernel, new.fields,
-                              new.profile(), new.base_dir, self._time(new), cells=noise.cells)
+                              new.profile(), new.base_dir, self._time(new), cells=noise.cells,
+                              limits=new.limits)
                 noise.params, noise.profile = trial.params, trial.profile
                 noise.field_defs, noise.fields, noise.T = trial.field_defs, trial.fields, trial.T
                 r.update_fields()

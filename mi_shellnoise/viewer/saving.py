@@ -22,7 +22,7 @@ import time
 import numpy as np
 import tomlkit
 
-from .. import files, scene as scene_mod
+from .. import files, scene as scene_mod, settings as settings_mod
 from ..camera import Camera
 from ..scene import SceneError
 
@@ -172,8 +172,8 @@ class DocumentFiles:
     def _rebase(self, new_dir: str):
         """Save-as into another folder: relative file references made to point at the same
         files. They now lie outside the scene's folder, so this session allows the old folder
-        (``files.allow``; other commands need ``--allow-path`` for it, or copy the files)."""
-        files.allow([self.base_dir])
+        (``settings.allow``; other commands need ``--allow-path`` for it, or copy the files)."""
+        settings_mod.allow([self.base_dir])
         for ref in _file_refs(self.toml):
             tbl, key = ref
             f = str(tbl[key])
